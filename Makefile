@@ -1,0 +1,44 @@
+# afsmc_pendulum: `make demo` runs the main job, `make test` the whole suite. Both set up first.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+INSTALL := install
+# ROS processes never talk beyond this machine; every run picks its own domain unless told.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export AMENT_PREFIX_PATH := $(CURDIR)/$(INSTALL)/afsmc_pendulum:$(CURDIR)/$(VENV)
+export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
+export MPLBACKEND ?= Agg
+
+.PHONY: setup build demo test bench lint clean
+
+setup: $(STAMP) build
+
+$(STAMP): requirements.txt
+	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install --quiet -r requirements.txt
+	touch $(VENV)/COLCON_IGNORE $@
+
+# colcon builds the ament_python package into install/ (what `ros2 run` looks up).
+build: $(STAMP)
+	mkdir -p build && touch build/COLCON_IGNORE
+	source $(VENV)/bin/activate && colcon --log-base build/colcon-log build \
+		--base-paths . --build-base build --install-base $(INSTALL) \
+		--packages-select afsmc_pendulum --event-handlers console_cohesion- > build/colcon.out 2>&1 \
+		|| { cat build/colcon.out; exit 1; }
+
+demo: setup
+	$(VPY) -m pendulum_sim.simulate_cli --scenario generic_orbit --out runs/demo
+
+test: setup
+	$(VPY) -m pytest -q test
+
+bench: setup
+	$(VPY) bench/core.py
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+clean:
+	rm -rf build $(INSTALL) log runs

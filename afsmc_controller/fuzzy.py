@@ -1,0 +1,71 @@
+"""Zero-order TSK inference over the sliding variable s (Eq. 7 of the paper), no ROS import.
+
+The N fuzzy sets over s are triangular inside and trapezoidal at the two shoulders: set r peaks
+at its centre c_r and falls linearly to zero at the neighbouring centres; the first set is 1 for
+every s <= c_1 and the last for every s >= c_N. Between two centres exactly two sets fire and
+their strengths add up to 1, so the normalised strengths Psi_r = w_r / sum(w) equal the w_r and
+Psi is a partition of unity for every s, however far outside the centres.
+
+The output is p_hat(s) = P_hat^T Psi(s).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def validate_centres(centres: Sequence[float]) -> tuple[float, ...]:
+    """Return the rule centres [rad/s] as a tuple; raise ValueError unless finite and increasing."""
+    values = tuple(float(c) for c in centres)
+    if len(values) < 2:
+        raise ValueError(f"need at least 2 fuzzy rule centres, got {len(values)}")
+    if not all(math.isfinite(c) for c in values):
+        raise ValueError(f"fuzzy rule centres must be finite, got {list(values)}")
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise ValueError(f"fuzzy rule centres must be strictly increasing, got {list(values)}")
+    return values
+
+
+class FuzzyPartition:
+    """Triangular / trapezoidal-shoulder partition of the s axis with the given centres."""
+
+    def __init__(self, centres: Sequence[float]) -> None:
+        self.centres = validate_centres(centres)
+        self.size = len(self.centres)
+        self._centres_array = np.array(self.centres)
+        self._widths_array = np.diff(self._centres_array)
+
+    def bracket(self, s: float) -> tuple[int, float]:
+        """Return (r, w): rules r and r + 1 fire with strengths 1 - w and w at s (0 <= w <= 1)."""
+        c = self.centres
+        r = min(max(bisect_right(c, s) - 1, 0), self.size - 2)
+        w = (s - c[r]) / (c[r + 1] - c[r])
+        return r, min(max(w, 0.0), 1.0)
+
+    def memberships(self, s: float) -> list[float]:
+        """Return Psi(s), the N normalised firing strengths at s [rad/s]; they sum to 1."""
+        r, w = self.bracket(s)
+        psi = [0.0] * self.size
+        psi[r] = 1.0 - w
+        psi[r + 1] = w
+        return psi
+
+    def bracket_batch(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`bracket` for an array of s: rule indices r and weights w of the same shape."""
+        c = self._centres_array
+        r = np.clip(np.searchsorted(c, s, side="right") - 1, 0, self.size - 2)
+        w = np.clip((s - c[r]) / self._widths_array[r], 0.0, 1.0)
+        return r, w
+
+    def memberships_batch(self, s: np.ndarray) -> np.ndarray:
+        """Return Psi for each s in an array of shape (M,), as an array of shape (M, N)."""
+        r, w = self.bracket_batch(np.asarray(s, dtype=float))
+        psi = np.zeros((r.shape[0], self.size))
+        rows = np.arange(r.shape[0])
+        psi[rows, r] = 1.0 - w
+        psi[rows, r + 1] = w
+        return psi

@@ -1,0 +1,275 @@
+"""The adaptive fuzzy sliding mode control law of Eqs. (3)-(7) of the paper (no ROS import).
+
+For phi_ddot = f + h u + p, tracking phi_d:
+
+    e = phi - phi_d,  s = e_dot + lambda e                                  (sliding variable)
+    p_hat = P_hat^T Psi(s)                                                  (TSK compensator, Eq. 7)
+    u_hat = h_hat^-1 (-f_hat - p_hat + phi_ddot_d - lambda e_dot)           (equivalent control)
+    K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat|               (gain, Eq. 6)
+    u = u_hat - K sat(s / boundary_layer)                                   (Eq. 3, sgn -> sat)
+    dP_hat/dt = adaptation_rate s Psi(s), each |P_hat_r| <= projection_bound  (adaptation law)
+
+and the command sent to the string actuator is delta_l = -u [m].
+
+`AfsmcController` is one loop on plain floats; `BatchAfsmcController` runs N loops on numpy
+arrays with the same arithmetic. With `fuzzy_enabled=False` the same law, with p_hat = 0 and no
+adaptation, is the baseline SMC.
+
+The defaults that the paper leaves open, and why:
+
+* boundary_layer = 1.0 rad/s. Inside |s| < boundary_layer the s dynamics are
+  s_dot = (f - f_hat) + p - p_hat - h K s / boundary_layer, a first-order loop of bandwidth
+  (eta + |p_hat| + P + F) / boundary_layer = 6 rad/s: far below the 1 kHz control rate (the
+  sampled loop is stable up to 2 / control_period) and the 1 ms measurement delay of a rig, so it
+  does not chatter, and well above the 1 Hz orbits. The price is a steady |s| of up to
+  boundary_layer * |uncertainty| / (h K), which is the residual the adaptive term removes.
+* uncertainty_bound F = 3.0 rad/s^2 and disturbance_bound P = 2.5 rad/s^2 (Assumptions 1 and
+  3): the default uncertain scenario mismatches the dry friction, damping and mass, a few
+  rad/s^2 along the orbits, and adds p(t) of at most 2.5 rad/s^2.
+* centres (-2, -1, -0.5, 0, 0.5, 1, 2) rad/s: the sets are dense where s lives in steady state
+  (inside the boundary layer) and the shoulders cover every s beyond.
+* projection_bound = 20 rad/s^2 on each |P_hat_r|: several times the uncertainty the scenarios
+  carry, so the projection never shapes a healthy run, but a fault (a broken sensor, a jammed
+  actuator) cannot wind the adaptive vector up without limit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+
+from pendulum_sim.model import (
+    ARRAY_MATH,
+    SCALAR_MATH,
+    MathBackend,
+    ModelCoefficients,
+    PendulumParameters,
+    drift,
+)
+
+from .fuzzy import FuzzyPartition, validate_centres
+
+DEFAULT_CENTRES = (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
+
+
+@dataclass(frozen=True)
+class AfsmcConfig:
+    """Parameters of the AFSMC law.
+
+    Attributes:
+        surface_slope: lambda of s = e_dot + lambda e [1/s], > 0
+        reaching_rate: eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| [rad/s^2], > 0
+        adaptation_rate: gamma of dP_hat/dt = gamma s Psi(s) [1/s], > 0 (the paper's gamma = 1)
+        gain_margin: H, bound of h_hat/h in [1/H, H] [-], >= 1 (H = 1: h_hat = h)
+        boundary_layer: thickness of the saturation sat(s / boundary_layer) [rad/s], > 0
+        uncertainty_bound: F of |f_hat - f| <= F [rad/s^2], >= 0
+        disturbance_bound: P of |p| <= P [rad/s^2], >= 0
+        centres: rule centres of the fuzzy sets over s [rad/s], strictly increasing
+        projection_bound: bound of each |P_hat_r| [rad/s^2], > 0
+        fuzzy_enabled: False gives the baseline SMC (p_hat = 0, no adaptation)
+        control_period: step of the adaptation law's integration [s], > 0
+    """
+
+    surface_slope: float = 10.0
+    reaching_rate: float = 0.5
+    adaptation_rate: float = 1.0
+    gain_margin: float = 1.0
+    boundary_layer: float = 1.0
+    uncertainty_bound: float = 3.0
+    disturbance_bound: float = 2.5
+    centres: tuple[float, ...] = DEFAULT_CENTRES
+    projection_bound: float = 20.0
+    fuzzy_enabled: bool = True
+    control_period: float = 1.0e-3
+
+    #: name -> (lower bound, whether the bound itself is allowed)
+    BOUNDS = {
+        "surface_slope": (0.0, False),
+        "reaching_rate": (0.0, False),
+        "adaptation_rate": (0.0, False),
+        "gain_margin": (1.0, True),
+        "boundary_layer": (0.0, False),
+        "uncertainty_bound": (0.0, True),
+        "disturbance_bound": (0.0, True),
+        "projection_bound": (0.0, False),
+        "control_period": (0.0, False),
+    }
+
+    def __post_init__(self) -> None:
+        for name, (lower, inclusive) in self.BOUNDS.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"controller parameter {name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"controller parameter {name} must be finite, got {value}")
+            if value < lower or (value == lower and not inclusive):
+                relation = ">=" if inclusive else ">"
+                raise ValueError(f"controller parameter {name} must be {relation} {lower}, got {value}")
+            object.__setattr__(self, name, float(value))
+        if not isinstance(self.fuzzy_enabled, bool):
+            raise TypeError(f"fuzzy_enabled must be true or false, got {self.fuzzy_enabled!r}")
+        object.__setattr__(self, "centres", validate_centres(self.centres))
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None = None,
+                     base: AfsmcConfig | None = None) -> AfsmcConfig:
+        """Return `base` (default: the defaults) with `values` set; unknown names raise ValueError."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values or {}) - known)
+        if unknown:
+            raise ValueError(f"unknown controller parameter(s) {unknown}; known: {sorted(known)}")
+        return replace(base if base is not None else cls(), **dict(values or {}))
+
+    def as_dict(self) -> dict[str, Any]:
+        values = asdict(self)
+        values["centres"] = list(self.centres)
+        return values
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One step of the law: the command and every internal signal (units of Eq. 2).
+
+    delta_l [m] = -u; u, u_hat, gain [m]; error [rad], error_rate [rad/s], s [rad/s];
+    f_hat, p_hat [rad/s^2]; adaptive_vector P_hat [rad/s^2] after this step's update.
+    """
+
+    t: float
+    delta_l: float
+    u: float
+    u_hat: float
+    gain: float
+    s: float
+    error: float
+    error_rate: float
+    f_hat: float
+    p_hat: float
+    adaptive_vector: tuple[float, ...]
+
+
+def sliding_surface(error: Any, error_rate: Any, surface_slope: float) -> Any:
+    """Return s = e_dot + lambda e [rad/s] (the sliding variable of the paper)."""
+    return error_rate + surface_slope * error
+
+
+def equivalent_control(f_hat: Any, p_hat: Any, phi_ddot_d: Any, error_rate: Any,
+                       surface_slope: float, h_hat: float) -> Any:
+    """Return u_hat = h_hat^-1 (-f_hat - p_hat + phi_ddot_d - lambda e_dot) [m]."""
+    return (-f_hat - p_hat + phi_ddot_d - surface_slope * error_rate) / h_hat
+
+
+def switching_gain(p_hat: Any, u_hat: Any, config: AfsmcConfig, h_hat: float) -> Any:
+    """Return K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat| [m] (Eq. 6)."""
+    H = config.gain_margin
+    return (H / h_hat * (config.reaching_rate + abs(p_hat) + config.disturbance_bound
+                         + config.uncertainty_bound)
+            + (H - 1.0) * abs(u_hat))
+
+
+def saturation(x: float) -> float:
+    """Return sat(x) = x for |x| <= 1, sgn(x) beyond: the smooth stand-in for sgn(s)."""
+    return min(max(x, -1.0), 1.0)
+
+
+class AfsmcController:
+    """One AFSMC loop on plain floats; `step` once per control period."""
+
+    def __init__(self, config: AfsmcConfig | None = None,
+                 nominal: PendulumParameters | None = None) -> None:
+        self.nominal = nominal or PendulumParameters()
+        self._coefficients = self.nominal.coefficients()
+        self.h_hat = self._coefficients.input_gain
+        self.configure(config or AfsmcConfig())
+        self.reset()
+
+    def configure(self, config: AfsmcConfig) -> None:
+        """Change the parameters; takes effect in the next step. The adaptive vector is kept
+        unless the number of rules changes (then it restarts from zero)."""
+        old_size = getattr(self, "partition", None) and self.partition.size
+        self.config = config
+        self.partition = FuzzyPartition(config.centres)
+        if old_size != self.partition.size:
+            self.adaptive_vector = [0.0] * self.partition.size
+
+    def reset(self) -> None:
+        """Restart the adaptation from P_hat = 0."""
+        self.adaptive_vector = [0.0] * self.partition.size
+
+    def step(self, t: float, phi: float, phi_dot: float,
+             phi_d: float, phi_dot_d: float, phi_ddot_d: float) -> ControlOutput:
+        """Return the command for the measurement (phi [rad], phi_dot [rad/s]) at time t [s]
+        against the reference (phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2]); then
+        advance the adaptive vector by one control period. Non-finite input raises ValueError
+        and leaves the state untouched."""
+        for name, value in (("t", t), ("phi", phi), ("phi_dot", phi_dot), ("phi_d", phi_d),
+                            ("phi_dot_d", phi_dot_d), ("phi_ddot_d", phi_ddot_d)):
+            if not math.isfinite(value):
+                raise ValueError(f"controller input {name} must be finite, got {value}")
+        config = self.config
+        error = phi - phi_d
+        error_rate = phi_dot - phi_dot_d
+        s = sliding_surface(error, error_rate, config.surface_slope)
+        P_hat = self.adaptive_vector
+        if config.fuzzy_enabled:
+            r, w = self.partition.bracket(s)
+            p_hat = (1.0 - w) * P_hat[r] + w * P_hat[r + 1]
+        else:
+            p_hat = 0.0
+        f_hat = drift(phi, phi_dot, t, self._coefficients, SCALAR_MATH)
+        u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, config.surface_slope, self.h_hat)
+        gain = switching_gain(p_hat, u_hat, config, self.h_hat)
+        u = u_hat - gain * saturation(s / config.boundary_layer)
+        if config.fuzzy_enabled:
+            rate = config.adaptation_rate * s * config.control_period
+            bound = config.projection_bound
+            P_hat[r] = min(max(P_hat[r] + rate * (1.0 - w), -bound), bound)
+            P_hat[r + 1] = min(max(P_hat[r + 1] + rate * w, -bound), bound)
+        return ControlOutput(t, -u, u, u_hat, gain, s, error, error_rate, f_hat, p_hat, tuple(P_hat))
+
+
+class BatchAfsmcController:
+    """N AFSMC loops on numpy arrays of shape (N,), one nominal model and one config for all."""
+
+    def __init__(self, size: int, config: AfsmcConfig | None = None,
+                 nominal: PendulumParameters | None = None) -> None:
+        self.size = int(size)
+        self.config = config or AfsmcConfig()
+        self.nominal = nominal or PendulumParameters()
+        self._coefficients: ModelCoefficients = self.nominal.coefficients()
+        self.h_hat = self._coefficients.input_gain
+        self.partition = FuzzyPartition(self.config.centres)
+        self._rows = np.arange(self.size)
+        self.reset()
+
+    def reset(self) -> None:
+        self.adaptive_vector = np.zeros((self.size, self.partition.size))
+
+    def step(self, t: float, phi: np.ndarray, phi_dot: np.ndarray,
+             phi_d: Any, phi_dot_d: Any, phi_ddot_d: Any) -> dict[str, np.ndarray]:
+        """`AfsmcController.step` for N loops; returns the signals as a dict of arrays."""
+        config = self.config
+        xp: MathBackend = ARRAY_MATH
+        error = phi - phi_d
+        error_rate = phi_dot - phi_dot_d
+        s = sliding_surface(error, error_rate, config.surface_slope)
+        P_hat = self.adaptive_vector
+        if config.fuzzy_enabled:
+            r, w = self.partition.bracket_batch(s)
+            rows = self._rows
+            p_hat = (1.0 - w) * P_hat[rows, r] + w * P_hat[rows, r + 1]
+        else:
+            p_hat = np.zeros(self.size)
+        f_hat = drift(phi, phi_dot, t, self._coefficients, xp)
+        u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, config.surface_slope, self.h_hat)
+        gain = switching_gain(p_hat, u_hat, config, self.h_hat)
+        u = u_hat - gain * np.clip(s / config.boundary_layer, -1.0, 1.0)
+        if config.fuzzy_enabled:
+            rate = config.adaptation_rate * s * config.control_period
+            bound = config.projection_bound
+            P_hat[rows, r] = np.clip(P_hat[rows, r] + rate * (1.0 - w), -bound, bound)
+            P_hat[rows, r + 1] = np.clip(P_hat[rows, r + 1] + rate * w, -bound, bound)
+        return {"delta_l": -u, "u": u, "u_hat": u_hat, "gain": gain, "s": s, "p_hat": p_hat}

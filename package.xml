@@ -1,0 +1,30 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>afsmc_pendulum</name>
+  <version>0.1.0</version>
+  <description>
+    Adaptive fuzzy sliding mode control (AFSMC) of a chaotic pendulum: a simulated plant
+    (RK4 of Eq. 1 of Bessa, de Paula and Savi), the AFSMC controller, orbit references and
+    an offline UPO planner, with MCAP recording and reports.
+  </description>
+  <maintainer email="maintainers@afsmc-pendulum.org">afsmc_pendulum maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

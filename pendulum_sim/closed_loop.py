@@ -1,0 +1,118 @@
+"""The offline closed loop: plant, AFSMC controller and reference stepped together (no ROS import).
+
+Sample k at t_k = t0 + k T: measure (phi, phi_dot), sample the reference, compute the command,
+hold it over [t_k, t_k + T] while RK4 integrates the plant. The run has one row per sample,
+k = 0..n with n = duration / T, so the last row is the state at t0 + duration.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from afsmc_controller.law import AfsmcController
+
+from .plant import PendulumPlant
+from .scenario import Scenario
+
+LOG = logging.getLogger(__name__)
+
+#: the columns of trajectory.csv, in order
+COLUMNS = ("t", "phi", "phi_dot", "phi_ref", "phi_dot_ref", "phi_ddot_ref", "delta_l", "s", "p_hat")
+
+
+@dataclass
+class RunResult:
+    """The trajectory of a run: `data[:, i]` is column COLUMNS[i], one row per control period."""
+
+    scenario: Scenario
+    duration: float
+    data: np.ndarray
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[:, COLUMNS.index(name)]
+
+
+def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
+    """Run the scenario's closed loop for `duration` s (default: the scenario's) and return it."""
+    duration = scenario.duration if duration is None else float(duration)
+    timing = scenario.timing
+    steps = timing.steps_for(duration)
+    plant = PendulumPlant(scenario.plant)
+    controller = (AfsmcController(scenario.controller, scenario.nominal)
+                  if scenario.controller_enabled else None)
+    reference = scenario.reference
+    nan = math.nan
+    rows = []
+    for _ in range(steps + 1):
+        t, phi, phi_dot = plant.state
+        ref = reference.sample(t) if reference is not None else (nan, nan, nan)
+        if controller is not None:
+            out = controller.step(t, phi, phi_dot, *ref)
+            plant.set_command(out.delta_l)
+            rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
+        else:
+            rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
+        plant.update()
+    LOG.debug("simulated %s: %d steps", scenario.name, steps)
+    return RunResult(scenario, duration, np.array(rows, dtype=float))
+
+
+def _rms(x: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(x * x))) if x.size else None
+
+
+def compute_metrics(t: np.ndarray, phi: np.ndarray, phi_ref: np.ndarray, delta_l: np.ndarray,
+                    window: tuple[float, float], control_period: float) -> dict:
+    """Return the run's figures over the steady window [t0, t1] s.
+
+    rms_tracking_error, max_tracking_error [rad] of e = phi - phi_ref over samples t0 <= t <= t1
+    (null when there is no reference); rms_command [m] and control_energy = integral of
+    delta_l^2 dt [m^2 s] over the commands held in [t0, t1), exact for the zero-order hold.
+    """
+    t0, t1 = window
+    tolerance = 1e-9 * control_period
+    tracked = (t >= t0 - tolerance) & (t <= t1 + tolerance)
+    held = (t >= t0 - tolerance) & (t < t1 - tolerance)
+    error = (phi - phi_ref)[tracked]
+    has_reference = error.size > 0 and bool(np.all(np.isfinite(error)))
+    commands = delta_l[held]
+    return {
+        "rms_tracking_error": _rms(error) if has_reference else None,
+        "max_tracking_error": float(np.max(np.abs(error))) if has_reference else None,
+        "rms_command": _rms(commands),
+        "control_energy": float(np.sum(commands * commands) * control_period),
+        "window": [float(t0), float(t1)],
+    }
+
+
+def run_metrics(result: RunResult) -> dict:
+    """`compute_metrics` of a simulated run over its scenario's steady window."""
+    return compute_metrics(result.column("t"), result.column("phi"), result.column("phi_ref"),
+                           result.column("delta_l"), result.scenario.window(result.duration),
+                           result.scenario.timing.control_period)
+
+
+def write_trajectory(path: Path, data: np.ndarray) -> None:
+    """Write rows as CSV with the header COLUMNS; floats round-trip exactly (17 digits)."""
+    tmp = path.with_name(path.name + ".partial")
+    np.savetxt(tmp, data, fmt="%.17g", delimiter=",", header=",".join(COLUMNS), comments="")
+    tmp.replace(path)
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def read_trajectory(path: Path) -> dict[str, np.ndarray]:
+    """Read a trajectory.csv back as {column: array}."""
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    header = Path(path).read_text().splitlines()[0].split(",")
+    return {name: data[:, i] for i, name in enumerate(header)}

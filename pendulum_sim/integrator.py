@@ -1,0 +1,55 @@
+"""Fixed-step classical RK4 of Eq. (1) with a zero-order hold on the input.
+
+Over one control period the input u = -delta_l and the disturbance terms are held by the caller
+(u is constant, p(t) is evaluated at each stage time); the period is split into `substeps` RK4
+steps of `dt`. Stage times are t0 + i dt + {0, dt/2, dt}: the step index, not a running sum, sets
+time, so long runs do not drift.
+
+One function body serves both paths: `integrate_scalar` (plain floats, one trajectory) and
+`integrate_batch` (numpy arrays of shape (N,), N trajectories with their own parameters), which
+is what makes them agree to rounding.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from .model import ARRAY_MATH, SCALAR_MATH, MathBackend, ModelCoefficients, disturbance_value, drift
+
+Integrator = Callable[..., tuple[Any, Any]]
+
+
+def _make_rk4(xp: MathBackend) -> Integrator:
+    def acceleration(t, phi, phi_dot, u, c, p_terms):
+        return drift(phi, phi_dot, t, c, xp) + c.input_gain * u + disturbance_value(t, p_terms, xp)
+
+    def integrate(phi, phi_dot, t0, dt, substeps, u, c, p_terms):
+        """Advance (phi, phi_dot) from t0 by `substeps` RK4 steps of dt [s] with u [m] held."""
+        half = 0.5 * dt
+        sixth = dt / 6.0
+        for i in range(substeps):
+            t = t0 + i * dt
+            tm = t + half
+            k1x = phi_dot
+            k1v = acceleration(t, phi, phi_dot, u, c, p_terms)
+            k2x = phi_dot + half * k1v
+            k2v = acceleration(tm, phi + half * k1x, k2x, u, c, p_terms)
+            k3x = phi_dot + half * k2v
+            k3v = acceleration(tm, phi + half * k2x, k3x, u, c, p_terms)
+            k4x = phi_dot + dt * k3v
+            k4v = acceleration(t + dt, phi + dt * k3x, k4x, u, c, p_terms)
+            phi = phi + sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            phi_dot = phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        return phi, phi_dot
+
+    return integrate
+
+
+integrate_scalar: Integrator = _make_rk4(SCALAR_MATH)
+"""integrate_scalar(phi, phi_dot, t0, dt, substeps, u, coefficients, disturbance_terms) on floats."""
+
+integrate_batch: Integrator = _make_rk4(ARRAY_MATH)
+"""The same on arrays of shape (N,) (coefficients from ModelCoefficients.stack)."""
+
+__all__ = ["integrate_scalar", "integrate_batch", "ModelCoefficients"]

@@ -1,0 +1,235 @@
+"""Eq. (1) of Bessa, de Paula & Savi: the chaotic pendulum, in the form phi_ddot = f + h u + p.
+
+    phi_ddot + (zeta/I) phi_dot + (k d^2 / 2I) phi + mu sgn(phi_dot) / I + (m g D / 2I) sin(phi)
+        = (k d / 2I) (sqrt(a^2 + b^2 - 2 a b cos(omega t)) - (a - b) - delta_l)
+
+with h = k d / 2I, u = -delta_l and p the unmodelled dynamics and disturbance. The angle is not
+wrapped: the torsional spring makes phi and phi + 2 pi different states.
+
+Every function here works on plain floats (with :data:`SCALAR_MATH`) and on numpy arrays (with
+:data:`ARRAY_MATH`) through the same expression, so the scalar and batch paths share one arithmetic.
+No ROS import: this module is numbers in, numbers out.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+
+
+def sgn(x: float) -> float:
+    """Return the sign of x with sgn(0) = 0 (and NaN for NaN), as in Eq. (1)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x * 0.0  # 0.0 for 0.0, NaN for NaN
+
+
+class MathBackend(NamedTuple):
+    """The elementary functions one path of the arithmetic is evaluated with."""
+
+    sin: Callable[[Any], Any]
+    cos: Callable[[Any], Any]
+    sqrt: Callable[[Any], Any]
+    sign: Callable[[Any], Any]
+
+
+SCALAR_MATH = MathBackend(math.sin, math.cos, math.sqrt, sgn)
+"""Plain-float path: one trajectory."""
+
+ARRAY_MATH = MathBackend(np.sin, np.cos, np.sqrt, np.sign)
+"""numpy path: N trajectories at once (np.sign also has sign(0) = 0)."""
+
+
+@dataclass(frozen=True)
+class PendulumParameters:
+    """Physical constants of Eq. (1), SI units; defaults of de Paula, Savi & Pereira-Pinto (2006).
+
+    Attributes:
+        a: distance from the motor axis to the string attachment [m]
+        b: length of the motor crank [m]
+        d: diameter of the pulley the string wraps [m]
+        D: diameter of the disc [m]
+        m: lumped mass on the disc [kg]
+        I: moment of inertia of the disc [kg m^2]
+        k: stiffness of each spring [N/m]
+        zeta: viscous damping coefficient [kg m^2/s]
+        mu: dry-friction torque [N m]
+        g: gravitational acceleration [m/s^2]
+        omega: forcing frequency of the motor [rad/s] (5.61 gives a chaotic response)
+    """
+
+    a: float = 1.6e-1
+    b: float = 6.0e-2
+    d: float = 4.8e-2
+    D: float = 9.5e-2
+    m: float = 1.47e-2
+    I: float = 1.738e-4  # noqa: E741 - the paper's symbol for the inertia
+    k: float = 2.47
+    zeta: float = 2.368e-5
+    mu: float = 1.272e-4
+    g: float = 9.81
+    omega: float = 5.61
+
+    #: parameters that must be strictly positive (lengths, mass, inertia, stiffness, gravity)
+    POSITIVE = ("a", "b", "d", "D", "m", "I", "k", "g")
+    #: parameters that may be zero but not negative (dissipation, forcing frequency)
+    NON_NEGATIVE = ("zeta", "mu", "omega")
+
+    def __post_init__(self) -> None:
+        for name in self.POSITIVE + self.NON_NEGATIVE:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"pendulum parameter {name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"pendulum parameter {name} must be finite, got {value}")
+            if name in self.POSITIVE and value <= 0.0:
+                raise ValueError(f"pendulum parameter {name} must be > 0, got {value}")
+            if name in self.NON_NEGATIVE and value < 0.0:
+                raise ValueError(f"pendulum parameter {name} must be >= 0, got {value}")
+            object.__setattr__(self, name, float(value))
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, float] | None = None,
+                     scale: Mapping[str, float] | None = None,
+                     base: PendulumParameters | None = None) -> PendulumParameters:
+        """Return parameters from `base` (default: the table) with `values` set, then `scale`d.
+
+        `values` replaces parameters by name; `scale` multiplies them by a factor (the way a
+        scenario states the mismatch of the true plant against the nominal model). Unknown names
+        raise ValueError listing the known ones.
+        """
+        known = {f.name for f in fields(cls)}
+        merged = asdict(base if base is not None else cls())
+        for label, mapping in (("parameter", values), ("parameter scale", scale)):
+            unknown = sorted(set(mapping or {}) - known)
+            if unknown:
+                raise ValueError(f"unknown pendulum {label} {unknown}; known: {sorted(known)}")
+        merged.update(values or {})
+        for name, factor in (scale or {}).items():
+            merged[name] = merged[name] * float(factor)
+        return cls(**merged)
+
+    def with_values(self, **values: float) -> PendulumParameters:
+        """Return a copy with some parameters replaced (validated again)."""
+        return replace(self, **values)
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    @property
+    def input_gain(self) -> float:
+        """h = k d / 2I [rad/s^2 per m]: the gain of u = -delta_l in phi_ddot = f + h u + p."""
+        return self.k * self.d / (2.0 * self.I)
+
+    def coefficients(self) -> ModelCoefficients:
+        """Return the grouped constants of Eq. (1) that the arithmetic uses."""
+        return ModelCoefficients(
+            input_gain=self.input_gain,
+            damping=self.zeta / self.I,
+            stiffness=self.k * self.d ** 2 / (2.0 * self.I),
+            friction=self.mu / self.I,
+            gravity=self.m * self.g * self.D / (2.0 * self.I),
+            a2_plus_b2=self.a ** 2 + self.b ** 2,
+            two_ab=2.0 * self.a * self.b,
+            a_minus_b=self.a - self.b,
+            omega=self.omega,
+        )
+
+
+class ModelCoefficients(NamedTuple):
+    """Grouped constants of Eq. (1); floats for one pendulum or arrays of shape (N,) for N.
+
+    input_gain h = kd/2I [1/(m s^2)], damping zeta/I [1/s], stiffness kd^2/2I [1/s^2],
+    friction mu/I [1/s^2], gravity mgD/2I [1/s^2], a2_plus_b2 [m^2], two_ab [m^2],
+    a_minus_b [m], omega [rad/s].
+    """
+
+    input_gain: Any
+    damping: Any
+    stiffness: Any
+    friction: Any
+    gravity: Any
+    a2_plus_b2: Any
+    two_ab: Any
+    a_minus_b: Any
+    omega: Any
+
+    @classmethod
+    def stack(cls, parameters: list[PendulumParameters]) -> ModelCoefficients:
+        """Return the coefficients of N pendulums as arrays of shape (N,) for the batch path."""
+        if not parameters:
+            raise ValueError("need at least one set of pendulum parameters")
+        columns = zip(*(p.coefficients() for p in parameters))
+        return cls(*(np.array(column, dtype=float) for column in columns))
+
+
+def forcing(t: Any, c: ModelCoefficients, xp: MathBackend = SCALAR_MATH) -> Any:
+    """Return the string elongation of the motor, sqrt(a^2 + b^2 - 2ab cos(omega t)) - (a - b) [m]."""
+    return xp.sqrt(c.a2_plus_b2 - c.two_ab * xp.cos(c.omega * t)) - c.a_minus_b
+
+
+def drift(phi: Any, phi_dot: Any, t: Any, c: ModelCoefficients,
+          xp: MathBackend = SCALAR_MATH) -> Any:
+    """Return f(phi_dot, phi, t) of Eq. (2) [rad/s^2]: phi_ddot with u = 0 and p = 0.
+
+    f = h (sqrt(a^2 + b^2 - 2ab cos wt) - (a - b)) - (zeta/I) phi_dot - (kd^2/2I) phi
+        - (mu/I) sgn(phi_dot) - (mgD/2I) sin(phi)
+    """
+    return (c.input_gain * forcing(t, c, xp)
+            - c.damping * phi_dot
+            - c.stiffness * phi
+            - c.friction * xp.sign(phi_dot)
+            - c.gravity * xp.sin(phi))
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """The disturbance p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2] of Eq. (2).
+
+    Attributes:
+        bias: constant part [rad/s^2]
+        amplitude: amplitude of the sinusoidal part [rad/s^2]
+        frequency: angular frequency of the sinusoidal part [rad/s]
+        phase: phase of the sinusoidal part [rad]
+    """
+
+    bias: float = 0.0
+    amplitude: float = 0.0
+    frequency: float = 0.0
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"disturbance {f.name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"disturbance {f.name} must be finite, got {value}")
+            object.__setattr__(self, f.name, float(value))
+        if self.frequency < 0.0:
+            raise ValueError(f"disturbance frequency must be >= 0 rad/s, got {self.frequency}")
+
+    @property
+    def bound(self) -> float:
+        """Return sup |p(t)| = |bias| + |amplitude| [rad/s^2] (the P of Assumption 3)."""
+        return abs(self.bias) + abs(self.amplitude)
+
+    def terms(self) -> tuple[float, float, float, float]:
+        return (self.bias, self.amplitude, self.frequency, self.phase)
+
+    @staticmethod
+    def stack(disturbances: list[Disturbance]) -> tuple[np.ndarray, ...]:
+        """Return (bias, amplitude, frequency, phase) as arrays of shape (N,) for the batch path."""
+        return tuple(np.array(column, dtype=float) for column in zip(*(d.terms() for d in disturbances)))
+
+
+def disturbance_value(t: Any, terms: tuple[Any, Any, Any, Any], xp: MathBackend = SCALAR_MATH) -> Any:
+    """Return p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2]."""
+    bias, amplitude, frequency, phase = terms
+    return bias + amplitude * xp.sin(frequency * t + phase)

@@ -1,0 +1,165 @@
+"""The simulated pendulum: the true plant that a controller acts on (no ROS import).
+
+`PendulumPlant` is one trajectory on plain floats; `BatchPendulumPlant` is N trajectories on
+numpy arrays, each with its own parameters, disturbance and initial state. Both hold the command
+delta_l over one control period (zero-order hold) and integrate it with `substeps` RK4 steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .integrator import integrate_batch, integrate_scalar
+from .model import Disturbance, ModelCoefficients, PendulumParameters
+
+
+def _check_finite(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Time base of a run.
+
+    Attributes:
+        control_period: time between two measurements / commands [s] (default 1 ms)
+        substeps: RK4 steps per control period (default 10, i.e. an integration step of 0.1 ms)
+        t0: time of the first sample [s]
+    """
+
+    control_period: float = 1.0e-3
+    substeps: int = 10
+    t0: float = 0.0
+
+    def __post_init__(self) -> None:
+        period = _check_finite("control_period", self.control_period)
+        if period <= 0.0:
+            raise ValueError(f"control_period must be > 0 s, got {period}")
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        object.__setattr__(self, "control_period", period)
+        object.__setattr__(self, "t0", _check_finite("t0", self.t0))
+
+    @property
+    def integration_step(self) -> float:
+        """RK4 step dt = control_period / substeps [s]."""
+        return self.control_period / self.substeps
+
+    def time(self, step: int) -> float:
+        """Return the time of sample `step`, t0 + step * control_period [s]."""
+        return self.t0 + step * self.control_period
+
+    def steps_for(self, duration: float) -> int:
+        """Return the number of control periods in `duration` seconds (rounded to the nearest)."""
+        duration = _check_finite("duration", duration)
+        if duration < 0.0:
+            raise ValueError(f"duration must be >= 0 s, got {duration}")
+        return int(round(duration / self.control_period))
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The true plant: its physical parameters, disturbance, initial state and time base."""
+
+    parameters: PendulumParameters = field(default_factory=PendulumParameters)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    initial_state: tuple[float, float] = (0.0, 0.0)
+    timing: Timing = field(default_factory=Timing)
+
+    def __post_init__(self) -> None:
+        if len(self.initial_state) != 2:
+            raise ValueError(f"initial_state must be [phi, phi_dot], got {self.initial_state!r}")
+        state = (_check_finite("initial phi", self.initial_state[0]),
+                 _check_finite("initial phi_dot", self.initial_state[1]))
+        object.__setattr__(self, "initial_state", state)
+
+
+class PendulumPlant:
+    """One simulated pendulum: `set_command`, `update`, `state`, like a rig's driver."""
+
+    def __init__(self, config: PlantConfig | None = None) -> None:
+        self.config = config or PlantConfig()
+        self._coefficients = self.config.parameters.coefficients()
+        self._disturbance = self.config.disturbance.terms()
+        self.reset()
+
+    def reset(self) -> None:
+        """Return to the initial state at t0 with a zero command."""
+        self.step_index = 0
+        self.phi, self.phi_dot = self.config.initial_state
+        self.delta_l = 0.0
+
+    @property
+    def time(self) -> float:
+        return self.config.timing.time(self.step_index)
+
+    @property
+    def state(self) -> tuple[float, float, float]:
+        """Return (t [s], phi [rad], phi_dot [rad/s])."""
+        return self.time, self.phi, self.phi_dot
+
+    def set_command(self, delta_l: float) -> None:
+        """Set the string-length command delta_l [m] (= -u), held until the next `set_command`."""
+        self.delta_l = _check_finite("delta_l", delta_l)
+
+    def update(self) -> tuple[float, float, float]:
+        """Integrate one control period with the held command and return the new state."""
+        timing = self.config.timing
+        self.phi, self.phi_dot = integrate_scalar(
+            self.phi, self.phi_dot, self.time, timing.integration_step, timing.substeps,
+            -self.delta_l, self._coefficients, self._disturbance)
+        self.step_index += 1
+        return self.state
+
+
+class BatchPendulumPlant:
+    """N simulated pendulums on numpy arrays, each with its own parameters and initial state."""
+
+    def __init__(self, parameters: Sequence[PendulumParameters], initial_states: np.ndarray,
+                 disturbances: Sequence[Disturbance] | None = None,
+                 timing: Timing | None = None) -> None:
+        states = np.asarray(initial_states, dtype=float)
+        if states.ndim != 2 or states.shape[1] != 2 or states.shape[0] != len(parameters):
+            raise ValueError(f"initial_states must have shape ({len(parameters)}, 2), got {states.shape}")
+        if not np.all(np.isfinite(states)):
+            raise ValueError("initial_states must be finite")
+        disturbances = list(disturbances) if disturbances is not None else [Disturbance()] * len(parameters)
+        if len(disturbances) != len(parameters):
+            raise ValueError(f"need {len(parameters)} disturbances, got {len(disturbances)}")
+        self.timing = timing or Timing()
+        self.size = len(parameters)
+        self._coefficients = ModelCoefficients.stack(list(parameters))
+        self._disturbance = Disturbance.stack(disturbances)
+        self._initial = states.copy()
+        self.reset()
+
+    def reset(self) -> None:
+        self.step_index = 0
+        self.phi = self._initial[:, 0].copy()
+        self.phi_dot = self._initial[:, 1].copy()
+        self.delta_l = np.zeros(self.size)
+
+    @property
+    def time(self) -> float:
+        return self.timing.time(self.step_index)
+
+    def set_command(self, delta_l: np.ndarray | float) -> None:
+        """Set the commands delta_l [m], one per pendulum (or one for all)."""
+        command = np.broadcast_to(np.asarray(delta_l, dtype=float), (self.size,))
+        if not np.all(np.isfinite(command)):
+            raise ValueError("delta_l must be finite")
+        self.delta_l = command.copy()
+
+    def update(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Integrate one control period for every pendulum; return (t, phi, phi_dot)."""
+        self.phi, self.phi_dot = integrate_batch(
+            self.phi, self.phi_dot, self.time, self.timing.integration_step, self.timing.substeps,
+            -self.delta_l, self._coefficients, self._disturbance)
+        self.step_index += 1
+        return self.time, self.phi, self.phi_dot

@@ -1,0 +1,178 @@
+"""Scenarios: one YAML file states a whole experiment (no ROS import).
+
+A scenario names the true plant (parameters, their mismatch against the nominal table, the
+disturbance p(t), the initial state), the controller (on or off, the nominal model it knows, its
+settings), the reference, the time base and the default duration. The same files drive the
+offline `simulate` and the ROS graph. Shipped scenarios live in config/scenarios/<name>.yaml.
+
+    name: generic_orbit
+    plant:
+      parameters: {}                 # true values replacing the table entries [SI]
+      parameter_scale: {zeta: 1.3}   # true = value x factor: the plant-model mismatch
+      disturbance: {bias: 2.0, amplitude: 0.5, frequency: 0.5, phase: 0.0}   # [rad/s^2, rad/s, rad]
+      initial_state: [0.0, 0.0]      # [phi rad, phi_dot rad/s]
+    controller:
+      enabled: true
+      nominal_parameters: {}         # the model f_hat, h_hat is built from
+      settings: {fuzzy_enabled: true}   # any AfsmcConfig field
+    reference: {type: generic_orbit, amplitude: 2.3, frequency: 1.0}
+    timing: {control_period: 0.001, substeps: 10, t0: 0.0}
+    duration: 20.0
+    steady_window: null              # [t0, t1] s; null: the second half of the run
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from afsmc_controller.law import AfsmcConfig
+from upo_planner.reference import OrbitReference, reference_from_spec
+
+from .model import Disturbance, PendulumParameters
+from .plant import PlantConfig, Timing
+
+PACKAGE = "afsmc_pendulum"
+SCENARIO_DIR = Path("config") / "scenarios"
+
+_TOP_KEYS = {"name", "description", "plant", "controller", "reference", "timing", "duration",
+             "steady_window"}
+_PLANT_KEYS = {"parameters", "parameter_scale", "disturbance", "initial_state"}
+_CONTROLLER_KEYS = {"enabled", "nominal_parameters", "settings"}
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be found, parsed or validated; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated experiment; `spec` keeps the mapping it was built from (for the records)."""
+
+    name: str
+    plant: PlantConfig
+    controller_enabled: bool
+    nominal: PendulumParameters
+    controller: AfsmcConfig
+    reference: OrbitReference | None
+    duration: float
+    steady_window: tuple[float, float] | None
+    description: str = ""
+    spec: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def timing(self) -> Timing:
+        return self.plant.timing
+
+    def window(self, duration: float) -> tuple[float, float]:
+        """Return the steady window [t0, t1] s for a run of `duration` s (default: second half)."""
+        start = self.timing.t0
+        if self.steady_window is not None:
+            return self.steady_window
+        return (start + 0.5 * duration, start + duration)
+
+
+def _section(spec: Mapping[str, Any], key: str, allowed: set[str], where: str) -> dict:
+    value = spec.get(key) or {}
+    if not isinstance(value, Mapping):
+        raise ScenarioError(f"{where}{key} must be a mapping, got {type(value).__name__}")
+    unknown = sorted(set(value) - allowed) if allowed else []
+    if unknown:
+        raise ScenarioError(f"unknown key(s) {unknown} in {where}{key}; known: {sorted(allowed)}")
+    return dict(value)
+
+
+def scenario_from_mapping(spec: Mapping[str, Any], name: str = "scenario") -> Scenario:
+    """Validate a scenario mapping (see the module docstring) and build its parts."""
+    if not isinstance(spec, Mapping):
+        raise ScenarioError(f"scenario {name} must be a mapping at the top level")
+    unknown = sorted(set(spec) - _TOP_KEYS)
+    if unknown:
+        raise ScenarioError(f"unknown key(s) {unknown} in scenario {name}; known: {sorted(_TOP_KEYS)}")
+    name = str(spec.get("name", name))
+    try:
+        plant_spec = _section(spec, "plant", _PLANT_KEYS, "")
+        controller_spec = _section(spec, "controller", _CONTROLLER_KEYS, "")
+        timing = Timing(**_section(spec, "timing", {"control_period", "substeps", "t0"}, ""))
+        plant = PlantConfig(
+            parameters=PendulumParameters.from_mapping(
+                _section(plant_spec, "parameters", set(), "plant."),
+                _section(plant_spec, "parameter_scale", set(), "plant.")),
+            disturbance=Disturbance(**_section(plant_spec, "disturbance",
+                                               {"bias", "amplitude", "frequency", "phase"}, "plant.")),
+            initial_state=tuple(plant_spec.get("initial_state", (0.0, 0.0))),
+            timing=timing)
+        nominal = PendulumParameters.from_mapping(
+            _section(controller_spec, "nominal_parameters", set(), "controller."))
+        settings = _section(controller_spec, "settings", set(), "controller.")
+        settings.setdefault("control_period", timing.control_period)
+        controller = AfsmcConfig.from_mapping(settings)
+        enabled = controller_spec.get("enabled", True)
+        if not isinstance(enabled, bool):
+            raise ScenarioError(f"controller.enabled must be true or false, got {enabled!r}")
+        reference = reference_from_spec(spec.get("reference"))
+        if enabled and reference is None:
+            raise ScenarioError(f"scenario {name}: an enabled controller needs a reference")
+        duration = float(spec.get("duration", 20.0))
+        if not math.isfinite(duration) or duration <= 0.0:
+            raise ScenarioError(f"duration must be > 0 s, got {duration}")
+        window = spec.get("steady_window")
+        if window is not None:
+            if len(window) != 2 or not float(window[0]) < float(window[1]):
+                raise ScenarioError(f"steady_window must be [t0, t1] with t0 < t1, got {window!r}")
+            window = (float(window[0]), float(window[1]))
+    except ScenarioError:
+        raise
+    except (TypeError, ValueError) as error:
+        raise ScenarioError(f"scenario {name}: {error}") from None
+    return Scenario(name=name, plant=plant, controller_enabled=enabled, nominal=nominal,
+                    controller=controller, reference=reference, duration=duration,
+                    steady_window=window, description=str(spec.get("description", "")).strip(),
+                    spec=dict(spec))
+
+
+def scenario_directories() -> list[Path]:
+    """Return where shipped scenarios are looked up: the installed share dir, then the source tree."""
+    directories = []
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+        try:
+            directories.append(Path(get_package_share_directory(PACKAGE)) / SCENARIO_DIR)
+        except (PackageNotFoundError, OSError, ValueError):
+            pass  # not installed, or no AMENT_PREFIX_PATH: fall back to the source tree
+    except ImportError:
+        pass
+    directories.append(Path(__file__).resolve().parent.parent / SCENARIO_DIR)
+    return directories
+
+
+def resolve_scenario_path(name_or_file: str | os.PathLike) -> Path:
+    """Return the file of a scenario given as a path or as a shipped scenario's name."""
+    candidate = Path(name_or_file)
+    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
+        if not candidate.is_file():
+            raise ScenarioError(f"scenario file {candidate} does not exist")
+        return candidate
+    searched = scenario_directories()
+    for directory in searched:
+        path = directory / f"{name_or_file}.yaml"
+        if path.is_file():
+            return path
+    known = sorted({p.stem for d in searched if d.is_dir() for p in d.glob("*.yaml")})
+    raise ScenarioError(f"no scenario named {str(name_or_file)!r}; known: {known}")
+
+
+def load_scenario(name_or_file: str | os.PathLike) -> Scenario:
+    """Load and validate a scenario by name (config/scenarios/NAME.yaml) or by file path."""
+    path = resolve_scenario_path(name_or_file)
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ScenarioError(f"cannot read scenario {path}: {error}") from None
+    return scenario_from_mapping(spec, name=path.stem)

@@ -1,0 +1,75 @@
+"""`simulate`: run a scenario's closed loop offline and write trajectory.csv and metrics.json."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+from .closed_loop import run_metrics, simulate, write_metrics, write_trajectory
+from .scenario import ScenarioError, load_scenario
+
+
+def default_run_dir(scenario_name: str) -> Path:
+    """Return runs/<UTC timestamp>_<scenario>/ under the current directory."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path("runs") / f"{stamp}_{scenario_name}"
+
+
+def format_summary(name: str, duration: float, metrics: dict, wall: float, out: Path) -> str:
+    def show(value, unit, scale=1.0):
+        return "n/a" if value is None else f"{value * scale:.4g} {unit}"
+
+    t0, t1 = metrics["window"]
+    return "\n".join([
+        f"scenario {name}: {duration:g} s simulated in {wall:.2f} s wall",
+        f"  steady window        [{t0:g}, {t1:g}] s",
+        f"  rms tracking error   {show(metrics['rms_tracking_error'], 'rad')}",
+        f"  max tracking error   {show(metrics['max_tracking_error'], 'rad')}",
+        f"  rms command          {show(metrics['rms_command'], 'mm', 1e3)}",
+        f"  control energy       {show(metrics['control_energy'], 'm^2 s')}",
+        f"  wrote {out / 'trajectory.csv'} and {out / 'metrics.json'}",
+    ])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="simulate", description="Offline closed loop of the AFSMC-controlled chaotic pendulum.")
+    parser.add_argument("--scenario", default="generic_orbit",
+                        help="a shipped scenario's name (config/scenarios/NAME.yaml) or a YAML file")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated time [s] (default: the scenario's)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output directory (default: runs/<UTC timestamp>_<scenario>/)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None and not args.duration > 0.0:
+            raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
+        start = time.perf_counter()
+        result = simulate(scenario, args.duration)
+        wall = time.perf_counter() - start
+        metrics = run_metrics(result)
+        out = args.out if args.out is not None else default_run_dir(scenario.name)
+        out.mkdir(parents=True, exist_ok=True)
+        write_trajectory(out / "trajectory.csv", result.data)
+        write_metrics(out / "metrics.json", metrics)
+    except (ScenarioError, OSError) as error:
+        print(f"simulate: {error}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(format_summary(scenario.name, result.duration, metrics, wall, out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

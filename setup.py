@@ -1,0 +1,31 @@
+"""ament_python build of afsmc_pendulum (see package.xml)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "afsmc_pendulum"
+
+CONSOLE_SCRIPTS = [
+    "simulate = pendulum_sim.simulate_cli:main",
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=["pendulum_sim*", "afsmc_controller*", "upo_planner*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="afsmc_pendulum maintainers",
+    maintainer_email="maintainers@afsmc-pendulum.org",
+    description="AFSMC of a chaotic pendulum on ROS 2 Jazzy",
+    license="Apache-2.0",
+    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+)

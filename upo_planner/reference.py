@@ -1,0 +1,82 @@
+"""References the controller tracks: phi_d and its first two derivatives at time t (no ROS import).
+
+Every reference implements `OrbitReference.sample(t) -> ReferenceSample`; the generic orbit of
+the paper is one, the UPOs of the planner's catalog are others.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Protocol, runtime_checkable
+
+
+class ReferenceSample(NamedTuple):
+    """The desired state at one time: phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2]."""
+
+    phi: float
+    phi_dot: float
+    phi_ddot: float
+
+
+@runtime_checkable
+class OrbitReference(Protocol):
+    """A desired trajectory phi_d(t), twice differentiable."""
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Return (phi_d, phi_dot_d, phi_ddot_d) at time t [s]."""
+        ...
+
+
+class GenericOrbit:
+    """The paper's generic orbit phi_d = A sin(2 pi f t), with its exact derivatives.
+
+    Defaults A = 2.3 rad and f = 1 Hz give [phi_dot_d, phi_d] = [4.6 pi cos 2 pi t, 2.3 sin 2 pi t].
+    """
+
+    def __init__(self, amplitude: float = 2.3, frequency: float = 1.0) -> None:
+        for name, value in (("amplitude", amplitude), ("frequency", frequency)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"generic orbit {name} must be a finite number, got {value!r}")
+        if frequency <= 0.0:
+            raise ValueError(f"generic orbit frequency must be > 0 Hz, got {frequency}")
+        self.amplitude = float(amplitude)
+        self.frequency = float(frequency)
+        self._angular = 2.0 * math.pi * self.frequency
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Return A sin(wt), A w cos(wt), -A w^2 sin(wt) with w = 2 pi f."""
+        w = self._angular
+        sin_wt = math.sin(w * t)
+        return ReferenceSample(self.amplitude * sin_wt,
+                               self.amplitude * w * math.cos(w * t),
+                               -self.amplitude * w * w * sin_wt)
+
+    def __repr__(self) -> str:
+        return f"GenericOrbit(amplitude={self.amplitude}, frequency={self.frequency})"
+
+
+#: reference type name (as written in a scenario's `reference.type`) -> factory(**options)
+REFERENCE_TYPES: dict[str, type] = {"generic_orbit": GenericOrbit}
+
+
+def reference_from_spec(spec: dict | None) -> OrbitReference | None:
+    """Build the reference a scenario names, e.g. {type: generic_orbit, amplitude: 2.3}.
+
+    None or {type: none} means no reference (the uncontrolled pendulum). Unknown types or
+    options raise ValueError naming what is known.
+    """
+    if spec is None:
+        return None
+    options = dict(spec)
+    kind = options.pop("type", None)
+    if kind in (None, "none"):
+        if options:
+            raise ValueError(f"reference of type none takes no options, got {sorted(options)}")
+        return None
+    factory = REFERENCE_TYPES.get(kind)
+    if factory is None:
+        raise ValueError(f"unknown reference type {kind!r}; known: {sorted(REFERENCE_TYPES)}")
+    try:
+        return factory(**options)
+    except TypeError as error:
+        raise ValueError(f"bad options {sorted(options)} for reference {kind!r}: {error}") from None
