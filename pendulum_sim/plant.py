@@ -23,14 +23,30 @@ def _check_finite(name: str, value: float) -> float:
     return float(value)
 
 
+def time_from_nanoseconds(nanoseconds: int) -> float:
+    """Return the time [s] of an integer count of nanoseconds, as every part of the stack does.
+
+    Sample times are whole nanoseconds (they travel as ROS stamps); converting them with this
+    one function makes the offline loop and the ROS graph see bit-identical times.
+    """
+    return nanoseconds / 1e9
+
+
+def _whole_nanoseconds(name: str, seconds: float) -> int:
+    nanoseconds = round(seconds * 1e9)
+    if abs(seconds * 1e9 - nanoseconds) > 1e-3:
+        raise ValueError(f"{name} must be a whole number of nanoseconds, got {seconds!r} s")
+    return nanoseconds
+
+
 @dataclass(frozen=True)
 class Timing:
-    """Time base of a run.
+    """Time base of a run: sample k is at t0 + k * control_period, in whole nanoseconds.
 
     Attributes:
         control_period: time between two measurements / commands [s] (default 1 ms)
         substeps: RK4 steps per control period (default 10, i.e. an integration step of 0.1 ms)
-        t0: time of the first sample [s]
+        t0: time of the first sample [s], >= 0
     """
 
     control_period: float = 1.0e-3
@@ -43,17 +59,28 @@ class Timing:
             raise ValueError(f"control_period must be > 0 s, got {period}")
         if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) or self.substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        t0 = _check_finite("t0", self.t0)
+        if t0 < 0.0:
+            raise ValueError(f"t0 must be >= 0 s (ROS time starts at 0), got {t0}")
         object.__setattr__(self, "control_period", period)
-        object.__setattr__(self, "t0", _check_finite("t0", self.t0))
+        object.__setattr__(self, "t0", t0)
+        object.__setattr__(self, "period_ns", _whole_nanoseconds("control_period", period))
+        object.__setattr__(self, "t0_ns", _whole_nanoseconds("t0", t0))
+        if self.period_ns < 1:
+            raise ValueError(f"control_period must be at least 1 ns, got {period}")
 
     @property
     def integration_step(self) -> float:
         """RK4 step dt = control_period / substeps [s]."""
         return self.control_period / self.substeps
 
+    def stamp_ns(self, step: int) -> int:
+        """Return the time of sample `step` in nanoseconds, t0_ns + step * period_ns."""
+        return self.t0_ns + step * self.period_ns
+
     def time(self, step: int) -> float:
-        """Return the time of sample `step`, t0 + step * control_period [s]."""
-        return self.t0 + step * self.control_period
+        """Return the time of sample `step` [s] (see `time_from_nanoseconds`)."""
+        return time_from_nanoseconds(self.stamp_ns(step))
 
     def steps_for(self, duration: float) -> int:
         """Return the number of control periods in `duration` seconds (rounded to the nearest)."""
