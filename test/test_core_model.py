@@ -1,0 +1,127 @@
+"""The plant core: Eq. (1), its validation, RK4 convergence and the scalar/batch agreement."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pendulum_sim.integrator import integrate_batch, integrate_scalar
+from pendulum_sim.model import (
+    ARRAY_MATH,
+    Disturbance,
+    ModelCoefficients,
+    PendulumParameters,
+    drift,
+    forcing,
+    sgn,
+)
+from pendulum_sim.plant import BatchPendulumPlant, PendulumPlant, PlantConfig, Timing
+
+
+def test_sgn_of_zero_is_zero_on_both_paths():
+    assert sgn(0.0) == 0.0 and sgn(-0.0) == 0.0
+    assert sgn(3.0) == 1.0 and sgn(-1e-300) == -1.0
+    assert math.isnan(sgn(math.nan))
+    np.testing.assert_array_equal(ARRAY_MATH.sign(np.array([0.0, -0.0, 2.0, -2.0])), [0, 0, 1, -1])
+
+
+def test_drift_at_rest_is_the_forcing_alone():
+    p = PendulumParameters()
+    c = p.coefficients()
+    # at phi = phi_dot = 0 only the motor term acts, and it vanishes at t = 0 (sqrt((a-b)^2) = a-b)
+    assert drift(0.0, 0.0, 0.0, c) == pytest.approx(0.0, abs=1e-12)
+    t = math.pi / p.omega  # motor half a turn on: elongation 2b
+    assert forcing(t, c) == pytest.approx(2 * p.b, rel=1e-12)
+    assert drift(0.0, 0.0, t, c) == pytest.approx(p.input_gain * 2 * p.b, rel=1e-12)
+    assert p.input_gain == pytest.approx(341.08, rel=1e-4)
+
+
+@pytest.mark.parametrize("name", ["m", "I", "k", "a", "b", "d", "D", "g"])
+def test_non_positive_physical_parameters_are_refused(name):
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match=f"{name} must be > 0"):
+            PendulumParameters(**{name: bad})
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_non_finite_parameters_are_refused(bad):
+    with pytest.raises(ValueError, match="zeta must be finite"):
+        PendulumParameters(zeta=bad)
+    with pytest.raises(ValueError, match="bias must be finite"):
+        Disturbance(bias=bad)
+
+
+def test_unknown_parameter_names_and_bad_timing_are_refused():
+    with pytest.raises(ValueError, match="unknown pendulum parameter"):
+        PendulumParameters.from_mapping({"mass": 1.0})
+    with pytest.raises(ValueError, match="mu must be >= 0"):
+        PendulumParameters.from_mapping(scale={"mu": -1.0})
+    with pytest.raises(ValueError, match="control_period must be > 0"):
+        Timing(control_period=-1e-3)
+    with pytest.raises(ValueError, match="substeps"):
+        Timing(substeps=0)
+    with pytest.raises(ValueError, match="initial phi"):
+        PlantConfig(initial_state=(math.nan, 0.0))
+    with pytest.raises(ValueError, match="delta_l"):
+        PendulumPlant().set_command(math.inf)
+
+
+def _smooth_coefficients():
+    # dry friction off: the right-hand side is smooth, so RK4 must show its order 4
+    return PendulumParameters(mu=0.0).coefficients(), Disturbance(0.3, 0.8, 2.0, 0.1).terms()
+
+
+def _endpoint(dt: float, duration: float = 1.0) -> tuple[float, float]:
+    c, p = _smooth_coefficients()
+    steps = int(round(duration / dt))
+    return integrate_scalar(0.3, -1.0, 0.0, dt, steps, 0.01, c, p)
+
+
+def test_rk4_converges_with_order_four_on_a_smooth_case():
+    exact = np.array(_endpoint(1e-5))
+    errors = [np.max(np.abs(np.array(_endpoint(dt)) - exact)) for dt in (4e-3, 2e-3, 1e-3)]
+    orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
+    assert all(3.7 < order < 4.3 for order in orders), (errors, orders)
+
+
+def test_step_index_sets_time_without_drift():
+    timing = Timing(control_period=1e-3)
+    assert timing.time(123_456_789) == 123_456.789
+    assert timing.stamp_ns(3) == 3_000_000
+
+
+def test_batch_path_agrees_with_scalar_path():
+    rng = np.random.default_rng(7)
+    n = 16
+    params = [PendulumParameters.from_mapping(scale={"zeta": s1, "mu": s2, "m": s3, "omega": s4})
+              for s1, s2, s3, s4 in rng.uniform(0.8, 1.2, size=(n, 4))]
+    disturbances = [Disturbance(*row) for row in rng.uniform(0.0, 2.0, size=(n, 4))]
+    states = rng.uniform(-3.0, 3.0, size=(n, 2))
+    commands = rng.uniform(-0.05, 0.05, size=n)
+    timing = Timing(control_period=1e-3, substeps=10)
+    batch = BatchPendulumPlant(params, states, disturbances, timing)
+    scalars = [PendulumPlant(PlantConfig(p, d, tuple(s), timing))
+               for p, d, s in zip(params, disturbances, states)]
+    for step in range(1000):
+        batch.set_command(commands * math.cos(step * 1e-2))
+        for i, plant in enumerate(scalars):
+            plant.set_command(float(batch.delta_l[i]))
+            plant.update()
+        batch.update()
+    phi = np.array([p.phi for p in scalars])
+    phi_dot = np.array([p.phi_dot for p in scalars])
+    assert np.max(np.abs(batch.phi - phi)) <= 1e-12
+    assert np.max(np.abs(batch.phi_dot - phi_dot)) <= 1e-12
+    assert batch.time == scalars[0].time == 1.0
+
+
+def test_batch_coefficients_stack_per_trajectory():
+    stacked = ModelCoefficients.stack([PendulumParameters(), PendulumParameters(k=4.94)])
+    assert stacked.input_gain.shape == (2,)
+    assert stacked.input_gain[1] == pytest.approx(2 * stacked.input_gain[0])
+    c = stacked
+    out = integrate_batch(np.zeros(2), np.zeros(2), 0.0, 1e-4, 10, np.zeros(2), c,
+                          Disturbance.stack([Disturbance(), Disturbance()]))
+    assert out[0].shape == (2,)
