@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -130,8 +130,7 @@ class AfsmcConfig:
         return values
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """One step of the law: the command and every internal signal (units of Eq. 2).
 
     delta_l [m] = -u; u, u_hat, gain [m]; error [rad], error_rate [rad/s], s [rad/s];
@@ -205,10 +204,11 @@ class AfsmcController:
         against the reference (phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2]); then
         advance the adaptive vector by one control period. Non-finite input raises ValueError
         and leaves the state untouched."""
-        for name, value in (("t", t), ("phi", phi), ("phi_dot", phi_dot), ("phi_d", phi_d),
-                            ("phi_dot_d", phi_dot_d), ("phi_ddot_d", phi_ddot_d)):
-            if not math.isfinite(value):
-                raise ValueError(f"controller input {name} must be finite, got {value}")
+        if not math.isfinite(t + phi + phi_dot + phi_d + phi_dot_d + phi_ddot_d):  # one test if all good
+            for name, value in (("t", t), ("phi", phi), ("phi_dot", phi_dot), ("phi_d", phi_d),
+                                ("phi_dot_d", phi_dot_d), ("phi_ddot_d", phi_ddot_d)):
+                if not math.isfinite(value):
+                    raise ValueError(f"controller input {name} must be finite, got {value}")
         config = self.config
         error = phi - phi_d
         error_rate = phi_dot - phi_dot_d

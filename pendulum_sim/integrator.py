@@ -15,30 +15,39 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from .model import ARRAY_MATH, SCALAR_MATH, MathBackend, ModelCoefficients, disturbance_value, drift
+from .model import ARRAY_MATH, SCALAR_MATH, MathBackend, ModelCoefficients
 
 Integrator = Callable[..., tuple[Any, Any]]
 
 
 def _make_rk4(xp: MathBackend) -> Integrator:
-    def acceleration(t, phi, phi_dot, u, c, p_terms):
-        return drift(phi, phi_dot, t, c, xp) + c.input_gain * u + disturbance_value(t, p_terms, xp)
+    sin, cos, sqrt, sign = xp
 
     def integrate(phi, phi_dot, t0, dt, substeps, u, c, p_terms):
         """Advance (phi, phi_dot) from t0 by `substeps` RK4 steps of dt [s] with u [m] held."""
+        h, damping, stiffness, friction, gravity, a2_plus_b2, two_ab, a_minus_b, omega = c
+        bias, amplitude, frequency, phase = p_terms
+        held = h * u + bias
+
+        def acceleration(t, x, v):
+            # drift(x, v, t) + h u + p(t), term by term as in model.drift / disturbance_value
+            return (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
+                    - damping * v - stiffness * x - friction * sign(v) - gravity * sin(x)
+                    + held + amplitude * sin(frequency * t + phase))
+
         half = 0.5 * dt
         sixth = dt / 6.0
         for i in range(substeps):
             t = t0 + i * dt
             tm = t + half
             k1x = phi_dot
-            k1v = acceleration(t, phi, phi_dot, u, c, p_terms)
+            k1v = acceleration(t, phi, phi_dot)
             k2x = phi_dot + half * k1v
-            k2v = acceleration(tm, phi + half * k1x, k2x, u, c, p_terms)
+            k2v = acceleration(tm, phi + half * k1x, k2x)
             k3x = phi_dot + half * k2v
-            k3v = acceleration(tm, phi + half * k2x, k3x, u, c, p_terms)
+            k3v = acceleration(tm, phi + half * k2x, k3x)
             k4x = phi_dot + dt * k3v
-            k4v = acceleration(t + dt, phi + dt * k3x, k4x, u, c, p_terms)
+            k4v = acceleration(t + dt, phi + dt * k3x, k4x)
             phi = phi + sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
             phi_dot = phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
         return phi, phi_dot

@@ -114,6 +114,7 @@ class PendulumPlant:
         self.config = config or PlantConfig()
         self._coefficients = self.config.parameters.coefficients()
         self._disturbance = self.config.disturbance.terms()
+        self._integration_step = self.config.timing.integration_step
         self.reset()
 
     def reset(self) -> None:
@@ -139,8 +140,8 @@ class PendulumPlant:
         """Integrate one control period with the held command and return the new state."""
         timing = self.config.timing
         self.phi, self.phi_dot = integrate_scalar(
-            self.phi, self.phi_dot, self.time, timing.integration_step, timing.substeps,
-            -self.delta_l, self._coefficients, self._disturbance)
+            self.phi, self.phi_dot, timing.time(self.step_index), self._integration_step,
+            timing.substeps, -self.delta_l, self._coefficients, self._disturbance)
         self.step_index += 1
         return self.state
 

@@ -125,3 +125,24 @@ def test_batch_coefficients_stack_per_trajectory():
     out = integrate_batch(np.zeros(2), np.zeros(2), 0.0, 1e-4, 10, np.zeros(2), c,
                           Disturbance.stack([Disturbance(), Disturbance()]))
     assert out[0].shape == (2,)
+
+
+def test_integrator_evaluates_drift_plus_input_plus_disturbance():
+    """One RK4 step built by hand from model.drift and disturbance_value equals the integrator's."""
+    from pendulum_sim.model import disturbance_value
+
+    c = PendulumParameters().coefficients()
+    p = Disturbance(0.7, 0.4, 3.0, 0.2).terms()
+    u, dt, t = 0.02, 1e-4, 0.37
+
+    def rhs(t, x, v):
+        return v, drift(x, v, t, c) + c.input_gain * u + disturbance_value(t, p)
+
+    x, v = 0.4, 1.3
+    k1 = rhs(t, x, v)
+    k2 = rhs(t + dt / 2, x + dt / 2 * k1[0], v + dt / 2 * k1[1])
+    k3 = rhs(t + dt / 2, x + dt / 2 * k2[0], v + dt / 2 * k2[1])
+    k4 = rhs(t + dt, x + dt * k3[0], v + dt * k3[1])
+    expected = (x + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
+                v + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]))
+    assert integrate_scalar(x, v, t, dt, 1, u, c, p) == pytest.approx(expected, rel=1e-14, abs=1e-14)
