@@ -8,6 +8,10 @@ PACKAGE = "afsmc_pendulum"
 
 CONSOLE_SCRIPTS = [
     "simulate = pendulum_sim.simulate_cli:main",
+    "pendulum_sim = pendulum_sim.node:main",
+    "afsmc_controller = afsmc_controller.node:main",
+    "orbit_reference = upo_planner.reference_node:main",
+    "bringup = pendulum_sim.bringup:main",
 ]
 
 setup(

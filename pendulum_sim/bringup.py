@@ -1,0 +1,797 @@
+"""`bringup`: run a scenario on the ROS 2 graph and write what `simulate` writes.
+
+Starts the plant, controller and reference nodes as separate processes (the executables that
+`ros2 run afsmc_pendulum <exe>` starts), each with a parameters file made from the scenario, waits
+until the graph has discovered itself, records `joint_states` and `controller_state` until the
+plant's time reaches t0 + duration, stops every process and writes DIR/trajectory.csv and
+DIR/metrics.json with exactly the columns and keys of `simulate`. DIR also receives the
+parameters files, the nodes' logs and nodes.json (executables, command lines, pids), so a run
+says how it was made.
+
+Start order: the plant and the controller first; the reference last, once the recorder's
+subscriptions are matched to them. The controller sends nothing until it has a reference and the
+lockstep plant does not step before the first command, so no sample is published before the
+recorder listens.
+
+Modes (DESIGN.md section 3): `lockstep` must reproduce `simulate` sample for sample; `realtime`
+runs the plant on its wall-clock timer, and bringup reports the command latency (latency.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .closed_loop import COLUMNS, compute_metrics, write_metrics, write_trajectory
+from .plant import time_from_nanoseconds
+from .scenario import PACKAGE, Scenario, ScenarioError, load_scenario
+from .simulate_cli import default_run_dir, format_summary
+
+LOG = logging.getLogger(__name__)
+
+PLANT, CONTROLLER, REFERENCE = "pendulum_sim", "afsmc_controller", "orbit_reference"
+#: executable (console script) of each node, as `ros2 run afsmc_pendulum <exe>` names it
+EXECUTABLES = {PLANT: "pendulum_sim", CONTROLLER: "afsmc_controller", REFERENCE: "orbit_reference"}
+JOINT_NAME, ACTUATOR_NAME = "pendulum", "string_actuator"
+#: the controller_state signals a trajectory row takes, by trajectory column
+STATE_SIGNALS = {"phi_ref": "phi_ref", "phi_dot_ref": "phi_dot_ref", "phi_ddot_ref": "phi_ddot_ref",
+                 "delta_l": "delta_l", "s": "s", "p_hat": "p_hat"}
+#: reference window streamed ahead of the current time [s] and its publish period [s]
+REFERENCE_WINDOW, REFERENCE_PUBLISH_PERIOD = 1.0, 0.1
+
+EXIT_ERROR, EXIT_USAGE = 1, 2
+
+
+class BringupError(RuntimeError):
+    """A run that cannot start or complete; the message is the one line the user sees."""
+
+
+class Interrupted(BringupError):
+    """SIGINT, SIGTERM or SIGHUP reached bringup; `signum` says which."""
+
+    def __init__(self, signum: int, message: str) -> None:
+        super().__init__(message)
+        self.signum = signum
+
+
+# --- scenario -> parameters --------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How bringup runs a scenario (command-line options, SI units, wall times in s)."""
+
+    mode: str = "lockstep"
+    namespace: str = "/pendulum"
+    lockstep_timeout: float = 2.0
+    real_time_factor: float = 0.0
+    graph_timeout: float = 60.0
+    stall_timeout: float = 20.0
+    stop_timeout: float = 5.0
+
+
+def _floats(values: Sequence[float]) -> list[float]:
+    return [float(v) for v in values]
+
+
+def node_parameters(scenario: Scenario, duration: float, options: RunOptions) -> dict[str, dict]:
+    """Return {node name: ROS parameters} for the nodes the scenario needs.
+
+    The plant takes the true parameters, disturbance, initial state and time base; the controller
+    its AfsmcConfig and the nominal model; the reference its type and options, sampled at the
+    control period so that the controller finds the reference at every sample time exactly.
+    A disabled controller starts no controller node; no reference starts no reference node.
+    """
+    timing = scenario.timing
+    plant = scenario.plant
+    params: dict[str, dict] = {}
+    plant_params = {
+        "mode": options.mode,
+        "control_period": float(timing.control_period),
+        "substeps": int(timing.substeps),
+        "t0": float(timing.t0),
+        "initial_state": _floats(plant.initial_state),
+        "lockstep_timeout": float(options.lockstep_timeout),
+        "real_time_factor": float(options.real_time_factor),
+        "duration": float(duration),
+        "joint_name": JOINT_NAME,
+        "actuator_name": ACTUATOR_NAME,
+    }
+    plant_params.update({f"model.{k}": float(v) for k, v in plant.parameters.as_dict().items()})
+    plant_params.update({f"disturbance.{k}": float(getattr(plant.disturbance, k))
+                         for k in ("bias", "amplitude", "frequency", "phase")})
+    params[PLANT] = plant_params
+    if scenario.controller_enabled:
+        controller = scenario.controller.as_dict()
+        controller["centres"] = _floats(controller["centres"])
+        controller_params = {k: (v if isinstance(v, (bool, list)) else float(v))
+                             for k, v in controller.items()}
+        controller_params.update({f"nominal.{k}": float(v) for k, v in scenario.nominal.as_dict().items()})
+        controller_params.update({"joint_name": JOINT_NAME, "actuator_name": ACTUATOR_NAME,
+                                  "use_sim_time": True})
+        params[CONTROLLER] = controller_params
+    if scenario.reference is not None:
+        spec = dict(scenario.spec.get("reference") or {})
+        reference_params = {"reference_type": str(spec.pop("type"))}
+        reference_params.update({k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
+                                     else v) for k, v in spec.items()})
+        reference_params.update({"window": REFERENCE_WINDOW, "publish_period": REFERENCE_PUBLISH_PERIOD,
+                                 "sample_period": float(timing.control_period),
+                                 "joint_name": JOINT_NAME, "use_sim_time": True})
+        params[REFERENCE] = reference_params
+    return params
+
+
+def write_params_file(path: Path, node_name: str, namespace: str, parameters: dict) -> Path:
+    """Write a `--params-file` for one node, keyed by its fully qualified name."""
+    fqn = f"{namespace.rstrip('/')}/{node_name}"
+    path.write_text(yaml.safe_dump({fqn: {"ros__parameters": parameters}}, sort_keys=False))
+    return path
+
+
+def find_executable(name: str, package: str = PACKAGE) -> Path:
+    """Return lib/<package>/<name> under the package's ament prefix, as `ros2 run` finds it."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    except ImportError as error:  # pragma: no cover - ament_index_python ships with rclpy
+        raise BringupError(f"cannot look up executables: {error}") from None
+    try:
+        prefix = Path(get_package_prefix(package))
+    except (PackageNotFoundError, ValueError) as error:
+        raise BringupError(f"package {package} not found ({error}); build it with colcon and put its "
+                           "install prefix on AMENT_PREFIX_PATH") from None
+    path = prefix / "lib" / package / name
+    if not (path.is_file() and os.access(path, os.X_OK)):
+        raise BringupError(f"no executable {name} in {path.parent} (is the package built and installed?)")
+    return path
+
+
+# --- processes -----------------------------------------------------------------------------------
+
+def package_python_path(package: str = PACKAGE) -> Path | None:
+    """Return the package's installed site-packages (what sourcing its setup script puts first on
+    PYTHONPATH, and what its console scripts need to find their entry points), if it exists."""
+    try:
+        from ament_index_python.packages import get_package_prefix
+        prefix = Path(get_package_prefix(package))
+    except Exception:  # not installed: find_executable says so
+        return None
+    path = prefix / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
+    return path if path.is_dir() else None
+
+
+def child_environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """Return the nodes' environment: LOCALHOST discovery unless the user chose a range, and the
+    package's site-packages on PYTHONPATH as in a sourced workspace."""
+    env = dict(os.environ if base is None else base)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    site = package_python_path()
+    paths = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if site is not None and str(site) not in paths:
+        env["PYTHONPATH"] = os.pathsep.join([str(site), *paths])
+    return env
+
+
+@dataclass
+class NodeProcess:
+    """One node as its own process group, its output in `log_path`."""
+
+    name: str
+    command: list[str]
+    log_path: Path
+    process: subprocess.Popen | None = field(default=None, repr=False)
+
+    def start(self, env: dict[str, str]) -> None:
+        with open(self.log_path, "wb") as log:
+            self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=log,
+                                            stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+    @property
+    def pid(self) -> int | None:
+        return self.process.pid if self.process is not None else None
+
+    def returncode(self) -> int | None:
+        return None if self.process is None else self.process.poll()
+
+    def signal_group(self, signum: int) -> None:
+        if self.process is None or self.process.poll() is not None:
+            return
+        try:
+            os.killpg(self.process.pid, signum)
+        except ProcessLookupError:
+            pass
+
+    def last_log_line(self) -> str:
+        try:
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        return lines[-1].strip() if lines else ""
+
+
+def stop_processes(processes: Sequence[NodeProcess], timeout: float = 5.0) -> dict[str, int | None]:
+    """Stop every process: SIGINT, then SIGTERM, then SIGKILL, each after `timeout` s of waiting.
+
+    Signals go to each node's process group, so nothing the node started survives it. Returns
+    {name: exit status} (negative: killed by that signal).
+    """
+    running = [p for p in processes if p.process is not None]
+    for signum, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, timeout), (signal.SIGKILL, timeout)):
+        alive = [p for p in running if p.process.poll() is None]
+        if not alive:
+            break
+        if signum != signal.SIGINT:
+            LOG.warning("%s did not stop after %s; sending %s", ", ".join(p.name for p in alive),
+                        "SIGINT" if signum == signal.SIGTERM else "SIGTERM", signum.name)
+        for p in alive:
+            p.signal_group(signum)
+        deadline = time.monotonic() + wait
+        for p in alive:
+            try:
+                p.process.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+    for p in running:  # the group may hold children of the node; make sure none outlives it
+        try:
+            os.killpg(p.process.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    return {p.name: p.process.poll() for p in running}
+
+
+class SignalGuard:
+    """Turn SIGINT/SIGTERM/SIGHUP into a flag the run loop checks (and restore on exit)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> SignalGuard:
+        for signum in self.SIGNALS:
+            self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.received is None:
+            self.received = signum
+
+    def check(self, what: str) -> None:
+        if self.received is not None:
+            name = signal.Signals(self.received).name
+            raise Interrupted(self.received, f"interrupted by {name} {what}")
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+
+# --- the recorder --------------------------------------------------------------------------------
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """Return header.stamp [ns] of a serialized message that starts with std_msgs/Header."""
+    little = data[1] & 1
+    sec, nanosec = struct.unpack_from("<iI" if little else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+@dataclass
+class Recording:
+    """What the recorder received: serialized messages by stamp [ns], and wall receive times."""
+
+    joint_states: dict[int, bytes] = field(default_factory=dict)
+    controller_state: dict[int, bytes] = field(default_factory=dict)
+    commands: dict[int, bytes] = field(default_factory=dict)
+    received_ns: dict[int, int] = field(default_factory=dict)
+    command_received_ns: dict[int, int] = field(default_factory=dict)
+    references: list[bytes] = field(default_factory=list)
+    latest_stamp_ns: int | None = None
+
+
+class GraphRecorder:
+    """bringup's own node: checks the graph, records its topics, drives a controller-less lockstep."""
+
+    def __init__(self, namespace: str, nodes: Sequence[str], drive_commands: bool,
+                 record_reference: bool, depth: int = 100_000) -> None:
+        import rclpy
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        self.namespace = namespace.rstrip("/") or ""
+        self.nodes = list(nodes)
+        self.recording = Recording()
+        self.node = rclpy.create_node("bringup_recorder", namespace=namespace or "/")
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        self.topic = {name: f"{self.namespace}/{name}"
+                      for name in ("joint_states", "command", "controller_state", "reference")}
+        self.topic["clock"] = "/clock"
+        self.subscriptions = {
+            "joint_states": self.node.create_subscription(
+                JointState, self.topic["joint_states"], self._on_joint_states, qos, raw=True),
+            "controller_state": self.node.create_subscription(
+                JointState, self.topic["controller_state"], self._on_controller_state, qos, raw=True),
+            "command": self.node.create_subscription(
+                JointState, self.topic["command"], self._on_command, qos, raw=True),
+        }
+        if record_reference:
+            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.subscriptions["reference"] = self.node.create_subscription(
+                JointTrajectory, self.topic["reference"], self._on_reference, latched, raw=True)
+        self._JointState = JointState
+        self.command_publisher = (self.node.create_publisher(JointState, self.topic["command"], qos)
+                                  if drive_commands else None)
+        self.driving = False
+
+    # callbacks: keep them short; messages are decoded after the run
+    def _on_joint_states(self, data: bytes) -> None:
+        stamp = cdr_stamp_ns(data)
+        rec = self.recording
+        if stamp not in rec.joint_states:
+            rec.joint_states[stamp] = data
+            rec.received_ns[stamp] = time.monotonic_ns()
+        rec.latest_stamp_ns = stamp if rec.latest_stamp_ns is None else max(rec.latest_stamp_ns, stamp)
+        if self.driving:
+            self.send_zero_command(stamp)
+
+    def _on_controller_state(self, data: bytes) -> None:
+        self.recording.controller_state.setdefault(cdr_stamp_ns(data), data)
+
+    def _on_command(self, data: bytes) -> None:
+        stamp = cdr_stamp_ns(data)
+        if stamp not in self.recording.commands:
+            self.recording.commands[stamp] = data
+            self.recording.command_received_ns[stamp] = time.monotonic_ns()
+
+    def _on_reference(self, data: bytes) -> None:
+        self.recording.references.append(data)
+
+    def send_zero_command(self, stamp_ns: int) -> None:
+        """Answer sample `stamp_ns` with delta_l = 0 (the uncontrolled plant of `simulate`)."""
+        msg = self._JointState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.name = [ACTUATOR_NAME]
+        msg.position = [0.0]
+        self.command_publisher.publish(msg)
+
+    def start_driving(self) -> None:
+        self.driving = True
+        if self.recording.latest_stamp_ns is not None:
+            self.send_zero_command(self.recording.latest_stamp_ns)
+
+    # graph checks
+    def _topics_of(self, node_name: str) -> tuple[set[str], set[str]] | None:
+        ns = self.namespace or "/"
+        try:
+            pubs = self.node.get_publisher_names_and_types_by_node(node_name, ns)
+            subs = self.node.get_subscriber_names_and_types_by_node(node_name, ns)
+        except Exception:  # rclpy raises NodeNameNonExistentError until the node is discovered
+            return None
+        return {name for name, _ in pubs}, {name for name, _ in subs}
+
+    def missing(self, nodes: Sequence[str]) -> list[str]:
+        """Return what the graph still lacks for `nodes` to run together, in words ([] = ready)."""
+        t = self.topic
+        needs = {
+            PLANT: ({t["joint_states"], t["clock"]}, {t["command"]}),
+            CONTROLLER: ({t["command"], t["controller_state"]}, {t["joint_states"], t["reference"],
+                                                                  t["clock"]}),
+            REFERENCE: ({t["reference"]}, {t["clock"]}),
+        }
+        missing = []
+        for name in nodes:
+            topics = self._topics_of(name)
+            if topics is None:
+                missing.append(f"node {name} not discovered")
+                continue
+            pubs, subs = topics
+            wanted_pubs, wanted_subs = needs[name]
+            missing += [f"{name} does not publish {x}" for x in sorted(wanted_pubs - pubs)]
+            missing += [f"{name} does not subscribe to {x}" for x in sorted(wanted_subs - subs)]
+        matched = {"joint_states": PLANT, "controller_state": CONTROLLER, "command": CONTROLLER}
+        for key, owner in matched.items():
+            if owner in nodes and self.subscriptions[key].get_publisher_count() < 1:
+                missing.append(f"recorder not yet matched to {t[key]}")
+        if self.command_publisher is not None and PLANT in nodes \
+                and self.command_publisher.get_subscription_count() < 1:
+            missing.append(f"plant not yet matched to the recorder's {t['command']}")
+        return missing
+
+    def destroy(self) -> None:
+        self.node.destroy_node()
+
+
+# --- turning the recording into the run's rows ----------------------------------------------------
+
+def reference_table(references: Sequence[bytes]) -> dict[int, tuple[float, float, float]]:
+    """Return {sample time [ns]: (phi_d, phi_dot_d, phi_ddot_d)} from streamed reference windows."""
+    from rclpy.serialization import deserialize_message
+    from trajectory_msgs.msg import JointTrajectory
+
+    table: dict[int, tuple[float, float, float]] = {}
+    for data in references:
+        msg = deserialize_message(data, JointTrajectory)
+        start = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        for point in msg.points:
+            offset = point.time_from_start.sec * 1_000_000_000 + point.time_from_start.nanosec
+            table[start + offset] = (point.positions[0], point.velocities[0], point.accelerations[0])
+    return table
+
+
+@dataclass
+class Rows:
+    """The rows of trajectory.csv and what could not be filled."""
+
+    data: np.ndarray
+    missing_states: list[int]
+    missing_controller: list[int]
+
+
+def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
+                  reference: bool) -> Rows:
+    """Return one row per sample stamp: joint_states(t_k) + controller_state(t_k), as `simulate`.
+
+    Without a controller the row carries delta_l = 0 and NaN for s and p_hat (as `simulate`), and
+    the reference, if any, from the streamed windows.
+    """
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    nan = math.nan
+    rows, missing_states, missing_controller = [], [], []
+    index: dict[str, int] | None = None
+    table = reference_table(recording.references) if (reference and not controller) else {}
+    for stamp in stamps:
+        data = recording.joint_states.get(stamp)
+        if data is None:
+            missing_states.append(stamp)
+            continue
+        state = deserialize_message(data, JointState)
+        t = time_from_nanoseconds(stamp)
+        phi, phi_dot = state.position[0], (state.velocity[0] if len(state.velocity) else nan)
+        if controller:
+            cs_data = recording.controller_state.get(stamp)
+            if cs_data is None:
+                missing_controller.append(stamp)
+                continue
+            cs = deserialize_message(cs_data, JointState)
+            if index is None:
+                index = {name: i for i, name in enumerate(cs.name)}
+                absent = sorted(set(STATE_SIGNALS.values()) - set(index))
+                if absent:
+                    raise BringupError(f"controller_state lacks the signals {absent}; has {list(cs.name)}")
+            signals = {col: cs.position[index[sig]] for col, sig in STATE_SIGNALS.items()}
+            rows.append((t, phi, phi_dot, signals["phi_ref"], signals["phi_dot_ref"],
+                         signals["phi_ddot_ref"], signals["delta_l"], signals["s"], signals["p_hat"]))
+        else:
+            ref = table.get(stamp, (nan, nan, nan)) if reference else (nan, nan, nan)
+            rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
+    data = np.array(rows, dtype=float).reshape(-1, len(COLUMNS))
+    return Rows(data, missing_states, missing_controller)
+
+
+def latency_figures(recording: Recording, stamps: Sequence[int], control_period: float) -> dict:
+    """Wall-clock answer time seen by the recorder: receipt of joint_states(t_k) to receipt of
+    command(t_k), both in bringup's process [s]; a period is late when that exceeds the period.
+
+    This is a probe beside the plant, not the plant's own figure: it leaves out the plant-to-
+    recorder delivery of the state and adds the controller-to-recorder delivery of the command.
+    """
+    answer = [recording.command_received_ns[s] - recording.received_ns[s] for s in stamps
+              if s in recording.command_received_ns and s in recording.received_ns]
+    unanswered = sum(1 for s in stamps if s not in recording.command_received_ns)
+    values = np.array(answer, dtype=float) * 1e-9
+    if values.size == 0:
+        return {"samples": 0, "unanswered": unanswered}
+    late = int(np.sum(values > control_period)) + unanswered
+    return {
+        "measured_at": "bringup recorder (state receipt -> command receipt)",
+        "samples": int(values.size),
+        "unanswered": unanswered,
+        "median": float(np.median(values)),
+        "p99": float(np.percentile(values, 99)),
+        "max": float(np.max(values)),
+        "late_share": late / (values.size + unanswered),
+        "control_period": control_period,
+    }
+
+
+# --- the run -------------------------------------------------------------------------------------
+
+class Progress:
+    """A one-line progress on a TTY (rewritten in place), a line per quarter otherwise."""
+
+    def __init__(self, stream, t_start: float, t_end: float, enabled: bool = True) -> None:
+        self.stream, self.t_start, self.t_end, self.enabled = stream, t_start, t_end, enabled
+        self.tty = enabled and hasattr(stream, "isatty") and stream.isatty()
+        self._next_quarter = 1
+        self._last_draw = 0.0
+
+    def update(self, t: float, rate: float) -> None:
+        if not self.enabled:
+            return
+        share = min(1.0, (t - self.t_start) / max(self.t_end - self.t_start, 1e-12))
+        text = f"  t = {t:.3f} / {self.t_end:g} s  ({100 * share:3.0f} %)  {rate:7.0f} steps/s"
+        if self.tty:
+            now = time.monotonic()
+            if now - self._last_draw >= 0.1 or share >= 1.0:
+                self.stream.write("\r" + text + "  ")
+                self.stream.flush()
+                self._last_draw = now
+        elif share >= self._next_quarter / 4:
+            while share >= self._next_quarter / 4:
+                self._next_quarter += 1
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+@dataclass
+class RunRecord:
+    """The outcome of `run_graph`: rows, metrics, figures, and where they were written."""
+
+    scenario: Scenario
+    duration: float
+    rows: Rows
+    metrics: dict
+    wall: float
+    steps_per_second: float
+    latency: dict | None
+    out: Path
+    graph_up: float
+
+
+def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptions,
+              log: Callable[[str], None] = lambda text: None, progress: bool = True,
+              write: bool = True) -> RunRecord:
+    """Start the scenario's nodes, run them for `duration` s of plant time and return the run."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    timing = scenario.timing
+    steps = timing.steps_for(duration)
+    stamps = [timing.stamp_ns(k) for k in range(steps + 1)]
+    t_end = time_from_nanoseconds(stamps[-1])
+    params = node_parameters(scenario, duration, options)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.spec, sort_keys=False))
+    env = child_environment()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
+    processes: dict[str, NodeProcess] = {}
+    for name, values in params.items():
+        params_file = write_params_file(out / f"{name}.params.yaml", name, options.namespace, values)
+        command = [str(find_executable(EXECUTABLES[name])), "--ros-args", "-r", f"__ns:={options.namespace}",
+                   "-r", f"__node:={name}", "--params-file", str(params_file)]
+        processes[name] = NodeProcess(name, command, out / "logs" / f"{name}.log")
+
+    def write_manifest() -> None:
+        manifest = {name: {"pid": p.pid, "command": p.command, "log": str(p.log_path)}
+                    for name, p in processes.items()}
+        manifest["environment"] = {k: env.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                                            "RMW_IMPLEMENTATION")}
+        (out / "nodes.json").write_text(json.dumps(manifest, indent=2) + "\n")
+
+    def check_alive(what: str) -> None:
+        for p in processes.values():
+            code = p.returncode()
+            if code is not None:
+                last = p.last_log_line()
+                raise BringupError(f"node {p.name} exited with status {code} {what}"
+                                   f" (log {p.log_path}{': ' + last if last else ''})")
+
+    first_nodes = [n for n in (PLANT, CONTROLLER) if n in processes]
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    recorder = None
+    executor = None
+    started = time.monotonic()
+    with SignalGuard() as guard:
+        try:
+            uncontrolled = CONTROLLER not in processes
+            recorder = GraphRecorder(options.namespace, list(processes), drive_commands=uncontrolled,
+                                     record_reference=REFERENCE in processes and uncontrolled)
+            executor = EventsExecutor()
+            executor.add_node(recorder.node)
+
+            def wait_for(nodes: Sequence[str], what: str) -> None:
+                deadline = started + options.graph_timeout
+                while True:
+                    guard.check(f"while {what}")
+                    check_alive(f"while {what}")
+                    missing = recorder.missing(nodes)
+                    if not missing:
+                        return
+                    if time.monotonic() > deadline:
+                        raise BringupError(f"the graph did not come up within {options.graph_timeout:g} s: "
+                                           + "; ".join(missing))
+                    executor.spin_once(timeout_sec=0.05)
+
+            for name in first_nodes:
+                processes[name].start(env)
+                log(f"started {name} (pid {processes[name].pid})")
+            write_manifest()
+            wait_for(first_nodes, "waiting for the plant and the controller")
+            if REFERENCE in processes:
+                processes[REFERENCE].start(env)
+                log(f"started {REFERENCE} (pid {processes[REFERENCE].pid})")
+                write_manifest()
+                wait_for(list(processes), "waiting for the reference")
+            graph_up = time.monotonic() - started
+            log(f"graph up after {graph_up:.1f} s; running {duration:g} s in {options.mode} mode")
+            if recorder.command_publisher is not None:
+                recorder.start_driving()
+            bar = Progress(sys.stderr, time_from_nanoseconds(stamps[0]), t_end, enabled=progress)
+            rec = recorder.recording
+            last_stamp, last_change = None, time.monotonic()
+            need_controller = CONTROLLER in processes
+            try:
+                while True:
+                    executor.spin_once(timeout_sec=0.05)
+                    guard.check("during the run")
+                    check_alive("during the run")
+                    now = time.monotonic()
+                    if rec.latest_stamp_ns != last_stamp:
+                        last_stamp, last_change = rec.latest_stamp_ns, now
+                        rate = _rate(rec, stamps)
+                        bar.update(time_from_nanoseconds(last_stamp), rate)
+                    elif now - last_change > options.stall_timeout:
+                        at = ("no sample" if last_stamp is None
+                              else f"t = {time_from_nanoseconds(last_stamp):g} s")
+                        raise BringupError(f"the plant's time stopped at {at} "
+                                           f"for {options.stall_timeout:g} s")
+                    if stamps[-1] in rec.joint_states and (
+                            not need_controller or stamps[-1] in rec.controller_state):
+                        break
+            finally:
+                bar.close()
+            # the last messages of the run may still be in flight on the other topics
+            settle = time.monotonic() + 0.2
+            while time.monotonic() < settle:
+                executor.spin_once(timeout_sec=0.02)
+        finally:
+            statuses = stop_processes(list(processes.values()), options.stop_timeout)
+            if executor is not None:
+                executor.shutdown()
+            if recorder is not None:
+                recorder.destroy()
+            rclpy.try_shutdown()
+            write_manifest()
+            for name, code in statuses.items():
+                if code not in (0, None) and guard.received is None:
+                    LOG.warning("%s exited with status %s when stopped", name, code)
+    rows = assemble_rows(rec, stamps, need_controller, scenario.reference is not None)
+    received = [s for s in stamps if s in rec.received_ns]
+    wall = (rec.received_ns[received[-1]] - rec.received_ns[received[0]]) * 1e-9 if len(received) > 1 else 0.0
+    steps_per_second = (len(received) - 1) / wall if wall > 0 else math.nan
+    latency = None
+    if options.mode == "realtime":
+        latency = latency_figures(rec, stamps, timing.control_period)
+    incomplete = len(rows.missing_states) + len(rows.missing_controller)
+    if incomplete and options.mode == "lockstep":
+        raise BringupError(f"the recording lacks {len(rows.missing_states)} joint_states and "
+                           f"{len(rows.missing_controller)} controller_state samples of {len(stamps)}")
+    if rows.data.shape[0] == 0:
+        raise BringupError("no complete sample was recorded")
+    metrics = compute_metrics(rows.data[:, 0], rows.data[:, 1], rows.data[:, 3], rows.data[:, 6],
+                              scenario.window(duration), timing.control_period)
+    if write:
+        write_trajectory(out / "trajectory.csv", rows.data)
+        write_metrics(out / "metrics.json", metrics)
+        if latency is not None:
+            (out / "latency.json").write_text(json.dumps(latency, indent=2) + "\n")
+    return RunRecord(scenario, duration, rows, metrics, wall, steps_per_second, latency, out, graph_up)
+
+
+def _rate(rec: Recording, stamps: Sequence[int]) -> float:
+    """Steps per wall second over the run so far (0 before two samples)."""
+    first = rec.received_ns.get(stamps[1] if len(stamps) > 1 else stamps[0])
+    last = rec.received_ns.get(rec.latest_stamp_ns) if rec.latest_stamp_ns is not None else None
+    if first is None or last is None or last <= first:
+        return 0.0
+    steps = (rec.latest_stamp_ns - stamps[1]) / max(stamps[1] - stamps[0], 1)
+    return steps / ((last - first) * 1e-9)
+
+
+def format_latency(latency: dict) -> str:
+    if not latency.get("samples"):
+        return "  command latency      n/a (no answered sample)"
+    return (f"  command latency      median {latency['median'] * 1e3:.3f} ms, "
+            f"p99 {latency['p99'] * 1e3:.3f} ms, late {100 * latency['late_share']:.3f} %"
+            f" ({latency['measured_at']})")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bringup",
+        description="Run a scenario on the ROS 2 graph (plant, controller and reference nodes as "
+                    "separate processes) and write trajectory.csv and metrics.json like simulate.")
+    parser.add_argument("--scenario", default="generic_orbit",
+                        help="a shipped scenario's name (config/scenarios/NAME.yaml) or a YAML file")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="plant time to run [s] (default: the scenario's)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                        help="lockstep: as fast as the graph allows, deterministic; realtime: wall-clock "
+                             "timer at the control rate")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output directory (default: runs/<UTC timestamp>_<scenario>/)")
+    parser.add_argument("--namespace", default=RunOptions.namespace, help="namespace of the nodes")
+    parser.add_argument("--real-time-factor", type=float, default=RunOptions.real_time_factor,
+                        help="lockstep pace as a multiple of real time (0: as fast as possible)")
+    parser.add_argument("--lockstep-timeout", type=float, default=RunOptions.lockstep_timeout,
+                        help="wall time [s] the lockstep plant waits for a command before holding the last")
+    parser.add_argument("--graph-timeout", type=float, default=RunOptions.graph_timeout,
+                        help="wall time [s] allowed for the nodes to start and discover each other")
+    parser.add_argument("--stall-timeout", type=float, default=RunOptions.stall_timeout,
+                        help="wall time [s] without a new sample after which the run is abandoned")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="bringup: %(message)s")
+    quiet = args.quiet
+
+    def log(text: str) -> None:
+        if not quiet:
+            print(f"bringup: {text}", file=sys.stderr, flush=True)
+
+    try:
+        scenario = load_scenario(args.scenario)
+        duration = scenario.duration if args.duration is None else float(args.duration)
+        if not (math.isfinite(duration) and duration > 0.0):
+            raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
+        for name in ("real_time_factor", "lockstep_timeout", "graph_timeout", "stall_timeout"):
+            value = getattr(args, name)
+            if not math.isfinite(value) or value < 0.0 or (value == 0.0 and name != "real_time_factor"):
+                raise ScenarioError(f"--{name.replace('_', '-')} must be > 0, got {value}")
+    except ScenarioError as error:
+        print(f"bringup: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
+                         real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
+                         stall_timeout=args.stall_timeout)
+    out = args.out if args.out is not None else default_run_dir(scenario.name)
+    try:
+        record = run_graph(scenario, duration, out, options, log=log, progress=not quiet)
+    except Interrupted as error:
+        print(f"bringup: {error}; stopped every node, wrote no results", file=sys.stderr)
+        return 128 + error.signum
+    except (BringupError, OSError) as error:
+        print(f"bringup: {error}", file=sys.stderr)
+        return EXIT_ERROR
+    if not quiet:
+        print(format_summary(scenario.name, duration, record.metrics, record.wall, out))
+        print(f"  graph                {options.mode}, {record.steps_per_second:.0f} steps/s, "
+              f"up after {record.graph_up:.1f} s")
+        if record.latency is not None:
+            print(format_latency(record.latency))
+            print(f"  wrote {out / 'latency.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
