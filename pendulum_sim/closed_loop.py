@@ -33,6 +33,9 @@ class RunResult:
     scenario: Scenario
     duration: float
     data: np.ndarray
+    #: the controller's other per-step signals beside COLUMNS (None without a controller):
+    #: error, error_rate, gain, u_hat, u, f_hat of shape (rows,), P_hat of shape (rows, rules)
+    signals: dict[str, np.ndarray] | None = None
 
     def column(self, name: str) -> np.ndarray:
         return self.data[:, COLUMNS.index(name)]
@@ -49,18 +52,29 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
     reference = scenario.reference
     nan = math.nan
     rows = []
+    outputs = []
     for _ in range(steps + 1):
         t, phi, phi_dot = plant.state
         ref = reference.sample(t) if reference is not None else (nan, nan, nan)
         if controller is not None:
             out = controller.step(t, phi, phi_dot, *ref)
             plant.set_command(out.delta_l)
+            outputs.append(out)
             rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
         else:
             rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
         plant.update()
     LOG.debug("simulated %s: %d steps", scenario.name, steps)
-    return RunResult(scenario, duration, np.array(rows, dtype=float))
+    return RunResult(scenario, duration, np.array(rows, dtype=float), _signals(outputs))
+
+
+def _signals(outputs: list) -> dict[str, np.ndarray] | None:
+    if not outputs:
+        return None
+    signals = {name: np.array([getattr(out, name) for out in outputs], dtype=float)
+               for name in ("error", "error_rate", "gain", "u_hat", "u", "f_hat")}
+    signals["P_hat"] = np.array([out.adaptive_vector for out in outputs], dtype=float)
+    return signals
 
 
 def _rms(x: np.ndarray) -> float | None:

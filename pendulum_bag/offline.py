@@ -1,0 +1,172 @@
+"""The bag of an offline run: `simulate` writes the same topics, types and encoding as the graph.
+
+Topics (namespace /pendulum), one message per control sample k at t_k = Timing.stamp_ns(k):
+
+* ``/clock`` rosgraph_msgs/Clock t_k;
+* ``joint_states`` sensor_msgs/JointState name [pendulum], position [phi], velocity [phi_dot];
+* ``command`` sensor_msgs/JointState name [string_actuator], position [delta_l];
+* ``controller_state`` sensor_msgs/JointState, name = CONTROLLER_SIGNALS + P_hat_0.. , position =
+  their values (NaN for a signal the run did not keep);
+* ``reference`` trajectory_msgs/JointTrajectory windows as the reference node streams them: every
+  `reference_publish_period` a window starting at t_k with points every control period over
+  `reference_window` seconds, sampled from the scenario's reference.
+
+command, controller_state and reference exist only for a run with a controller and a reference.
+log_time = publish_time = t_k (the run's time; nothing is received). All CDR bytes come from
+`cdr` (exact length, zeroed padding), so a scenario gives the same messages on every run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+
+import yaml
+
+from pendulum_sim.closed_loop import RunResult
+
+from . import cdr
+from .mcap_writer import Ros2McapWriter
+from .ros2_format import DURATION_INFINITE_NS, QosProfile
+from .run_info import RUN_RECORD, as_record, run_record
+
+NAMESPACE = "/pendulum"
+JOINT_NAME = "pendulum"
+ACTUATOR_NAME = "string_actuator"
+#: the signal order of controller_state, followed by P_hat_0 .. P_hat_{N-1}
+CONTROLLER_SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s", "p_hat",
+                      "gain", "u_hat", "u", "delta_l_raw", "delta_l", "f_hat",
+                      "rejected_measurements")
+
+TYPES = {
+    "/clock": "rosgraph_msgs/msg/Clock",
+    f"{NAMESPACE}/joint_states": "sensor_msgs/msg/JointState",
+    f"{NAMESPACE}/command": "sensor_msgs/msg/JointState",
+    f"{NAMESPACE}/controller_state": "sensor_msgs/msg/JointState",
+    f"{NAMESPACE}/reference": "trajectory_msgs/msg/JointTrajectory",
+}
+
+
+def _offered(depth: int, reliability: str, durability: str) -> QosProfile:
+    # what a publisher with these policies and otherwise default QoS offers, as discovery reports
+    # it: deadline, lifespan and lease "infinite"
+    return QosProfile(history="keep_last", depth=depth, reliability=reliability,
+                      durability=durability, deadline_ns=DURATION_INFINITE_NS,
+                      lifespan_ns=DURATION_INFINITE_NS,
+                      liveliness_lease_duration_ns=DURATION_INFINITE_NS)
+
+
+#: the QoS of the topic contract (DESIGN.md section 3)
+STREAM_QOS = _offered(100, "reliable", "volatile")
+REFERENCE_QOS = _offered(1, "reliable", "transient_local")
+CLOCK_QOS = _offered(10, "reliable", "volatile")
+QOS = {
+    "/clock": CLOCK_QOS,
+    f"{NAMESPACE}/joint_states": STREAM_QOS,
+    f"{NAMESPACE}/command": STREAM_QOS,
+    f"{NAMESPACE}/controller_state": STREAM_QOS,
+    f"{NAMESPACE}/reference": REFERENCE_QOS,
+}
+
+
+def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float]]]:
+    """Return (signal names, one row of values per sample) of the run's controller_state."""
+    nan = math.nan
+    signals = result.signals or {}
+    rows = len(result.data)
+    p_hat_vector = signals.get("P_hat")
+    rules = p_hat_vector.shape[1] if p_hat_vector is not None else 0
+    names = [*CONTROLLER_SIGNALS, *(f"P_hat_{r}" for r in range(rules))]
+    phi = result.column("phi")
+    phi_dot = result.column("phi_dot")
+    phi_ref = result.column("phi_ref")
+    phi_dot_ref = result.column("phi_dot_ref")
+    delta_l = result.column("delta_l")
+    columns = {
+        "phi_ref": phi_ref,
+        "phi_dot_ref": phi_dot_ref,
+        "phi_ddot_ref": result.column("phi_ddot_ref"),
+        "error": signals.get("error", phi - phi_ref),
+        "error_rate": signals.get("error_rate", phi_dot - phi_dot_ref),
+        "s": result.column("s"),
+        "p_hat": result.column("p_hat"),
+        "gain": signals.get("gain"),
+        "u_hat": signals.get("u_hat"),
+        "u": signals.get("u", -delta_l),
+        "delta_l_raw": delta_l,  # the offline law has no output limits
+        "delta_l": delta_l,
+        "f_hat": signals.get("f_hat"),
+        "rejected_measurements": [0.0] * rows,
+    }
+    table = [columns[name] if columns[name] is not None else [nan] * rows
+             for name in CONTROLLER_SIGNALS]
+    table += [p_hat_vector[:, r] for r in range(rules)]
+    values = [[float(column[k]) for column in table] for k in range(rows)]
+    return names, values
+
+
+def write_offline_run(result: RunResult, path: str | os.PathLike,
+                      metadata: Mapping[str, Mapping] | None = None, *,
+                      reference_window: float = 1.0, reference_publish_period: float = 0.1) -> dict:
+    """Write `result` to the MCAP bag `path`; return {topic: message count}.
+
+    `metadata` adds records (name -> mapping) beside the `afsmc_pendulum` run record and the
+    `scenario` record (the scenario's YAML). reference_window and reference_publish_period [s]
+    are the reference node's window length and publishing period (its defaults).
+    """
+    scenario = result.scenario
+    timing = scenario.timing
+    period_ns = timing.period_ns
+    steps = len(result.data)
+    controlled = scenario.controller_enabled and scenario.reference is not None
+    window_points = round(reference_window * 1e9 / period_ns) + 1
+    publish_every = max(1, round(reference_publish_period * 1e9 / period_ns))
+
+    joint_states_topic = f"{NAMESPACE}/joint_states"
+    command_topic = f"{NAMESPACE}/command"
+    state_topic = f"{NAMESPACE}/controller_state"
+    reference_topic = f"{NAMESPACE}/reference"
+    topics = ["/clock", joint_states_topic]
+    if controlled:
+        topics += [reference_topic, command_topic, state_topic]
+
+    phi = result.column("phi").tolist()
+    phi_dot = result.column("phi_dot").tolist()
+    delta_l = result.column("delta_l").tolist()
+    if controlled:
+        names, state_rows = controller_state_rows(result)
+        reference = scenario.reference
+        from pendulum_sim.plant import time_from_nanoseconds
+
+    with Ros2McapWriter(path, custom_data={"scenario": scenario.name}) as bag:
+        bag.add_metadata(RUN_RECORD, run_record("simulate", scenario=scenario.name,
+                                                duration=result.duration))
+        bag.add_metadata("scenario", {"name": scenario.name,
+                                      "yaml": yaml.safe_dump(scenario.spec, sort_keys=False)})
+        if controlled:
+            bag.add_metadata("afsmc_controller", as_record(scenario.controller.as_dict()))
+        for name, values in (metadata or {}).items():
+            bag.add_metadata(name, as_record(values))
+        for topic in topics:
+            bag.add_topic(topic, TYPES[topic], [QOS[topic]])
+        for k in range(steps):
+            stamp = timing.stamp_ns(k)
+            bag.write("/clock", cdr.clock(stamp), stamp, stamp)
+            bag.write(joint_states_topic,
+                      cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]), stamp, stamp)
+            if not controlled:
+                continue
+            if k % publish_every == 0:
+                points = []
+                for j in range(window_points):
+                    sample = reference.sample(time_from_nanoseconds(stamp + j * period_ns))
+                    points.append(cdr.TrajectoryPoint([sample.phi], [sample.phi_dot],
+                                                      [sample.phi_ddot], j * period_ns))
+                bag.write(reference_topic, cdr.joint_trajectory(stamp, [JOINT_NAME], points),
+                          stamp, stamp)
+            bag.write(command_topic, cdr.joint_state(stamp, [ACTUATOR_NAME], [delta_l[k]]),
+                      stamp, stamp)
+            bag.write(state_topic, cdr.joint_state(stamp, names, state_rows[k]), stamp, stamp)
+        counts = {topic: record.message_count for topic, record in bag.topics.items()}
+    return counts
