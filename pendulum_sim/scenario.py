@@ -137,19 +137,25 @@ def scenario_from_mapping(spec: Mapping[str, Any], name: str = "scenario") -> Sc
                     spec=dict(spec))
 
 
-def scenario_directories() -> list[Path]:
-    """Return where shipped scenarios are looked up: the installed share dir, then the source tree."""
+def config_directories(subdir: str | os.PathLike) -> list[Path]:
+    """Return where shipped files under `subdir` (e.g. config/scenarios) are looked up: the
+    installed share dir, then the source tree."""
     directories = []
     try:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
         try:
-            directories.append(Path(get_package_share_directory(PACKAGE)) / SCENARIO_DIR)
+            directories.append(Path(get_package_share_directory(PACKAGE)) / subdir)
         except (PackageNotFoundError, OSError, ValueError):
             pass  # not installed, or no AMENT_PREFIX_PATH: fall back to the source tree
     except ImportError:
         pass
-    directories.append(Path(__file__).resolve().parent.parent / SCENARIO_DIR)
+    directories.append(Path(__file__).resolve().parent.parent / subdir)
     return directories
+
+
+def scenario_directories() -> list[Path]:
+    """Return where shipped scenarios are looked up: the installed share dir, then the source tree."""
+    return config_directories(SCENARIO_DIR)
 
 
 def resolve_scenario_path(name_or_file: str | os.PathLike) -> Path:
