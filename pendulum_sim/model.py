@@ -162,11 +162,12 @@ class ModelCoefficients(NamedTuple):
 
     @classmethod
     def stack(cls, parameters: list[PendulumParameters]) -> ModelCoefficients:
-        """Return the coefficients of N pendulums as arrays of shape (N,) for the batch path."""
+        """Return the coefficients of N pendulums for the batch path: an array of shape (N,) for
+        each coefficient that differs between them, a plain float for one they share (it
+        broadcasts, and terms built only of shared coefficients cost one scalar operation)."""
         if not parameters:
             raise ValueError("need at least one set of pendulum parameters")
-        columns = zip(*(p.coefficients() for p in parameters))
-        return cls(*(np.array(column, dtype=float) for column in columns))
+        return cls(*_stack_columns([p.coefficients() for p in parameters]))
 
 
 def forcing(t: Any, c: ModelCoefficients, xp: MathBackend = SCALAR_MATH) -> Any:
@@ -224,9 +225,22 @@ class Disturbance:
         return (self.bias, self.amplitude, self.frequency, self.phase)
 
     @staticmethod
-    def stack(disturbances: list[Disturbance]) -> tuple[np.ndarray, ...]:
-        """Return (bias, amplitude, frequency, phase) as arrays of shape (N,) for the batch path."""
-        return tuple(np.array(column, dtype=float) for column in zip(*(d.terms() for d in disturbances)))
+    def stack(disturbances: list[Disturbance]) -> tuple[Any, ...]:
+        """Return (bias, amplitude, frequency, phase) for N disturbances, for the batch path:
+        arrays of shape (N,) where they differ, plain floats where they are shared."""
+        if not disturbances:
+            raise ValueError("need at least one disturbance")
+        return _stack_columns([d.terms() for d in disturbances])
+
+
+def _stack_columns(rows: list[tuple[float, ...]]) -> tuple[Any, ...]:
+    """Transpose N rows of numbers into columns: a float where all N agree, else an array (N,)."""
+    columns = []
+    for column in zip(*rows):
+        first = column[0]
+        columns.append(first if all(value == first for value in column)
+                       else np.array(column, dtype=float))
+    return tuple(columns)
 
 
 def disturbance_value(t: Any, terms: tuple[Any, Any, Any, Any], xp: MathBackend = SCALAR_MATH) -> Any:
