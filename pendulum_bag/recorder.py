@@ -1,0 +1,203 @@
+"""`recorder`: record a run's topics, as published (raw CDR), to a rosbag2-compatible MCAP file.
+
+    recorder [--out run.mcap] [--namespace /pendulum] [--topics T ...] [--metadata FILE]
+             [--ros-args ...]
+
+Topics: by default every topic under the namespace (/pendulum) plus /clock, discovered from the
+ROS graph every `--discovery-period` s, so that topics appearing later are picked up; with
+`--topics`, exactly those. Each topic is subscribed with raw=True and a QoS compatible with all
+the publishers it has when discovered (reliable if they all are, transient_local if they all
+are: rosbag2's adapt_request_to_offers), and its channel carries their offered profiles.
+
+Each message is written as received: log_time = its receive time (the rmw's reception timestamp,
+system clock), publish_time = its source timestamp [ns]. Chunks (zstd) are closed once they span
+`--chunk-interval` s of log time, and by a timer when the topics fall silent, so after a SIGKILL
+the file is readable by a streaming MCAP reader up to at most about that much before the kill.
+SIGINT / SIGTERM finish the file (last chunk, rosbag2 metadata, summary) and exit 0.
+
+Metadata records: `afsmc_pendulum` (package version, the recorder's settings) and whatever the
+`--metadata` JSON / YAML file holds (see run_info.load_metadata_file), e.g. the scenario and the
+nodes' parameters as the launcher knows them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+
+from .mcap_writer import DEFAULT_CHUNK_INTERVAL_NS, Ros2McapWriter
+from .ros2_format import DefinitionNotFoundError, QosProfile
+from .run_info import RUN_RECORD, MetadataFileError, load_metadata_file, run_record
+
+NODE_NAME = "pendulum_recorder"
+DEFAULT_NAMESPACE = "/pendulum"
+#: depth of the recorder's subscriptions: history does not affect compatibility, and a deep
+#: queue rides out a slow disk write at 1 kHz without dropping
+SUBSCRIPTION_DEPTH = 1000
+
+
+def offered_profile(qos: QoSProfile) -> QosProfile:
+    """Return a discovered endpoint's QoS as rosbag2 stores it (policy names, durations in ns)."""
+    return QosProfile(
+        history=qos.history.name.lower(),
+        depth=int(qos.depth),
+        reliability=qos.reliability.name.lower(),
+        durability=qos.durability.name.lower(),
+        deadline_ns=int(qos.deadline.nanoseconds),
+        lifespan_ns=int(qos.lifespan.nanoseconds),
+        liveliness=qos.liveliness.name.lower(),
+        liveliness_lease_duration_ns=int(qos.liveliness_lease_duration.nanoseconds),
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
+
+
+def subscription_qos(offers: Sequence[QoSProfile]) -> QoSProfile:
+    """Return a QoS that connects to every offer: reliable / transient_local only if all are."""
+    reliable = bool(offers) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
+    latched = bool(offers) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def message_class(type_name: str) -> type:
+    """Return the Python message class of `pkg/msg/Type`."""
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def in_namespace(topic: str, namespace: str) -> bool:
+    namespace = "/" + namespace.strip("/")
+    return namespace == "/" or topic == namespace or topic.startswith(namespace + "/")
+
+
+class RecorderNode(Node):
+    """Subscribes raw to the selected topics and forwards every message to a Ros2McapWriter."""
+
+    def __init__(self, writer: Ros2McapWriter, *, namespace: str = DEFAULT_NAMESPACE,
+                 topics: Sequence[str] | None = None, discovery_period: float = 0.2,
+                 chunk_interval: float = DEFAULT_CHUNK_INTERVAL_NS / 1e9) -> None:
+        super().__init__(NODE_NAME)
+        self.writer = writer
+        self.namespace = namespace
+        self.explicit_topics = set(topics) if topics else None
+        self.chunk_interval = chunk_interval
+        self._recorded: dict[str, object] = {}
+        self._skipped: set[str] = set()
+        self.received: dict[str, int] = {}
+        self._discover()
+        self.create_timer(discovery_period, self._discover)
+        self.create_timer(min(0.25, chunk_interval / 4.0), self._flush_idle_chunk)
+
+    def wants(self, topic: str) -> bool:
+        if self.explicit_topics is not None:
+            return topic in self.explicit_topics
+        return topic == "/clock" or in_namespace(topic, self.namespace)
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self._skipped or not self.wants(topic):
+                continue
+            endpoints = self.get_publishers_info_by_topic(topic)
+            if not endpoints:
+                continue  # only subscribers so far: wait for a publisher to learn its QoS
+            if len(types) != 1:
+                self.get_logger().warning(f"not recording {topic}: several types {types}")
+                self._skipped.add(topic)
+                continue
+            self._subscribe(topic, types[0], [e.qos_profile for e in endpoints])
+
+    def _subscribe(self, topic: str, type_name: str, offers: list[QoSProfile]) -> None:
+        try:
+            msg_type = message_class(type_name)
+            self.writer.add_topic(topic, type_name, [offered_profile(q) for q in offers])
+        except (ImportError, AttributeError, ValueError, DefinitionNotFoundError) as error:
+            self.get_logger().warning(f"not recording {topic} ({type_name}): {error}")
+            self._skipped.add(topic)
+            return
+        self.received[topic] = 0
+        self._recorded[topic] = self.create_subscription(
+            msg_type, topic, lambda data, info, topic=topic: self._on_message(topic, data, info),
+            subscription_qos(offers), raw=True)
+        self.get_logger().info(f"recording {topic} ({type_name})")
+
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        received = info.get("received_timestamp") or time.time_ns()
+        source = info.get("source_timestamp") or received
+        self.writer.write(topic, data, received, source)
+        self.received[topic] += 1
+
+    def _flush_idle_chunk(self) -> None:
+        self.writer.flush_if_older_than(self.chunk_interval)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="recorder", description="Record a run's topics (raw CDR) to a rosbag2-compatible MCAP file.")
+    parser.add_argument("--out", type=Path, default=Path("run.mcap"), help="bag file (default run.mcap)")
+    parser.add_argument("--namespace", default=DEFAULT_NAMESPACE,
+                        help="record every topic under this namespace, plus /clock (default /pendulum)")
+    parser.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                        help="record exactly these topics instead")
+    parser.add_argument("--metadata", type=Path, default=None,
+                        help="JSON or YAML file of run information to store as metadata records")
+    parser.add_argument("--chunk-interval", type=float, default=DEFAULT_CHUNK_INTERVAL_NS / 1e9,
+                        help="close a chunk at least this often [s] (bounds the loss on a crash)")
+    parser.add_argument("--discovery-period", type=float, default=0.2,
+                        help="how often to look for new topics [s]")
+    return parser
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv if args is None else ["recorder", *args]
+    options = build_parser().parse_args(remove_ros_args(argv)[1:])
+    try:
+        if not options.chunk_interval > 0.0 or not options.discovery_period > 0.0:
+            raise ValueError("--chunk-interval and --discovery-period must be > 0 s")
+        records = load_metadata_file(options.metadata) if options.metadata else {}
+        if options.out.parent != Path("."):
+            options.out.parent.mkdir(parents=True, exist_ok=True)
+        writer = Ros2McapWriter(options.out, chunk_interval_ns=round(options.chunk_interval * 1e9),
+                                custom_data=records.get("run"))
+    except (MetadataFileError, ValueError, OSError) as error:
+        print(f"recorder: {error}", file=sys.stderr)
+        return 2
+    counts: dict[str, int] = {}
+    try:
+        writer.add_metadata(RUN_RECORD, run_record(
+            "recorder", namespace=options.namespace, topics=options.topics or "",
+            chunk_interval=options.chunk_interval, out=str(options.out)))
+        for name, values in records.items():
+            writer.add_metadata(name, values)
+        writer.flush()
+        rclpy.init(args=argv)
+        node = RecorderNode(writer, namespace=options.namespace, topics=options.topics,
+                            discovery_period=options.discovery_period,
+                            chunk_interval=options.chunk_interval)
+        try:
+            rclpy.spin(node)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            counts = dict(node.received)
+            node.destroy_node()
+            rclpy.try_shutdown()
+    finally:
+        writer.close()
+    print(f"recorder: wrote {options.out}: "
+          + ", ".join(f"{topic} {count}" for topic, count in sorted(counts.items())), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
