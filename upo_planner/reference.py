@@ -7,6 +7,7 @@ the paper is one, the UPOs of the planner's catalog are others.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple, Protocol, runtime_checkable
 
 
@@ -55,8 +56,25 @@ class GenericOrbit:
         return f"GenericOrbit(amplitude={self.amplitude}, frequency={self.frequency})"
 
 
+def upo_reference(**options) -> OrbitReference:
+    """A catalog UPO phase-locked to the forcing, e.g. {type: upo, catalog: upo_catalog, orbit: P1a}
+    (see upo_planner.upo_reference.UpoReference; imported on use, it reads the catalog)."""
+    from .upo_reference import UpoReference
+
+    return UpoReference(**options)
+
+
+def switching_reference(**options) -> OrbitReference:
+    """A schedule of references with smooth transitions, e.g. {type: switching, transition: 2.0,
+    schedule: [{at: 0, reference: {...}}, ...]} (see upo_planner.upo_reference.SwitchingReference)."""
+    from .upo_reference import SwitchingReference
+
+    return SwitchingReference(**options)
+
+
 #: reference type name (as written in a scenario's `reference.type`) -> factory(**options)
-REFERENCE_TYPES: dict[str, type] = {"generic_orbit": GenericOrbit}
+REFERENCE_TYPES: dict[str, Callable[..., OrbitReference]] = {
+    "generic_orbit": GenericOrbit, "upo": upo_reference, "switching": switching_reference}
 
 
 def reference_from_spec(spec: dict | None) -> OrbitReference | None:

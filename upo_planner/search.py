@@ -274,9 +274,10 @@ class OrbitFinder:
             return []
         coarse = replace(section, steps_per_period=self.search.steps_per_period)
         coarse_shooting = replace(self.shooting, tolerance=self.coarse_tolerance)
+        coarse_progress = None if progress is None else (lambda s, d, t: progress(f"{s} (coarse)", d, t))
         first = distinct_orbits(coarse_shooting.refine(
             coarse, np.array([c.period for c in candidates]), np.array([c.state for c in candidates]),
-            progress))
+            coarse_progress))
         first = [r for r in first if r.period in wanted]
         if section.steps_per_period != coarse.steps_per_period and first:
             final = distinct_orbits(self.shooting.refine(
