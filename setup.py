@@ -12,12 +12,15 @@ CONSOLE_SCRIPTS = [
     "afsmc_controller = afsmc_controller.node:main",
     "orbit_reference = upo_planner.reference_node:main",
     "bringup = pendulum_sim.bringup:main",
+    "recorder = pendulum_bag.recorder:main",
+    "recover = pendulum_bag.recover:main",
 ]
 
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["pendulum_sim*", "afsmc_controller*", "upo_planner*"]),
+    packages=find_packages(include=["pendulum_sim*", "afsmc_controller*", "upo_planner*",
+                                   "pendulum_bag*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -94,7 +94,7 @@ def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float
         "gain": signals.get("gain"),
         "u_hat": signals.get("u_hat"),
         "u": signals.get("u", -delta_l),
-        "delta_l_raw": delta_l,  # the offline law has no output limits
+        "delta_l_raw": signals.get("delta_l_raw", delta_l),  # before the output limits
         "delta_l": delta_l,
         "f_hat": signals.get("f_hat"),
         "rejected_measurements": [0.0] * rows,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import json
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,8 +54,14 @@ def _interface_file(type_name: str, suffix: str) -> Path:
     package, name = split_type_name(type_name)
     try:
         share = Path(get_package_share_directory(package))
-    except (PackageNotFoundError, ValueError) as error:
-        raise DefinitionNotFoundError(f"package {package} of {type_name} not found: {error}") from None
+    except (PackageNotFoundError, ValueError, OSError) as error:
+        # not in the ament index (or AMENT_PREFIX_PATH unset): the interpreter's prefix is where
+        # the ROS wheels install their share/ directories
+        share = Path(sys.prefix) / "share" / package
+        if not share.is_dir():
+            raise DefinitionNotFoundError(
+                f"package {package} of {type_name} not found ({error}); is AMENT_PREFIX_PATH set?"
+            ) from None
     path = share / "msg" / f"{name}{suffix}"
     if not path.is_file():
         raise DefinitionNotFoundError(f"no {path} for {type_name}")

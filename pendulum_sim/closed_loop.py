@@ -34,7 +34,8 @@ class RunResult:
     duration: float
     data: np.ndarray
     #: the controller's other per-step signals beside COLUMNS (None without a controller):
-    #: error, error_rate, gain, u_hat, u, f_hat of shape (rows,), P_hat of shape (rows, rules)
+    #: error, error_rate, gain, u_hat, u, f_hat (and delta_l_raw, the command before the output
+    #: limits, where the law has them) of shape (rows,), P_hat of shape (rows, rules)
     signals: dict[str, np.ndarray] | None = None
 
     def column(self, name: str) -> np.ndarray:
@@ -71,8 +72,9 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
 def _signals(outputs: list) -> dict[str, np.ndarray] | None:
     if not outputs:
         return None
-    signals = {name: np.array([getattr(out, name) for out in outputs], dtype=float)
-               for name in ("error", "error_rate", "gain", "u_hat", "u", "f_hat")}
+    names = [name for name in ("error", "error_rate", "gain", "u_hat", "u", "f_hat", "delta_l_raw")
+             if hasattr(outputs[0], name)]
+    signals = {name: np.array([getattr(out, name) for out in outputs], dtype=float) for name in names}
     signals["P_hat"] = np.array([out.adaptive_vector for out in outputs], dtype=float)
     return signals
 

@@ -1,4 +1,5 @@
-"""`simulate`: run a scenario's closed loop offline and write trajectory.csv and metrics.json."""
+"""`simulate`: run a scenario's closed loop offline; write trajectory.csv, metrics.json and the
+run's bag run.mcap (the topics, types and encoding the ROS graph records, see pendulum_bag.offline)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+
+from pendulum_bag.offline import write_offline_run
 
 from .closed_loop import run_metrics, simulate, write_metrics, write_trajectory
 from .scenario import ScenarioError, load_scenario
@@ -31,7 +34,7 @@ def format_summary(name: str, duration: float, metrics: dict, wall: float, out: 
         f"  max tracking error   {show(metrics['max_tracking_error'], 'rad')}",
         f"  rms command          {show(metrics['rms_command'], 'mm', 1e3)}",
         f"  control energy       {show(metrics['control_energy'], 'm^2 s')}",
-        f"  wrote {out / 'trajectory.csv'} and {out / 'metrics.json'}",
+        f"  wrote {out / 'trajectory.csv'}, {out / 'metrics.json'} and {out / 'run.mcap'}",
     ])
 
 
@@ -63,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         write_trajectory(out / "trajectory.csv", result.data)
         write_metrics(out / "metrics.json", metrics)
-    except (ScenarioError, OSError) as error:
+        write_offline_run(result, out / "run.mcap")
+    except (ScenarioError, OSError, LookupError) as error:
         print(f"simulate: {error}", file=sys.stderr)
         return 2
     if not args.quiet:
