@@ -1,0 +1,54 @@
+# Parameters of afsmc_controller (the AFSMC law, Eqs. 3-7), with their defaults.
+# Use: ros2 run afsmc_pendulum afsmc_controller --ros-args --params-file config/afsmc_controller.yaml
+# The table in afsmc_controller/node.py (PARAMETERS) is the source; test_node_config checks this file.
+/**:
+  ros__parameters:
+    # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, inf]
+    surface_slope: 10.0
+    # eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0) [rad/s^2], range [0.0, inf]
+    reaching_rate: 0.5
+    # gamma of the adaptation law dP_hat/dt = gamma s Psi(s) (> 0) [1/s], range [0.0, inf]
+    adaptation_rate: 1.0
+    # H, bound of h_hat/h in [1/H, H] (>= 1), range [1.0, inf]
+    gain_margin: 1.0
+    # thickness of the saturation sat(s / boundary_layer) (> 0) [rad/s], range [0.0, inf]
+    boundary_layer: 1.0
+    # F of |f_hat - f| <= F (>= 0) [rad/s^2], range [0.0, inf]
+    uncertainty_bound: 3.0
+    # P of |p| <= P (>= 0) [rad/s^2], range [0.0, inf]
+    disturbance_bound: 2.5
+    # centres of the fuzzy sets over s (at least 2, strictly increasing) [rad/s]
+    centres: [-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0]
+    # bound of each |P_hat_r| (> 0) [rad/s^2], range [0.0, inf]
+    projection_bound: 20.0
+    # false gives the baseline SMC (p_hat = 0, no adaptation)
+    fuzzy_enabled: true
+    # step of the adaptation law's integration (> 0) [s], range [0.0, inf]
+    control_period: 0.001
+    nominal:
+      # nominal model a of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      a: 0.16
+      # nominal model b of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      b: 0.06
+      # nominal model d of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      d: 0.048
+      # nominal model D of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      D: 0.095
+      # nominal model m of Eq. 1 that f_hat and h_hat are built from [kg], range [0.0, inf], read-only after start
+      m: 0.0147
+      # nominal model I of Eq. 1 that f_hat and h_hat are built from [kg m^2], range [0.0, inf], read-only after start
+      I: 0.0001738
+      # nominal model k of Eq. 1 that f_hat and h_hat are built from [N/m], range [0.0, inf], read-only after start
+      k: 2.47
+      # nominal model zeta of Eq. 1 that f_hat and h_hat are built from [kg m^2/s], range [0.0, inf], read-only after start
+      zeta: 2.368e-05
+      # nominal model mu of Eq. 1 that f_hat and h_hat are built from [N m], range [0.0, inf], read-only after start
+      mu: 0.0001272
+      # nominal model g of Eq. 1 that f_hat and h_hat are built from [m/s^2], range [0.0, inf], read-only after start
+      g: 9.81
+      # nominal model omega of Eq. 1 that f_hat and h_hat are built from [rad/s], range [0.0, inf], read-only after start
+      omega: 5.61
+    # joint measured in joint_states, read-only after start
+    joint_name: "pendulum"
+    # actuator named in command, read-only after start
+    actuator_name: "string_actuator"

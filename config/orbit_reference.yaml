@@ -1,0 +1,19 @@
+# Parameters of orbit_reference (the streamed reference windows), with their defaults.
+# Use: ros2 run afsmc_pendulum orbit_reference --ros-args --params-file config/orbit_reference.yaml
+# The table in upo_planner/reference_node.py (PARAMETERS) is the source; test_node_config checks this file.
+/**:
+  ros__parameters:
+    # kind of reference streamed, one of generic_orbit, read-only after start
+    reference_type: "generic_orbit"
+    # amplitude A of the generic orbit phi_d = A sin(2 pi f t) [rad], read-only after start
+    amplitude: 2.3
+    # frequency f of the generic orbit (> 0) [Hz], range [0.0, inf], read-only after start
+    frequency: 1.0
+    # length of each streamed window (> 0, a whole multiple of sample_period) [s], range [0.0, inf], read-only after start
+    window: 1.0
+    # ROS time between two windows (> 0) [s], range [0.0, inf], read-only after start
+    publish_period: 0.1
+    # time between two points of a window (> 0, whole nanoseconds) [s], range [0.0, inf], read-only after start
+    sample_period: 0.001
+    # joint the reference is for, read-only after start
+    joint_name: "pendulum"

@@ -1,0 +1,57 @@
+# Parameters of pendulum_sim (the simulated pendulum, Eq. 1), with their defaults.
+# Use: ros2 run afsmc_pendulum pendulum_sim --ros-args --params-file config/pendulum_sim.yaml
+# The table in pendulum_sim/node.py (PARAMETERS) is the source; test_node_config checks this file.
+/**:
+  ros__parameters:
+    # how the plant is stepped, one of lockstep, realtime, read-only after start
+    mode: "lockstep"
+    # time between two samples (> 0, whole nanoseconds) [s], range [0.0, inf], read-only after start
+    control_period: 0.001
+    # RK4 steps per control period, range [1, inf], read-only after start
+    substeps: 10
+    # time of the first sample [s], range [0.0, inf], read-only after start
+    t0: 0.0
+    # initial state [phi, phi_dot] [rad, rad/s], read-only after start
+    initial_state: [0.0, 0.0]
+    model:
+      # true distance from the motor axis to the string attachment (Eq. 1) [m], range [0.0, inf], read-only after start
+      a: 0.16
+      # true length of the motor crank (Eq. 1) [m], range [0.0, inf], read-only after start
+      b: 0.06
+      # true diameter of the pulley (Eq. 1) [m], range [0.0, inf], read-only after start
+      d: 0.048
+      # true diameter of the disc (Eq. 1) [m], range [0.0, inf], read-only after start
+      D: 0.095
+      # true lumped mass on the disc (Eq. 1) [kg], range [0.0, inf], read-only after start
+      m: 0.0147
+      # true moment of inertia of the disc (Eq. 1) [kg m^2], range [0.0, inf], read-only after start
+      I: 0.0001738
+      # true stiffness of each spring (Eq. 1) [N/m], range [0.0, inf], read-only after start
+      k: 2.47
+      # true viscous damping coefficient (Eq. 1) [kg m^2/s], range [0.0, inf], read-only after start
+      zeta: 2.368e-05
+      # true dry-friction torque (Eq. 1) [N m], range [0.0, inf], read-only after start
+      mu: 0.0001272
+      # true gravitational acceleration (Eq. 1) [m/s^2], range [0.0, inf], read-only after start
+      g: 9.81
+      # true forcing frequency of the motor (Eq. 1) [rad/s], range [0.0, inf], read-only after start
+      omega: 5.61
+    disturbance:
+      # constant part of p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2]
+      bias: 0.0
+      # amplitude of the sinusoidal part of p(t) [rad/s^2]
+      amplitude: 0.0
+      # angular frequency of the sinusoidal part of p(t) (>= 0) [rad/s], range [0.0, inf]
+      frequency: 0.0
+      # phase of the sinusoidal part of p(t) [rad]
+      phase: 0.0
+    # wall time to wait for the command of a sample before holding the last one (> 0) [s], range [0.0, inf]
+    lockstep_timeout: 1.0
+    # lockstep pacing: sim seconds per wall second (0: as fast as possible), range [0.0, inf]
+    real_time_factor: 0.0
+    # sim time after which the plant stops stepping and idles (0: forever) [s], range [0.0, inf]
+    duration: 0.0
+    # joint named in joint_states, read-only after start
+    joint_name: "pendulum"
+    # actuator whose command is applied, read-only after start
+    actuator_name: "string_actuator"

@@ -1,0 +1,347 @@
+"""`pendulum_sim`: the simulated pendulum (`PendulumPlant`) as a ROS 2 node, like a rig's driver.
+
+Topics (relative names land in the node's namespace, /pendulum by default):
+
+* publishes ``joint_states`` (sensor_msgs/JointState): name [joint_name], position [phi] rad,
+  velocity [phi_dot] rad/s, header.stamp = the sample time t_k = Timing.stamp_ns(k);
+* publishes ``/clock`` (rosgraph_msgs/Clock) = t_k at every sample, so that the controller and
+  the reference run on the plant's time (this node itself runs on system time);
+* subscribes ``command`` (sensor_msgs/JointState): name [actuator_name], position [delta_l] m,
+  header.stamp = the stamp of the measurement it answers.
+
+Modes:
+
+* ``lockstep``: publish /clock and joint_states at t_k, wait for the command stamped t_k,
+  apply it, integrate one control period (`substeps` RK4 steps), publish t_k+1, and so on, as
+  fast as the graph answers (or paced at `real_time_factor`). Commands with other stamps are
+  ignored and counted. If the command for t_k has not come within `lockstep_timeout` wall
+  seconds, the last command is held, the miss is counted with a throttled warning and the plant
+  steps on: it never deadlocks.
+* ``realtime``: a wall-clock timer at control_period; each tick integrates one period with the
+  latest command held (zero-order hold) and publishes; a tick whose command has not come is
+  counted late. The latency from publishing t_k to receiving its command is recorded and
+  summarised at exit.
+
+In both modes the plant starts integrating only once the controller has answered: until the
+first command for t0 arrives it re-publishes the t0 state and /clock every 0.1 s, so that the
+nodes can come up in any order. After `duration` s of sim time (0: never) it publishes the last
+state, applies no more steps and idles.
+
+Model and timing parameters are read-only after start; the disturbance p(t), lockstep_timeout,
+real_time_factor and duration may change live.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from dataclasses import fields, replace
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from .model import Disturbance, PendulumParameters
+from .plant import PendulumPlant, PlantConfig, Timing
+from .ros_interface import (
+    CLOCK_QOS,
+    DEFAULT_NAMESPACE,
+    STREAM_QOS,
+    ParameterSpec,
+    changed_values,
+    check_finite,
+    declare_parameters,
+    group,
+    run_node,
+    set_stamp,
+)
+
+NODE_NAME = "pendulum_sim"
+MODES = ("lockstep", "realtime")
+#: wall period of re-publishing t0 before the first command, and of the lockstep timeout check [s]
+WAIT_PERIOD = 0.1
+
+_MODEL_UNITS = {"a": "m", "b": "m", "d": "m", "D": "m", "m": "kg", "I": "kg m^2", "k": "N/m",
+                "zeta": "kg m^2/s", "mu": "N m", "g": "m/s^2", "omega": "rad/s"}
+_MODEL_TEXT = {"a": "distance from the motor axis to the string attachment",
+               "b": "length of the motor crank", "d": "diameter of the pulley",
+               "D": "diameter of the disc", "m": "lumped mass on the disc",
+               "I": "moment of inertia of the disc", "k": "stiffness of each spring",
+               "zeta": "viscous damping coefficient", "mu": "dry-friction torque",
+               "g": "gravitational acceleration", "omega": "forcing frequency of the motor"}
+_DISTURBANCE = (("bias", "rad/s^2", "constant part of p(t) = bias + amplitude sin(frequency t + phase)"),
+                ("amplitude", "rad/s^2", "amplitude of the sinusoidal part of p(t)"),
+                ("frequency", "rad/s", "angular frequency of the sinusoidal part of p(t) (>= 0)"),
+                ("phase", "rad", "phase of the sinusoidal part of p(t)"))
+
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec("mode", "string", "lockstep", "", "how the plant is stepped", read_only=True,
+                  choices=MODES),
+    ParameterSpec("control_period", "double", Timing.control_period, "s",
+                  "time between two samples (> 0, whole nanoseconds)", minimum=0.0, read_only=True),
+    ParameterSpec("substeps", "int", Timing.substeps, "", "RK4 steps per control period",
+                  minimum=1, read_only=True),
+    ParameterSpec("t0", "double", Timing.t0, "s", "time of the first sample", minimum=0.0,
+                  read_only=True),
+    ParameterSpec("initial_state", "double_array", (0.0, 0.0), "rad, rad/s",
+                  "initial state [phi, phi_dot]", read_only=True),
+    *(ParameterSpec(f"model.{f.name}", "double", float(f.default), _MODEL_UNITS[f.name],
+                    f"true {_MODEL_TEXT[f.name]} (Eq. 1)", minimum=0.0, read_only=True)
+      for f in fields(PendulumParameters)),
+    *(ParameterSpec(f"disturbance.{name}", "double", 0.0, unit, text,
+                    minimum=0.0 if name == "frequency" else None)
+      for name, unit, text in _DISTURBANCE),
+    ParameterSpec("lockstep_timeout", "double", 1.0, "s",
+                  "wall time to wait for the command of a sample before holding the last one (> 0)",
+                  minimum=0.0),
+    ParameterSpec("real_time_factor", "double", 0.0, "",
+                  "lockstep pacing: sim seconds per wall second (0: as fast as possible)",
+                  minimum=0.0),
+    ParameterSpec("duration", "double", 0.0, "s",
+                  "sim time after which the plant stops stepping and idles (0: forever)",
+                  minimum=0.0),
+    ParameterSpec("joint_name", "string", "pendulum", "", "joint named in joint_states",
+                  read_only=True),
+    ParameterSpec("actuator_name", "string", "string_actuator", "",
+                  "actuator whose command is applied", read_only=True),
+)
+
+_LIVE = ("lockstep_timeout", "real_time_factor", "duration")
+
+
+def plant_config_from(values: dict) -> PlantConfig:
+    """Return the PlantConfig of the parameter values (ValueError naming what is invalid)."""
+    check_finite(values)
+    return PlantConfig(
+        parameters=PendulumParameters.from_mapping(group(values, "model")),
+        disturbance=Disturbance(**group(values, "disturbance")),
+        initial_state=tuple(values["initial_state"]),
+        timing=Timing(control_period=values["control_period"], substeps=values["substeps"],
+                      t0=values["t0"]))
+
+
+def _check_live(values: dict) -> None:
+    check_finite({name: values[name] for name in _LIVE})
+    if values["lockstep_timeout"] <= 0.0:
+        raise ValueError(f"lockstep_timeout must be > 0 s, got {values['lockstep_timeout']}")
+    for name in ("real_time_factor", "duration"):
+        if values[name] < 0.0:
+            raise ValueError(f"{name} must be >= 0, got {values[name]}")
+
+
+class PendulumSimNode(Node):
+    """Publishes the simulated pendulum's state and applies its commands (module docstring)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, namespace=DEFAULT_NAMESPACE, **kwargs)
+        values = declare_parameters(self, PARAMETERS)
+        if values["mode"] not in MODES:
+            raise ValueError(f"mode must be one of {list(MODES)}, got {values['mode']!r}")
+        _check_live(values)
+        self.mode = values["mode"]
+        self.plant = PendulumPlant(plant_config_from(values))
+        self._values = values
+        self._timing = self.plant.config.timing
+        self._period_ns = self._timing.period_ns
+        self._apply_live(values)
+        self.actuator_name = values["actuator_name"]
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self.timeouts = 0            # lockstep: samples stepped on with the held command
+        self.ignored_commands = 0    # commands for another stamp (or another actuator)
+        self.rejected_commands = 0   # malformed or non-finite commands
+        self.late_periods = 0        # realtime: ticks whose command had not come
+        self.latencies: list[float] = []  # realtime: wall s from publishing t_k to its command
+        self.started = False
+        self.finished = False
+        self._start_wall = 0.0
+        self._finish_wall = 0.0
+        self._stamp_ns = self._timing.stamp_ns(0)  # the sample published last
+        self._answered = False                       # its command has come
+        self._published_wall = 0.0
+        self._pace_origin: tuple[float, int] | None = None
+
+        self._joint_state = JointState()
+        self._joint_state.name = [values["joint_name"]]
+        self._joint_state.position = [0.0]
+        self._joint_state.velocity = [0.0]
+        self._clock_msg = Clock()
+        self._state_publisher = self.create_publisher(JointState, "joint_states", STREAM_QOS)
+        self._clock_publisher = self.create_publisher(Clock, "/clock", CLOCK_QOS)
+        on_command = self._on_command_lockstep if self.mode == "lockstep" else self._on_command_realtime
+        self.create_subscription(JointState, "command", on_command, STREAM_QOS)
+        self._wait_timer = self.create_timer(WAIT_PERIOD, self._on_wait_timer)
+        self._tick_timer = None
+        self._publish_state()
+        self.get_logger().info(
+            f"{self.mode} plant on {self.get_namespace()}: period {self._period_ns} ns, "
+            f"{self._timing.substeps} RK4 substeps, t0 = {self._timing.t0} s; waiting for the "
+            "first command")
+
+    # parameters ---------------------------------------------------------------------------
+    def _apply_live(self, values: dict) -> None:
+        self._timeout = values["lockstep_timeout"]
+        self._real_time_factor = values["real_time_factor"]
+        duration = values["duration"]
+        self._last_step = self._timing.steps_for(duration) if duration > 0.0 else None
+        self._pace_origin = None
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        changes = changed_values(parameters)
+        candidate = {**self._values, **changes}
+        try:
+            _check_live(candidate)
+            disturbance = Disturbance(**group(candidate, "disturbance"))
+        except (TypeError, ValueError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        if any(name.startswith("disturbance.") for name in changes):
+            self._set_disturbance(disturbance)
+        self._values = candidate
+        self._apply_live(candidate)
+        return SetParametersResult(successful=True)
+
+    def _set_disturbance(self, disturbance: Disturbance) -> None:
+        """Swap the plant for one with the new p(t), carrying its state over."""
+        old = self.plant
+        plant = PendulumPlant(replace(old.config, disturbance=disturbance))
+        plant.step_index, plant.phi, plant.phi_dot, plant.delta_l = (
+            old.step_index, old.phi, old.phi_dot, old.delta_l)
+        self.plant = plant
+
+    # publishing and stepping --------------------------------------------------------------
+    def _publish_state(self) -> None:
+        """Publish /clock and joint_states at the plant's current sample."""
+        plant = self.plant
+        stamp_ns = self._timing.t0_ns + plant.step_index * self._period_ns
+        self._stamp_ns = stamp_ns
+        clock = self._clock_msg.clock
+        set_stamp(clock, stamp_ns)
+        msg = self._joint_state
+        msg.header.stamp = clock
+        msg.position[0] = plant.phi
+        msg.velocity[0] = plant.phi_dot
+        self._published_wall = time.monotonic()
+        # the measurement first: it is what the controller waits for
+        self._state_publisher.publish(msg)
+        self._clock_publisher.publish(self._clock_msg)
+
+    def _step(self) -> None:
+        """Integrate one control period with the held command, then publish the new sample."""
+        if self.finished:
+            return
+        self.plant.update()
+        self._answered = False
+        if self._last_step is not None and self.plant.step_index >= self._last_step:
+            self.finished = True
+            self._finish_wall = time.monotonic()
+            self.get_logger().info(f"reached the duration: idling; {self.summary()}")
+        if self._real_time_factor > 0.0 and self.mode == "lockstep":
+            self._pace()
+        self._publish_state()
+
+    def _pace(self) -> None:
+        if self._pace_origin is None:
+            self._pace_origin = (time.monotonic(), self.plant.step_index)
+            return
+        wall0, step0 = self._pace_origin
+        due = wall0 + (self.plant.step_index - step0) * self._timing.control_period / self._real_time_factor
+        delay = due - time.monotonic()
+        if delay > 0.0:
+            time.sleep(delay)
+
+    def _command_value(self, msg: JointState) -> float | None:
+        names = msg.name
+        if len(names) and names[0] != self.actuator_name:
+            if self.actuator_name not in names:
+                self.ignored_commands += 1
+                return None
+            index = names.index(self.actuator_name)
+        else:
+            index = 0
+        position = msg.position
+        if len(position) <= index or not math.isfinite(position[index]):
+            self.rejected_commands += 1
+            self.get_logger().warn(f"rejecting a malformed or non-finite command ({self.rejected_commands} "
+                                   "so far): holding the last one", throttle_duration_sec=2.0)
+            return None
+        return position[index]
+
+    def _on_command_lockstep(self, msg: JointState) -> None:
+        stamp = msg.header.stamp
+        if stamp.sec * 1_000_000_000 + stamp.nanosec != self._stamp_ns or self._answered:
+            self.ignored_commands += 1
+            return
+        value = self._command_value(msg)
+        if value is None:
+            return
+        self.plant.set_command(value)
+        self._answered = True
+        if not self.started:
+            self.started = True
+            self._start_wall = time.monotonic()
+        self._step()
+
+    def _on_command_realtime(self, msg: JointState) -> None:
+        stamp = msg.header.stamp
+        if stamp.sec * 1_000_000_000 + stamp.nanosec != self._stamp_ns or self._answered:
+            self.ignored_commands += 1
+            return
+        value = self._command_value(msg)
+        if value is None:
+            return
+        self.latencies.append(time.monotonic() - self._published_wall)
+        self.plant.set_command(value)
+        self._answered = True
+        if not self.started:
+            self.started = True
+            self._start_wall = time.monotonic()
+            self._tick_timer = self.create_timer(self._timing.control_period, self._on_tick)
+
+    def _on_tick(self) -> None:
+        if not self._answered:
+            self.late_periods += 1
+        self._step()
+
+    def _on_wait_timer(self) -> None:
+        if self.finished:
+            return
+        if not self.started:
+            self._publish_state()  # t0 again, until controller and reference are up
+            return
+        if self.mode == "lockstep" and not self._answered \
+                and time.monotonic() - self._published_wall > self._timeout:
+            self.timeouts += 1
+            self.get_logger().warn(
+                f"no command for t = {self.plant.time} s within {self._timeout} s: holding "
+                f"delta_l = {self.plant.delta_l} m ({self.timeouts} timeouts)",
+                throttle_duration_sec=5.0)
+            self._step()
+
+    def summary(self) -> str:
+        """Return the run's counters (and realtime latency figures) as one line."""
+        text = (f"{self.plant.step_index} steps to t = {self.plant.time} s; {self.timeouts} lockstep "
+                f"timeouts, {self.ignored_commands} ignored and {self.rejected_commands} rejected "
+                "commands")
+        if self.started:
+            wall = (self._finish_wall if self.finished else time.monotonic()) - self._start_wall
+            text += f"; {self.plant.step_index / max(wall, 1e-9):.0f} steps/s of wall time"
+        if self.mode == "realtime" and self.latencies:
+            ordered = sorted(self.latencies)
+            p99 = ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
+            text += (f"; command latency median {statistics.median(ordered) * 1e3:.3f} ms, "
+                     f"p99 {p99 * 1e3:.3f} ms, {self.late_periods} late periods "
+                     f"({100.0 * self.late_periods / max(self.plant.step_index, 1):.3f} %)")
+        return text
+
+    def close(self) -> None:
+        self.get_logger().info(self.summary())
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PendulumSimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

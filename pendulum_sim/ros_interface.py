@@ -1,0 +1,302 @@
+"""What the three nodes share on the ROS side: parameter tables, QoS, stamps and `main`.
+
+Parameters are data (one table of `ParameterSpec` per node): the node declares them from the
+table with a ParameterDescriptor (description with the unit, range where one applies), reads
+them back as plain values, and `config/<node>.yaml` is rendered from and tested against the
+same table, so the node, its documentation and its params file cannot drift apart.
+
+Stamps travel as whole nanoseconds: `stamp_to_ns` / `set_stamp` convert exactly, and every
+conversion to seconds goes through `pendulum_sim.plant.time_from_nanoseconds`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+NANOSECONDS_PER_SECOND = 1_000_000_000
+
+#: every node runs in this namespace unless remapped with --ros-args -r __ns:=/other
+DEFAULT_NAMESPACE = "pendulum"
+
+#: joint_states, command, controller_state: reliable and deep enough that lockstep loses nothing
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+#: reference windows: the latest one is kept for a late-joining controller
+REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: /clock as the plant publishes it (the time source subscribes best effort, depth 1)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+_TYPES = {
+    "bool": (ParameterType.PARAMETER_BOOL, bool),
+    "int": (ParameterType.PARAMETER_INTEGER, int),
+    "double": (ParameterType.PARAMETER_DOUBLE, float),
+    "string": (ParameterType.PARAMETER_STRING, str),
+    "double_array": (ParameterType.PARAMETER_DOUBLE_ARRAY, tuple),
+}
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One declared parameter: name, type, default, unit, description and bounds.
+
+    `kind` is one of bool, int, double, string, double_array. `minimum` / `maximum` become the
+    descriptor's floating_point_range or integer_range (inclusive, as ROS ranges are; a strict
+    bound such as lambda > 0 is stated in the description and enforced by the node's check).
+    `read_only` parameters are fixed once the node has started.
+    """
+
+    name: str
+    kind: str
+    default: Any
+    unit: str
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    read_only: bool = False
+    choices: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.kind not in _TYPES:
+            raise ValueError(f"parameter {self.name}: unknown kind {self.kind!r}")
+        python_type = _TYPES[self.kind][1]
+        if not isinstance(self.default, python_type) or (self.kind != "bool"
+                                                          and isinstance(self.default, bool)):
+            raise TypeError(f"parameter {self.name}: default {self.default!r} is not {self.kind}")
+
+    @property
+    def value(self) -> Any:
+        """The default as rclpy declares it (arrays as lists)."""
+        return list(self.default) if self.kind == "double_array" else self.default
+
+    @property
+    def descriptor(self) -> ParameterDescriptor:
+        text = self.description
+        if self.unit:
+            text = f"{text} [{self.unit}]"
+        if self.choices:
+            text = f"{text}; one of {', '.join(self.choices)}"
+        descriptor = ParameterDescriptor(name=self.name, type=_TYPES[self.kind][0],
+                                         description=text, read_only=self.read_only)
+        if self.minimum is not None or self.maximum is not None:
+            if self.kind == "int":
+                descriptor.integer_range = [IntegerRange(
+                    from_value=int(self.minimum if self.minimum is not None else -2 ** 63),
+                    to_value=int(self.maximum if self.maximum is not None else 2 ** 63 - 1), step=0)]
+            elif self.kind == "double":
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.minimum if self.minimum is not None else -math.inf),
+                    to_value=float(self.maximum if self.maximum is not None else math.inf), step=0.0)]
+        return descriptor
+
+
+ParameterTable = Sequence[ParameterSpec]
+
+
+def declare_parameters(node: Node, table: ParameterTable) -> dict[str, Any]:
+    """Declare every parameter of `table` on `node` and return their values (see `plain_value`).
+
+    An integer given for a double (`-p duration:=3`, `initial_state: [0, 0]`) is taken as the
+    double it means; any other type mismatch raises ValueError naming the parameter.
+    """
+    overrides = getattr(node, "_parameter_overrides", {})
+    for spec in table:
+        given = overrides.get(spec.name)
+        if given is not None and spec.kind == "double" and given.type_ == Parameter.Type.INTEGER:
+            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
+        elif given is not None and spec.kind == "double_array" \
+                and given.type_ == Parameter.Type.INTEGER_ARRAY:
+            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY,
+                                             [float(v) for v in given.value])
+        try:
+            node.declare_parameter(spec.name, spec.value, spec.descriptor)
+        except (InvalidParameterTypeException, InvalidParameterValueException) as error:
+            raise ValueError(f"parameter {spec.name}: {error}") from None
+    return {spec.name: plain_value(node.get_parameter(spec.name).value) for spec in table}
+
+
+def plain_value(value: Any) -> Any:
+    """Return a parameter value as plain Python: arrays as tuples of floats."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+        return value
+    return tuple(float(v) for v in value)
+
+
+def changed_values(parameters: Iterable[Parameter]) -> dict[str, Any]:
+    """Return {name: plain value} of the parameters an on-set callback is asked to accept."""
+    return {p.name: plain_value(p.value) for p in parameters}
+
+
+def check_finite(values: Mapping[str, Any]) -> None:
+    """Raise ValueError naming the first double (or double array) value that is NaN or infinite."""
+    for name, value in values.items():
+        items = value if isinstance(value, tuple) else (value,)
+        for item in items:
+            if isinstance(item, float) and not math.isfinite(item):
+                raise ValueError(f"{name} must be finite, got {value}")
+
+
+def group(values: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """Return the values named `prefix.x` as {x: value} (e.g. model.a -> a)."""
+    start = prefix + "."
+    return {name[len(start):]: value for name, value in values.items() if name.startswith(start)}
+
+
+def params_file_text(node_names: str, table: ParameterTable, header: str = "") -> str:
+    """Render `table` as a ROS params file (`/**:` by default) with each default, unit and bound.
+
+    Dotted names (model.a) are written nested, the way rcl's YAML parser joins them again.
+    """
+    lines = [f"# {line}".rstrip() for line in header.strip().splitlines()]
+    lines += [f"{node_names}:", "  ros__parameters:"]
+    open_groups: list[str] = []
+    for spec in table:
+        *groups, leaf = spec.name.split(".")
+        common = 0
+        while common < min(len(groups), len(open_groups)) and groups[common] == open_groups[common]:
+            common += 1
+        open_groups = open_groups[:common]
+        for level in range(common, len(groups)):
+            lines.append("    " + "  " * level + f"{groups[level]}:")
+            open_groups.append(groups[level])
+        indent = "    " + "  " * len(groups)
+        comment = spec.description + (f" [{spec.unit}]" if spec.unit else "")
+        if spec.minimum is not None or spec.maximum is not None:
+            comment += f", range [{_yaml_scalar(spec.minimum) if spec.minimum is not None else '-inf'}, " \
+                       f"{_yaml_scalar(spec.maximum) if spec.maximum is not None else 'inf'}]"
+        if spec.choices:
+            comment += f", one of {', '.join(spec.choices)}"
+        if spec.read_only:
+            comment += ", read-only after start"
+        lines.append(f"{indent}# {comment}")
+        lines.append(f"{indent}{leaf}: {_yaml_value(spec)}")
+    return "\n".join(lines) + "\n"
+
+
+def _yaml_scalar(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace('"', '\\"') + '"'
+    return str(value)
+
+
+def _yaml_value(spec: ParameterSpec) -> str:
+    if spec.kind == "double_array":
+        return "[" + ", ".join(repr(float(v)) for v in spec.default) + "]"
+    return _yaml_scalar(spec.default)
+
+
+def flatten_params(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Return a nested `ros__parameters` mapping as {dotted.name: value}."""
+    flat: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_params(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """Return a builtin_interfaces/Time as whole nanoseconds."""
+    return stamp.sec * NANOSECONDS_PER_SECOND + stamp.nanosec
+
+
+def set_stamp(stamp: Any, nanoseconds: int) -> None:
+    """Set a builtin_interfaces/Time to whole nanoseconds (>= 0)."""
+    stamp.sec, stamp.nanosec = divmod(nanoseconds, NANOSECONDS_PER_SECOND)
+
+
+def whole_nanoseconds(name: str, seconds: float) -> int:
+    """Return `seconds` as whole nanoseconds; ValueError if it is not finite or not whole."""
+    if not math.isfinite(seconds):
+        raise ValueError(f"{name} must be finite, got {seconds}")
+    nanoseconds = round(seconds * 1e9)
+    if abs(seconds * 1e9 - nanoseconds) > 1e-3:
+        raise ValueError(f"{name} must be a whole number of nanoseconds, got {seconds!r} s")
+    return nanoseconds
+
+
+def use_sim_time_by_default(node: Node) -> None:
+    """Switch `node` to sim time (/clock) unless the user gave use_sim_time on the command line
+    or in a params file (rclpy keeps those overrides in Node._parameter_overrides)."""
+    overrides = getattr(node, "_parameter_overrides", {})
+    if "use_sim_time" not in overrides:
+        node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+
+
+def make_executor(kind: str = "events") -> rclpy.executors.Executor:
+    """Return the EventsExecutor (lower per-message overhead) or a SingleThreadedExecutor."""
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:  # pragma: no cover - rclpy without the experimental executor
+            pass
+    return rclpy.executors.SingleThreadedExecutor()
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None,
+             executor: str | None = None) -> int:
+    """Run one node in the Jazzy idiom; return the exit status (0 on SIGINT / SIGTERM).
+
+    SIGINT and SIGTERM end the spin loop at the next event or within 0.1 s (the handlers only
+    set a flag, so no callback is cut off halfway and nothing publishes on a shut-down
+    context); then the node is destroyed and rclpy shut down. A node whose start-up
+    parameters are invalid logs why and exits with status 2. `executor` (default: the
+    environment variable AFSMC_PENDULUM_EXECUTOR, else "events") picks the EventsExecutor or
+    the SingleThreadedExecutor ("single").
+    """
+    stop = []
+
+    def request_stop(signum: int, _frame: object) -> None:
+        stop.append(signum)
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = factory()
+    except (ValueError, TypeError) as error:
+        rclpy.logging.get_logger("afsmc_pendulum").fatal(f"invalid parameters: {error}")
+        rclpy.try_shutdown()
+        return 2
+    kind = executor or os.environ.get("AFSMC_PENDULUM_EXECUTOR", "events")
+    spinner = make_executor(kind)
+    try:
+        spinner.add_node(node)
+        # EventsExecutor.spin() of the Jazzy wheels neither fires timers nor returns on a
+        # signal; spin_once in a loop does both
+        while not stop and node.context.ok():
+            spinner.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for sig in previous:
+            signal.signal(sig, signal.SIG_IGN)  # a second signal during teardown is no error
+        close = getattr(node, "close", None)
+        if close is not None:
+            close()
+        spinner.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,183 @@
+"""`orbit_reference`: streams any OrbitReference as trajectory_msgs/JointTrajectory windows.
+
+Topic (relative, in the node's namespace, /pendulum by default):
+
+* ``reference`` (trajectory_msgs/JointTrajectory; reliable, transient_local, depth 1 so that a
+  late-joining controller gets the latest window): joint_names [joint_name], header.stamp =
+  the window start t_s, the current ROS time rounded down to a multiple of sample_period;
+  points j = 0..M (M = window / sample_period) with time_from_start = j * sample_period (exact
+  nanoseconds) and positions [phi_d] rad, velocities [phi_dot_d] rad/s, accelerations
+  [phi_ddot_d] rad/s^2 = reference.sample(time_from_nanoseconds(t_s + j * sample_period)),
+  exactly the values the offline loop samples.
+
+Timing: the node runs on the ROS clock (use_sim_time is true unless given otherwise). It
+publishes its first window as soon as the clock is valid: with sim time, when the first /clock
+message arrives (t = 0 is a valid sim time); then every publish_period of ROS time, and at
+once whenever the clock passes the middle of the last window.
+
+The reference is built by `reference_from_spec({type: reference_type, ...})`, so any type in
+REFERENCE_TYPES streams the same way; REFERENCE_OPTIONS names the parameters each type takes.
+Samples are cached by absolute sample index, so consecutive overlapping windows evaluate each
+time once, and a window is packed into CDR bytes in one call (see trajectory_cdr).
+"""
+
+from __future__ import annotations
+
+import math
+
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from trajectory_msgs.msg import JointTrajectory
+
+from pendulum_sim.plant import time_from_nanoseconds
+from pendulum_sim.ros_interface import (
+    CLOCK_QOS,
+    DEFAULT_NAMESPACE,
+    REFERENCE_QOS,
+    ParameterSpec,
+    check_finite,
+    declare_parameters,
+    run_node,
+    stamp_to_ns,
+    use_sim_time_by_default,
+    whole_nanoseconds,
+)
+
+from .reference import REFERENCE_TYPES, reference_from_spec
+from .trajectory_cdr import encode_window
+
+NODE_NAME = "orbit_reference"
+
+#: reference type -> the parameters of this node passed to its factory
+REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", "frequency")}
+
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec("reference_type", "string", "generic_orbit", "",
+                  "kind of reference streamed", read_only=True, choices=tuple(sorted(REFERENCE_TYPES))),
+    ParameterSpec("amplitude", "double", 2.3, "rad",
+                  "amplitude A of the generic orbit phi_d = A sin(2 pi f t)", read_only=True),
+    ParameterSpec("frequency", "double", 1.0, "Hz",
+                  "frequency f of the generic orbit (> 0)", minimum=0.0, read_only=True),
+    ParameterSpec("window", "double", 1.0, "s",
+                  "length of each streamed window (> 0, a whole multiple of sample_period)",
+                  minimum=0.0, read_only=True),
+    ParameterSpec("publish_period", "double", 0.1, "s",
+                  "ROS time between two windows (> 0)", minimum=0.0, read_only=True),
+    ParameterSpec("sample_period", "double", 0.001, "s",
+                  "time between two points of a window (> 0, whole nanoseconds)",
+                  minimum=0.0, read_only=True),
+    ParameterSpec("joint_name", "string", "pendulum", "", "joint the reference is for",
+                  read_only=True),
+)
+
+
+class WindowTiming:
+    """The window grid: sample_period and window length in whole nanoseconds, validated."""
+
+    def __init__(self, window: float, publish_period: float, sample_period: float) -> None:
+        check_finite({"window": window, "publish_period": publish_period,
+                      "sample_period": sample_period})
+        for name, value in (("window", window), ("publish_period", publish_period),
+                            ("sample_period", sample_period)):
+            if value <= 0.0:
+                raise ValueError(f"{name} must be > 0 s, got {value}")
+        self.sample_ns = whole_nanoseconds("sample_period", sample_period)
+        window_ns = whole_nanoseconds("window", window)
+        if window_ns % self.sample_ns:
+            raise ValueError(f"window ({window} s) must be a whole multiple of sample_period "
+                             f"({sample_period} s)")
+        self.samples = window_ns // self.sample_ns  # M: points j = 0..M
+        self.window_ns = window_ns
+        self.publish_ns = whole_nanoseconds("publish_period", publish_period)
+        self.offsets_ns = [j * self.sample_ns for j in range(self.samples + 1)]
+
+
+class OrbitReferenceNode(Node):
+    """Streams reference windows ahead of the ROS clock (see the module docstring)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, namespace=DEFAULT_NAMESPACE, **kwargs)
+        use_sim_time_by_default(self)
+        values = declare_parameters(self, PARAMETERS)
+        check_finite(values)
+        self.joint_name = values["joint_name"]
+        self.timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
+        kind = values["reference_type"]
+        spec = {"type": kind, **{name: values[name] for name in REFERENCE_OPTIONS.get(kind, ())}}
+        self.reference = reference_from_spec(spec)
+        if self.reference is None:
+            raise ValueError("reference_type none streams nothing; name a reference")
+        self._cache: dict[int, tuple[float, float, float]] = {}
+        self._last_start_ns: int | None = None
+        self._middle_ns = 0
+        self.windows_published = 0
+        self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+        self._sim_time = self.get_parameter("use_sim_time").value
+        self._clock_subscription = None
+        if self._sim_time:
+            # the time source's own /clock subscription sets the clock; this one only tells
+            # when the first message has come (t = 0 is valid) and watches the window middle
+            self._clock_subscription = self.create_subscription(
+                Clock, "/clock", self._on_clock, CLOCK_QOS)
+        self._timer = self.create_timer(time_from_nanoseconds(self.timing.publish_ns),
+                                        self._on_timer, clock=self.get_clock())
+        if not self._sim_time:
+            self.publish_window(self.get_clock().now().nanoseconds)
+        self.get_logger().info(
+            f"streaming {self.reference!r} on {self._publisher.topic_name}: windows of "
+            f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
+            f"{'sim' if self._sim_time else 'system'} time")
+
+    def _on_clock(self, msg: Clock) -> None:
+        now_ns = stamp_to_ns(msg.clock)
+        if self._last_start_ns is None or now_ns >= self._middle_ns:
+            self.publish_window(now_ns)
+
+    def _on_timer(self) -> None:
+        if self._sim_time and self._last_start_ns is None:
+            return  # no /clock yet: the clock is not valid
+        self.publish_window(self.get_clock().now().nanoseconds)
+
+    def window_start(self, now_ns: int) -> int:
+        """Return t_s = now rounded down to a multiple of sample_period [ns]."""
+        return now_ns - now_ns % self.timing.sample_ns
+
+    def window_samples(self, start_ns: int) -> tuple[list[float], list[float], list[float]]:
+        """Return phi_d, phi_dot_d, phi_ddot_d at t_s + j * sample_period, j = 0..M."""
+        sample_ns = self.timing.sample_ns
+        first = start_ns // sample_ns
+        cache = self._cache
+        sample = self.reference.sample
+        phi, phi_dot, phi_ddot = [], [], []
+        for index in range(first, first + self.timing.samples + 1):
+            values = cache.get(index)
+            if values is None:
+                values = cache[index] = tuple(sample(time_from_nanoseconds(index * sample_ns)))
+                if not all(math.isfinite(v) for v in values):
+                    raise ValueError(f"reference is not finite at t = {index * sample_ns} ns: {values}")
+            phi.append(values[0])
+            phi_dot.append(values[1])
+            phi_ddot.append(values[2])
+        for index in [i for i in cache if i < first]:
+            del cache[index]
+        return phi, phi_dot, phi_ddot
+
+    def publish_window(self, now_ns: int) -> None:
+        """Publish the window that starts at `now_ns` rounded down to the sample grid."""
+        start_ns = self.window_start(max(now_ns, 0))
+        if start_ns == self._last_start_ns:
+            return
+        phi, phi_dot, phi_ddot = self.window_samples(start_ns)
+        self._publisher.publish(encode_window(start_ns, self.joint_name, self.timing.offsets_ns,
+                                              phi, phi_dot, phi_ddot))
+        self._last_start_ns = start_ns
+        self._middle_ns = start_ns + self.timing.window_ns // 2
+        self.windows_published += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(OrbitReferenceNode, args, executor="single")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
