@@ -9,10 +9,12 @@ empty, not MCAP or not of the `ros2` profile raise BagError with a one-line mess
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -99,7 +101,8 @@ def scan(path: str | os.PathLike,
                     result.finished = True
         except BagError:
             raise
-        except (McapError, ValueError, EOFError, OSError) as error:
+        except (McapError, ValueError, EOFError, OSError, struct.error, zstandard.ZstdError) as error:
+            # a record cut short or damaged: the bag ends here
             if result is None:
                 raise BagError(f"{path}: unreadable MCAP header: {type(error).__name__} {error}") from None
             result.stopped = f"{type(error).__name__} {error}".strip()

@@ -1,0 +1,403 @@
+"""The bag format, without a ROS graph: CDR bytes, schemas, QoS and rosbag2 metadata, the offline
+run's bag, truncation and `recover` (all checked with independent readers: rosbags, mcap)."""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from pendulum_bag import cdr, ros2_format
+from pendulum_bag.bag_reader import BagError
+from pendulum_bag.mcap_writer import Ros2McapWriter
+from pendulum_bag.offline import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
+from pendulum_bag.recover import recover
+from pendulum_bag.ros2_format import QosProfile
+from pendulum_sim.closed_loop import simulate
+from pendulum_sim.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+DELIMITER = "=" * 80
+
+
+@pytest.fixture(scope="module")
+def offline_run(tmp_path_factory):
+    """A 1.2 s generic-orbit run and its bag."""
+    result = simulate(load_scenario("generic_orbit"), 1.2)
+    path = tmp_path_factory.mktemp("offline") / "run.mcap"
+    counts = write_offline_run(result, path, {"bench": {"host": "ci", "runs": 3}})
+    return result, path, counts
+
+
+# --- CDR -------------------------------------------------------------------------------------
+
+JOINT_STATE_CASES = [
+    (0, [], [], [], []),
+    (1_000_000_005, ["pendulum"], [1.0], [2.0], []),
+    (2_500_000_000, ["string_actuator"], [-0.01], [], []),
+    (7, ["a", "bb", "ccc"], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]),
+    (123_456_789_012, list(CONTROLLER_SIGNALS), [float(i) for i in range(14)], [], []),
+]
+
+
+@pytest.mark.parametrize("stamp, names, position, velocity, effort", JOINT_STATE_CASES)
+def test_joint_state_cdr_is_what_an_independent_encoder_writes(stamp, names, position, velocity, effort):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    data = cdr.joint_state(stamp, names, position, velocity, effort)
+    assert data == cdr.joint_state_generic(stamp, names, position, velocity, effort)
+    decoded = TYPESTORE.deserialize_cdr(data, "sensor_msgs/msg/JointState")  # strict about length
+    assert TYPESTORE.serialize_cdr(decoded, "sensor_msgs/msg/JointState") == data
+    message = deserialize_message(data, JointState)
+    assert (message.header.stamp.sec, message.header.stamp.nanosec) == divmod(stamp, 10**9)
+    assert list(message.name) == names
+    assert list(message.position) == position
+    assert list(message.velocity) == velocity
+    assert list(message.effort) == effort
+
+
+def test_serialize_message_pads_empty_float64_sequences():
+    """The reason for `cdr`: rclpy's buffer counts an 8-byte alignment after the length of an
+    empty float64[] even though nothing is written there, and leaves the extra tail
+    uninitialised; the stream itself is the exact CDR."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    one_joint = JointState(name=["pendulum"], position=[1.0], velocity=[2.0])
+    ours = cdr.joint_state(0, ["pendulum"], [1.0], [2.0])
+    theirs = bytes(serialize_message(one_joint))
+    assert (len(ours), len(theirs)) == (72, 76)
+    assert len(bytes(serialize_message(JointState()))) - len(cdr.joint_state(0, [], [])) == 8
+    full = JointState(name=["a"], position=[1.0], velocity=[2.0], effort=[3.0])
+    # with no empty float64[] the lengths agree (the padding bytes inside are not zeroed by rclpy)
+    assert len(bytes(serialize_message(full))) == len(cdr.joint_state(0, ["a"], [1.0], [2.0], [3.0]))
+    with pytest.raises(Exception, match="size mismatch"):
+        TYPESTORE.deserialize_cdr(theirs, "sensor_msgs/msg/JointState")
+
+
+def test_trajectory_and_clock_cdr():
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    points = [cdr.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
+    data = cdr.joint_trajectory(3_000_000_001, ["pendulum"], points)
+    assert data == cdr.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
+    decoded = TYPESTORE.deserialize_cdr(data, "trajectory_msgs/msg/JointTrajectory")
+    assert TYPESTORE.serialize_cdr(decoded, "trajectory_msgs/msg/JointTrajectory") == data
+    message = deserialize_message(data, JointTrajectory)
+    assert list(message.joint_names) == ["pendulum"]
+    assert [p.positions[0] for p in message.points] == [0.1 * j for j in range(5)]
+    assert message.points[4].time_from_start.nanosec == 4_000_000
+    mixed = [cdr.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), cdr.TrajectoryPoint([], [1.0], [], 6)]
+    data = cdr.joint_trajectory(9, ["a", "b"], mixed, "frame")
+    decoded = TYPESTORE.deserialize_cdr(data, "trajectory_msgs/msg/JointTrajectory")
+    assert TYPESTORE.serialize_cdr(decoded, "trajectory_msgs/msg/JointTrajectory") == data
+    clock = cdr.clock(5_000_000_007)
+    assert TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(clock, "rosgraph_msgs/msg/Clock"),
+                                   "rosgraph_msgs/msg/Clock") == clock
+    assert deserialize_message(clock, Clock).clock.nanosec == 7
+
+
+# --- schemas, hashes, QoS, rosbag2 metadata --------------------------------------------------
+
+@pytest.mark.parametrize("type_name, dependencies", [
+    ("sensor_msgs/msg/JointState", ["std_msgs/Header", "builtin_interfaces/Time"]),
+    ("trajectory_msgs/msg/JointTrajectory", ["std_msgs/Header", "builtin_interfaces/Time",
+                                             "trajectory_msgs/JointTrajectoryPoint",
+                                             "builtin_interfaces/Duration"]),
+    ("rosgraph_msgs/msg/Clock", ["builtin_interfaces/Time"]),
+])
+def test_message_definition_as_rosbag2_writes_it(type_name, dependencies):
+    from ament_index_python.packages import get_package_share_directory
+
+    text = ros2_format.message_definition(type_name)
+    package, name = type_name.split("/msg/")
+    own = (Path(get_package_share_directory(package)) / "msg" / f"{name}.msg").read_text()
+    assert text.startswith(own)
+    # each dependency once, depth first in sorted order, behind a line of 80 '=' and 'MSG: pkg/Type'
+    assert re.findall(r"\n={80}\nMSG: (\S+)\n", text) == dependencies
+    for block, dependency in zip(text.split("\n" + DELIMITER + "\n")[1:], dependencies):
+        package, name = dependency.split("/")
+        body = (Path(get_package_share_directory(package)) / "msg" / f"{name}.msg").read_text()
+        assert block.startswith(f"MSG: {dependency}\n{body}")
+    types = get_types_from_msg(text, type_name)  # an independent parser reads it
+    assert set(types) == {type_name, *(d.replace("/", "/msg/") for d in dependencies)}
+
+
+@pytest.mark.parametrize("type_name", ["sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
+                                       "rosgraph_msgs/msg/Clock"])
+def test_type_hash_is_rihs01_of_the_type(type_name):
+    value = ros2_format.type_description_hash(type_name)
+    assert re.fullmatch(r"RIHS01_[0-9a-f]{64}", value)
+    assert value == TYPESTORE.hash_rihs01(type_name)
+
+
+def test_qos_yaml_is_rosbag2_version_9():
+    text = ros2_format.dump_qos_profiles([STREAM_QOS])
+    assert text == "\n".join([
+        "- history: keep_last", "  depth: 100", "  reliability: reliable", "  durability: volatile",
+        "  deadline:", "    sec: 9223372036", "    nsec: 854775807",
+        "  lifespan:", "    sec: 9223372036", "    nsec: 854775807",
+        "  liveliness: automatic",
+        "  liveliness_lease_duration:", "    sec: 9223372036", "    nsec: 854775807",
+        "  avoid_ros_namespace_conventions: false"])
+    profiles = [QosProfile(history="unknown", depth=0, reliability="best_effort",
+                           durability="transient_local", deadline_ns=1_500_000_000),
+                STREAM_QOS]
+    text = ros2_format.dump_qos_profiles(profiles)
+    parsed = parse_qos(text)
+    assert [q.depth for q in parsed] == [0, 100]
+    assert parsed[0].reliability.name == "BEST_EFFORT"
+    assert parsed[0].durability.name == "TRANSIENT_LOCAL"
+    assert (parsed[0].deadline.sec, parsed[0].deadline.nsec) == (1, 500_000_000)
+    assert [QosProfile.from_rosbag2(node) for node in yaml.safe_load(text)] == profiles
+    assert ros2_format.dump_qos_profiles([]) == "[]"
+
+
+def test_serialized_metadata_is_rosbag2_bag_metadata():
+    topic = ros2_format.TopicRecord("/pendulum/joint_states", "sensor_msgs/msg/JointState", (STREAM_QOS,),
+                                    "RIHS01_" + "0" * 64, message_count=7)
+    text = ros2_format.bag_metadata_yaml([topic], "run.mcap", 1_000, 2_000, {"scenario": "x"})
+    node = yaml.safe_load(text)
+    assert list(node) == ["version", "storage_identifier", "duration", "starting_time", "message_count",
+                          "topics_with_message_count", "compression_format", "compression_mode",
+                          "relative_file_paths", "files", "custom_data", "ros_distro"]
+    assert node["version"] == 9 and node["storage_identifier"] == "mcap"
+    assert node["duration"] == {"nanoseconds": 2_000}
+    assert node["starting_time"] == {"nanoseconds_since_epoch": 1_000}
+    info = node["topics_with_message_count"][0]
+    assert info["message_count"] == 7
+    assert info["topic_metadata"]["offered_qos_profiles"][0]["history"] == "keep_last"
+    assert node["files"][0]["path"] == "run.mcap" and node["relative_file_paths"] == ["run.mcap"]
+    assert node["custom_data"] == {"scenario": "x"}
+    assert 'compression_format: ""' in text  # yaml-cpp's style for empty strings
+    assert "\n  - topic_metadata:\n      name: /pendulum/joint_states\n" in text
+    empty = yaml.safe_load(ros2_format.bag_metadata_yaml([], "run.mcap", 2**63 - 1, 0))
+    assert empty["topics_with_message_count"] == [] and empty["custom_data"] is None
+
+
+# --- the offline run's bag -------------------------------------------------------------------
+
+def test_offline_bag_decodes_with_rosbags(offline_run):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    result, path, counts = offline_run
+    rows = len(result.data)
+    assert rows == 1201
+    expected = {"/clock": rows, "/pendulum/joint_states": rows, "/pendulum/command": rows,
+                "/pendulum/controller_state": rows, "/pendulum/reference": 13}
+    assert counts == expected
+    decoded = Counter()
+    joint_states, commands, states, windows = [], [], [], []
+    with Reader(path) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == expected
+        assert {c.topic: c.msgtype for c in reader.connections}["/pendulum/reference"] == \
+            "trajectory_msgs/msg/JointTrajectory"
+        for connection in reader.connections:
+            assert connection.ext.serialization_format == "cdr"
+            assert len(connection.ext.offered_qos_profiles) == 1
+        for connection, timestamp, raw in reader.messages():
+            message = TYPESTORE.deserialize_cdr(raw, connection.msgtype)
+            decoded[connection.topic] += 1
+            if connection.topic == "/pendulum/joint_states":
+                joint_states.append((timestamp, message))
+                assert deserialize_message(raw, JointState).position[0] == message.position[0]
+            elif connection.topic == "/pendulum/command":
+                commands.append(message)
+            elif connection.topic == "/pendulum/controller_state":
+                states.append(message)
+            elif connection.topic == "/pendulum/reference":
+                windows.append(message)
+    assert dict(decoded) == expected
+    timing = result.scenario.timing
+    for k, (timestamp, message) in enumerate(joint_states):
+        assert timestamp == timing.stamp_ns(k)
+        assert (message.header.stamp.sec * 10**9 + message.header.stamp.nanosec) == timing.stamp_ns(k)
+        assert list(message.name) == ["pendulum"]
+    assert np.array_equal([m.position[0] for _, m in joint_states], result.column("phi"))
+    assert np.array_equal([m.velocity[0] for _, m in joint_states], result.column("phi_dot"))
+    assert np.array_equal([m.position[0] for m in commands], result.column("delta_l"))
+    assert all(list(m.name) == ["string_actuator"] for m in commands)
+    names = list(states[0].name)
+    assert names[:len(CONTROLLER_SIGNALS)] == list(CONTROLLER_SIGNALS)
+    rules = len(names) - len(CONTROLLER_SIGNALS)
+    assert names[len(CONTROLLER_SIGNALS):] == [f"P_hat_{r}" for r in range(rules)]
+    s = np.array([m.position[names.index("s")] for m in states])
+    assert np.array_equal(s, result.column("s"))
+    assert all(math.isfinite(v) for v in states[-1].position)
+    # windows: 1 s of points every control period, stamped at their start, every 0.1 s
+    assert [w.header.stamp.sec * 10**9 + w.header.stamp.nanosec for w in windows] == \
+        [timing.stamp_ns(k) for k in range(0, rows, 100)]
+    assert len(windows[0].points) == 1001
+    reference = result.scenario.reference
+    assert windows[3].points[17].positions[0] == reference.sample(timing.time(300 + 17)).phi
+    assert result.column("phi_ref")[317] == windows[3].points[17].positions[0]
+
+
+def test_offline_bag_is_written_like_rosbag2(offline_run):
+    result, path, _ = offline_run
+    with path.open("rb") as stream:
+        reader = make_reader(stream)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert header.profile == "ros2"
+    assert {s.name: s.encoding for s in summary.schemas.values()} == {
+        "rosgraph_msgs/msg/Clock": "ros2msg", "sensor_msgs/msg/JointState": "ros2msg",
+        "trajectory_msgs/msg/JointTrajectory": "ros2msg"}
+    for schema in summary.schemas.values():
+        assert schema.data.decode() == ros2_format.message_definition(schema.name)
+    for channel in summary.channels.values():
+        assert channel.message_encoding == "cdr"
+        assert set(channel.metadata) == {"offered_qos_profiles", "topic_type_hash"}
+        type_name = summary.schemas[channel.schema_id].name
+        assert channel.metadata["topic_type_hash"] == TYPESTORE.hash_rihs01(type_name)
+    qos = {c.topic: parse_qos(c.metadata["offered_qos_profiles"])[0] for c in summary.channels.values()}
+    assert qos["/pendulum/reference"].durability.name == "TRANSIENT_LOCAL"
+    assert qos["/pendulum/reference"].depth == 1
+    assert qos["/pendulum/joint_states"].depth == 100
+    assert qos["/pendulum/joint_states"].reliability.name == "RELIABLE"
+    # zstd chunks, none spanning a second of log time or more
+    assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
+    assert all(c.message_end_time - c.message_start_time < 1_000_000_000 for c in summary.chunk_indexes)
+    assert len(summary.chunk_indexes) == 2
+    assert summary.statistics.message_count == 4 * 1201 + 13
+    # the rosbag2 record says what the bag holds; run information beside it
+    bag = yaml.safe_load(metadata["rosbag2"]["serialized_metadata"])
+    assert bag["message_count"] == 4 * 1201 + 13
+    assert bag["duration"]["nanoseconds"] == 1_200_000_000
+    assert {t["topic_metadata"]["name"]: t["message_count"] for t in bag["topics_with_message_count"]}[
+        "/pendulum/reference"] == 13
+    assert bag["relative_file_paths"] == ["run.mcap"]
+    assert metadata["afsmc_pendulum"]["package_version"] == "0.1.0"
+    assert metadata["afsmc_pendulum"]["scenario"] == "generic_orbit"
+    assert yaml.safe_load(metadata["scenario"]["yaml"])["name"] == "generic_orbit"
+    assert metadata["afsmc_controller"]["surface_slope"] == "10.0"
+    assert metadata["bench"] == {"host": "ci", "runs": "3"}
+
+
+def test_offline_bag_messages_are_reproducible(offline_run, tmp_path):
+    result, path, _ = offline_run
+    again = tmp_path / "again.mcap"
+    write_offline_run(result, again)
+
+    def messages(p):
+        with p.open("rb") as stream:
+            return [(c.topic, m.log_time, m.publish_time, m.data)
+                    for _, c, m in make_reader(stream).iter_messages(log_time_order=False)]
+
+    assert messages(path) == messages(again)
+
+
+def test_simulate_writes_run_mcap(tmp_path):
+    from pendulum_sim.simulate_cli import main
+
+    assert main(["--scenario", "generic_orbit", "--duration", "0.3", "--out", str(tmp_path), "--quiet"]) == 0
+    with Reader(tmp_path / "run.mcap") as reader:
+        assert {c.topic: c.msgcount for c in reader.connections}["/pendulum/joint_states"] == 301
+
+
+# --- truncation, recover and bad files -------------------------------------------------------
+
+def _stream_messages(path: Path) -> list[Message]:
+    """Every message the mcap StreamReader yields before the file ends (complete or not)."""
+    found = []
+    try:
+        for record in StreamReader(path.open("rb"), validate_crcs=True).records:
+            if isinstance(record, Message):
+                found.append(record)
+    except Exception:  # noqa: BLE001 - the end of a truncated file
+        pass
+    return found
+
+
+def test_truncated_bag_reads_to_its_last_chunk_and_recovers(offline_run, tmp_path):
+    _, path, counts = offline_run
+    data = path.read_bytes()
+    with path.open("rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    total = sum(counts.values())
+    first_chunk_end = chunks[0].chunk_start_offset + chunks[0].chunk_length
+    # cut inside the second chunk: everything of the first is readable and recovered
+    for cut in (first_chunk_end + 10, chunks[1].chunk_start_offset + chunks[1].chunk_length - 1):
+        broken = tmp_path / f"broken_{cut}.mcap"
+        broken.write_bytes(data[:cut])
+        streamed = _stream_messages(broken)
+        assert streamed and max(m.log_time for m in streamed) == chunks[0].message_end_time
+        fixed = tmp_path / f"fixed_{cut}.mcap"
+        kept = recover(broken, fixed)
+        assert kept["messages"] == len(streamed) and not kept["finished_input"]
+        with Reader(fixed) as reader:
+            assert reader.message_count == len(streamed)
+            for connection, _, raw in reader.messages():
+                TYPESTORE.deserialize_cdr(raw, connection.msgtype)
+        with fixed.open("rb") as stream:
+            metadata = {m.name: m.metadata for m in make_reader(stream).iter_metadata()}
+        assert metadata["afsmc_pendulum"]["scenario"] == "generic_orbit"
+        assert yaml.safe_load(metadata["rosbag2"]["serialized_metadata"])["message_count"] == len(streamed)
+    # a finished file recovers to the same messages
+    kept = recover(path, tmp_path / "copy.mcap")
+    assert kept["messages"] == total and kept["finished_input"]
+
+
+def test_writer_file_is_streamable_while_open(tmp_path):
+    """Before close, the closed chunks are already in the file (what survives a SIGKILL)."""
+    path = tmp_path / "open.mcap"
+    writer = Ros2McapWriter(path)
+    writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
+    for k in range(2500):  # 2.5 s at 1 kHz
+        writer.write("/clock", cdr.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
+    streamed = _stream_messages(path)
+    assert len(streamed) == 2000  # the chunks [0, 1) s and [1, 2) s; [2, 2.5) s still open
+    writer.close()
+    assert len(_stream_messages(path)) == 2500
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such file"),
+    (b"", "empty file"),
+    (b"\x89MCA", "truncated before the MCAP header"),
+    (b"%PDF-1.5 definitely not a bag", "not an MCAP file"),
+    (b"\x89MCAP0\r\n\x01\x05\x00", "unreadable MCAP header"),
+])
+def test_recover_rejects_bad_files_in_one_line(tmp_path, content, message):
+    broken = tmp_path / "bad.mcap"
+    if content is not None:
+        broken.write_bytes(content)
+    with pytest.raises(BagError, match=message):
+        recover(broken, tmp_path / "out.mcap")
+    command = [sys.executable, "-m", "pendulum_bag.recover", str(broken), str(tmp_path / "o.mcap")]
+    run = subprocess.run(command, capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert run.returncode == 2
+    assert run.stdout == ""
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("recover: ") and message in lines[0]
+
+
+def test_recover_rejects_a_foreign_mcap_profile(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "foreign.mcap"
+    with path.open("wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros1", library="test")
+        writer.finish()
+    with pytest.raises(BagError, match="not a ROS 2 bag"):
+        recover(path, tmp_path / "out.mcap")
