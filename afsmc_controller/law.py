@@ -51,6 +51,7 @@ from pendulum_sim.model import (
     drift,
 )
 
+from .estimation import VelocityObserver
 from .fuzzy import FuzzyPartition, validate_centres
 
 DEFAULT_CENTRES = (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
@@ -72,6 +73,12 @@ class AfsmcConfig:
         projection_bound: bound of each |P_hat_r| [rad/s^2], > 0
         fuzzy_enabled: False gives the baseline SMC (p_hat = 0, no adaptation)
         control_period: step of the adaptation law's integration [s], > 0
+        output_limit: range of the command, |delta_l| <= output_limit [m], > 0
+        output_rate_limit: bound of |d delta_l / dt| [m/s], >= 0 (0: no rate limit)
+        observer_bandwidth: bandwidth of the angle-only rate observer [rad/s], > 0
+            (used when a measurement has no velocity; see estimation.VelocityObserver)
+
+    While the output is limited (range or rate) the adaptation is frozen (anti-windup).
     """
 
     surface_slope: float = 10.0
@@ -85,6 +92,9 @@ class AfsmcConfig:
     projection_bound: float = 20.0
     fuzzy_enabled: bool = True
     control_period: float = 1.0e-3
+    output_limit: float = 1.0
+    output_rate_limit: float = 0.0
+    observer_bandwidth: float = 100.0
 
     #: name -> (lower bound, whether the bound itself is allowed)
     BOUNDS = {
@@ -97,6 +107,9 @@ class AfsmcConfig:
         "disturbance_bound": (0.0, True),
         "projection_bound": (0.0, False),
         "control_period": (0.0, False),
+        "output_limit": (0.0, False),
+        "output_rate_limit": (0.0, True),
+        "observer_bandwidth": (0.0, False),
     }
 
     def __post_init__(self) -> None:
@@ -113,6 +126,9 @@ class AfsmcConfig:
         if not isinstance(self.fuzzy_enabled, bool):
             raise TypeError(f"fuzzy_enabled must be true or false, got {self.fuzzy_enabled!r}")
         object.__setattr__(self, "centres", validate_centres(self.centres))
+        if self.observer_bandwidth * self.control_period >= 1.0:
+            raise ValueError(f"observer_bandwidth {self.observer_bandwidth} rad/s is too high for a "
+                             f"control_period of {self.control_period} s (need their product < 1)")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any] | None = None,
@@ -133,8 +149,11 @@ class AfsmcConfig:
 class ControlOutput(NamedTuple):
     """One step of the law: the command and every internal signal (units of Eq. 2).
 
-    delta_l [m] = -u; u, u_hat, gain [m]; error [rad], error_rate [rad/s], s [rad/s];
-    f_hat, p_hat [rad/s^2]; adaptive_vector P_hat [rad/s^2] after this step's update.
+    delta_l [m]: the command after the output limits; delta_l_raw = -u [m] before them;
+    u, u_hat, gain [m]; error [rad], error_rate [rad/s], s [rad/s]; f_hat, p_hat [rad/s^2];
+    adaptive_vector P_hat [rad/s^2] after this step's update; phi_dot [rad/s] the rate used
+    (measured or estimated); limited: the output was clipped (adaptation frozen); accepted:
+    False when the input was not finite (then the previous command is held, nothing updated).
     """
 
     t: float
@@ -148,6 +167,10 @@ class ControlOutput(NamedTuple):
     f_hat: float
     p_hat: float
     adaptive_vector: tuple[float, ...]
+    delta_l_raw: float = math.nan
+    phi_dot: float = math.nan
+    limited: bool = False
+    accepted: bool = True
 
 
 def sliding_surface(error: Any, error_rate: Any, surface_slope: float) -> Any:
@@ -175,7 +198,12 @@ def saturation(x: float) -> float:
 
 
 class AfsmcController:
-    """One AFSMC loop on plain floats; `step` once per control period."""
+    """One AFSMC loop on plain floats; `step` once per control period.
+
+    `step` never raises on bad numbers: a non-finite input (or a law output that overflows)
+    is rejected, the previous command is held and the state is left as it was, so a broken
+    sensor cannot crash or wind up the loop. `rejected` counts such steps.
+    """
 
     def __init__(self, config: AfsmcConfig | None = None,
                  nominal: PendulumParameters | None = None) -> None:
@@ -188,28 +216,57 @@ class AfsmcController:
     def configure(self, config: AfsmcConfig) -> None:
         """Change the parameters; takes effect in the next step. The adaptive vector is kept
         unless the number of rules changes (then it restarts from zero)."""
-        old_size = getattr(self, "partition", None) and self.partition.size
+        old = getattr(self, "config", None)
         self.config = config
         self.partition = FuzzyPartition(config.centres)
-        if old_size != self.partition.size:
+        if old is None or len(old.centres) != len(config.centres):
             self.adaptive_vector = [0.0] * self.partition.size
+        if old is None or (old.observer_bandwidth, old.control_period) != (
+                config.observer_bandwidth, config.control_period):
+            self.observer = VelocityObserver(config.observer_bandwidth, config.control_period,
+                                             self._coefficients)
 
     def reset(self) -> None:
-        """Restart the adaptation from P_hat = 0."""
+        """Restart the adaptation from P_hat = 0, the observer and the output from zero."""
         self.adaptive_vector = [0.0] * self.partition.size
+        self.observer.reset()
+        self.last_command = 0.0
+        self.rejected = 0
 
-    def step(self, t: float, phi: float, phi_dot: float,
+    def hold(self, t: float) -> ControlOutput:
+        """Return the output of a period without a usable measurement: the last command held,
+        every internal signal NaN, nothing updated."""
+        nan = math.nan
+        held = self.last_command
+        return ControlOutput(t, held, -held, nan, nan, nan, nan, nan, nan, nan,
+                             tuple(self.adaptive_vector), held, nan, False, False)
+
+    def _reject(self, t: float) -> ControlOutput:
+        self.rejected += 1
+        return self.hold(t)
+
+    def step(self, t: float, phi: float, phi_dot: float | None,
              phi_d: float, phi_dot_d: float, phi_ddot_d: float) -> ControlOutput:
         """Return the command for the measurement (phi [rad], phi_dot [rad/s]) at time t [s]
         against the reference (phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2]); then
-        advance the adaptive vector by one control period. Non-finite input raises ValueError
-        and leaves the state untouched."""
-        if not math.isfinite(t + phi + phi_dot + phi_d + phi_dot_d + phi_ddot_d):  # one test if all good
-            for name, value in (("t", t), ("phi", phi), ("phi_dot", phi_dot), ("phi_d", phi_d),
-                                ("phi_dot_d", phi_dot_d), ("phi_ddot_d", phi_ddot_d)):
-                if not math.isfinite(value):
-                    raise ValueError(f"controller input {name} must be finite, got {value}")
+        advance the adaptive vector by one control period.
+
+        phi_dot None means the measurement has no rate: the observer estimates it from phi.
+        """
+        try:
+            return self._step(t, phi, phi_dot, phi_d, phi_dot_d, phi_ddot_d)
+        except (ValueError, OverflowError):  # e.g. cos of an absurd time: math domain error
+            return self._reject(t)
+
+    def _step(self, t: float, phi: float, phi_dot: float | None,
+              phi_d: float, phi_dot_d: float, phi_ddot_d: float) -> ControlOutput:
         config = self.config
+        if phi_dot is None:
+            if not _all_finite(t, phi):
+                return self._reject(t)
+            phi_dot = self.observer.update(t, phi, -self.last_command)[1]
+        if not _all_finite(t, phi, phi_dot, phi_d, phi_dot_d, phi_ddot_d):
+            return self._reject(t)
         error = phi - phi_d
         error_rate = phi_dot - phi_dot_d
         s = sliding_surface(error, error_rate, config.surface_slope)
@@ -223,12 +280,34 @@ class AfsmcController:
         u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, config.surface_slope, self.h_hat)
         gain = switching_gain(p_hat, u_hat, config, self.h_hat)
         u = u_hat - gain * saturation(s / config.boundary_layer)
-        if config.fuzzy_enabled:
+        if not math.isfinite(s + u):  # finite inputs can still overflow on the way
+            return self._reject(t)
+        delta_l = limit_output(-u, self.last_command, config)
+        limited = delta_l != -u
+        if config.fuzzy_enabled and not limited:
             rate = config.adaptation_rate * s * config.control_period
             bound = config.projection_bound
             P_hat[r] = min(max(P_hat[r] + rate * (1.0 - w), -bound), bound)
             P_hat[r + 1] = min(max(P_hat[r + 1] + rate * w, -bound), bound)
-        return ControlOutput(t, -u, u, u_hat, gain, s, error, error_rate, f_hat, p_hat, tuple(P_hat))
+        self.last_command = delta_l
+        return ControlOutput(t, delta_l, u, u_hat, gain, s, error, error_rate, f_hat, p_hat,
+                             tuple(P_hat), -u, phi_dot, limited, True)
+
+
+def _all_finite(*values: Any) -> bool:
+    """Return True when every value is a finite real number (and their sum does not overflow)."""
+    try:
+        return math.isfinite(sum(values))
+    except (TypeError, OverflowError):
+        return False
+
+
+def limit_output(delta_l: float, previous: float, config: AfsmcConfig) -> float:
+    """Return delta_l [m] clipped to the rate limit around `previous` and to the range limit."""
+    if config.output_rate_limit > 0.0:
+        step = config.output_rate_limit * config.control_period
+        delta_l = min(max(delta_l, previous - step), previous + step)
+    return min(max(delta_l, -config.output_limit), config.output_limit)
 
 
 class BatchAfsmcController:

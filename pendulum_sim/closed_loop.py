@@ -1,8 +1,11 @@
 """The offline closed loop: plant, AFSMC controller and reference stepped together (no ROS import).
 
-Sample k at t_k = t0 + k T: measure (phi, phi_dot), sample the reference, compute the command,
-hold it over [t_k, t_k + T] while RK4 integrates the plant. The run has one row per sample,
-k = 0..n with n = duration / T, so the last row is the state at t0 + duration.
+Sample k at t_k = t0 + k T: the sensor hands out a measurement (the state at t_k with ideal
+sensing; with a delay of d periods the one taken at t_{k-d}, answered against the reference at
+its own stamp), the controller computes the command, the actuator holds it over [t_k, t_k + T]
+while RK4 integrates the plant. The run has one row per sample, k = 0..n with n = duration / T,
+so the last row is the state at t0 + duration. Rows hold the true state and the reference at t_k
+(what the tracking metrics are about) beside the controller's command and signals.
 """
 
 from __future__ import annotations
@@ -58,7 +61,13 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
         t, phi, phi_dot = plant.state
         ref = reference.sample(t) if reference is not None else (nan, nan, nan)
         if controller is not None:
-            out = controller.step(t, phi, phi_dot, *ref)
+            measured = plant.measure()
+            if measured is None:  # the sensor's delay line is still filling
+                out = controller.hold(t)
+            else:
+                t_measured = timing.time(measured.step)
+                ref_measured = ref if measured.step == plant.step_index else reference.sample(t_measured)
+                out = controller.step(t_measured, measured.phi, measured.phi_dot, *ref_measured)
             plant.set_command(out.delta_l)
             outputs.append(out)
             rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))

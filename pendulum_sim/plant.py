@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .instruments import Actuator, ActuatorConfig, Measurement, Sensor, SensorConfig
 from .integrator import integrate_batch, integrate_scalar
 from .model import Disturbance, ModelCoefficients, PendulumParameters
 
@@ -98,6 +99,8 @@ class PlantConfig:
     disturbance: Disturbance = field(default_factory=Disturbance)
     initial_state: tuple[float, float] = (0.0, 0.0)
     timing: Timing = field(default_factory=Timing)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
 
     def __post_init__(self) -> None:
         if len(self.initial_state) != 2:
@@ -108,13 +111,19 @@ class PlantConfig:
 
 
 class PendulumPlant:
-    """One simulated pendulum: `set_command`, `update`, `state`, like a rig's driver."""
+    """One simulated pendulum: `set_command`, `update`, `state`, `measure`, like a rig's driver.
+
+    `state` is the true state; `measure()` is what the rig's sensor reports of it, and the
+    command reaches the pendulum through the rig's actuator (both ideal by default).
+    """
 
     def __init__(self, config: PlantConfig | None = None) -> None:
         self.config = config or PlantConfig()
         self._coefficients = self.config.parameters.coefficients()
         self._disturbance = self.config.disturbance.terms()
         self._integration_step = self.config.timing.integration_step
+        self.sensor = Sensor(self.config.sensor)
+        self.actuator = Actuator(self.config.actuator, self.config.timing.control_period)
         self.reset()
 
     def reset(self) -> None:
@@ -122,6 +131,13 @@ class PendulumPlant:
         self.step_index = 0
         self.phi, self.phi_dot = self.config.initial_state
         self.delta_l = 0.0
+        self.applied = 0.0
+        self.sensor.reset()
+        self.actuator.reset()
+
+    def measure(self) -> Measurement | None:
+        """Return what the sensor hands out at the current step (None while a delay fills)."""
+        return self.sensor.sample(self.step_index, self.phi, self.phi_dot)
 
     @property
     def time(self) -> float:
@@ -137,11 +153,13 @@ class PendulumPlant:
         self.delta_l = _check_finite("delta_l", delta_l)
 
     def update(self) -> tuple[float, float, float]:
-        """Integrate one control period with the held command and return the new state."""
+        """Move the actuator towards the held command, integrate one control period with its
+        position held, and return the new true state."""
         timing = self.config.timing
+        self.applied = self.actuator.advance(self.delta_l)
         self.phi, self.phi_dot = integrate_scalar(
             self.phi, self.phi_dot, timing.time(self.step_index), self._integration_step,
-            timing.substeps, -self.delta_l, self._coefficients, self._disturbance)
+            timing.substeps, -self.applied, self._coefficients, self._disturbance)
         self.step_index += 1
         return self.state
 

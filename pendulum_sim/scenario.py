@@ -11,6 +11,9 @@ offline `simulate` and the ROS graph. Shipped scenarios live in config/scenarios
       parameter_scale: {zeta: 1.3}   # true = value x factor: the plant-model mismatch
       disturbance: {bias: 2.0, amplitude: 0.5, frequency: 0.5, phase: 0.0}   # [rad/s^2, rad/s, rad]
       initial_state: [0.0, 0.0]      # [phi rad, phi_dot rad/s]
+      sensor: {counts_per_revolution: 1440, angle_noise: 0.0, rate_noise: 0.0,
+               delay_periods: 1, angle_only: true, seed: 0}     # default: ideal
+      actuator: {range_limit: 0.05, rate_limit: 1.0, time_constant: 0.002}  # [m, m/s, s]; 0: none
     controller:
       enabled: true
       nominal_parameters: {}         # the model f_hat, h_hat is built from
@@ -35,6 +38,7 @@ import yaml
 from afsmc_controller.law import AfsmcConfig
 from upo_planner.reference import OrbitReference, reference_from_spec
 
+from .instruments import ActuatorConfig, SensorConfig
 from .model import Disturbance, PendulumParameters
 from .plant import PlantConfig, Timing
 
@@ -43,7 +47,7 @@ SCENARIO_DIR = Path("config") / "scenarios"
 
 _TOP_KEYS = {"name", "description", "plant", "controller", "reference", "timing", "duration",
              "steady_window"}
-_PLANT_KEYS = {"parameters", "parameter_scale", "disturbance", "initial_state"}
+_PLANT_KEYS = {"parameters", "parameter_scale", "disturbance", "initial_state", "sensor", "actuator"}
 _CONTROLLER_KEYS = {"enabled", "nominal_parameters", "settings"}
 
 
@@ -107,7 +111,9 @@ def scenario_from_mapping(spec: Mapping[str, Any], name: str = "scenario") -> Sc
             disturbance=Disturbance(**_section(plant_spec, "disturbance",
                                                {"bias", "amplitude", "frequency", "phase"}, "plant.")),
             initial_state=tuple(plant_spec.get("initial_state", (0.0, 0.0))),
-            timing=timing)
+            timing=timing,
+            sensor=SensorConfig.from_mapping(_section(plant_spec, "sensor", set(), "plant.")),
+            actuator=ActuatorConfig.from_mapping(_section(plant_spec, "actuator", set(), "plant.")))
         nominal = PendulumParameters.from_mapping(
             _section(controller_spec, "nominal_parameters", set(), "controller."))
         settings = _section(controller_spec, "settings", set(), "controller.")

@@ -68,13 +68,45 @@ def test_invalid_controller_parameters_are_refused(name, value, message):
         AfsmcConfig.from_mapping({"lambda": 10.0})
 
 
-def test_non_finite_measurement_is_refused_without_touching_the_state():
+def test_non_finite_measurement_is_rejected_and_the_last_command_held():
     controller = AfsmcController()
-    controller.step(0.0, 0.1, 0.0, 0.0, 0.0, 0.0)
+    first = controller.step(0.0, 0.1, 0.0, 0.0, 0.0, 0.0)
     before = list(controller.adaptive_vector)
-    with pytest.raises(ValueError, match="phi_dot must be finite"):
-        controller.step(0.001, 0.1, math.nan, 0.0, 0.0, 0.0)
-    assert controller.adaptive_vector == before
+    for bad in (math.nan, math.inf, -math.inf):
+        out = controller.step(0.001, 0.1, bad, 0.0, 0.0, 0.0)
+        assert not out.accepted and out.delta_l == first.delta_l
+    assert controller.adaptive_vector == before and controller.rejected == 3
+    assert controller.step(0.002, 0.1, 0.0, 0.0, 0.0, 0.0).accepted
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+anything = st.one_of(st.floats(), st.just(None), st.integers(-10**30, 10**30))
+
+
+@given(st.lists(st.tuples(finite, anything, anything, anything, anything, anything), min_size=1,
+                max_size=20))
+def test_no_input_escapes_as_an_exception_or_an_output_out_of_limits(steps):
+    config = AfsmcConfig(output_limit=0.05, output_rate_limit=2.0)
+    controller = AfsmcController(config)
+    previous = 0.0
+    for t, phi, phi_dot, *ref in steps:
+        out = controller.step(t, phi, phi_dot, *ref)
+        assert math.isfinite(out.delta_l) and abs(out.delta_l) <= config.output_limit
+        assert abs(out.delta_l - previous) <= config.output_rate_limit * config.control_period + 1e-15
+        assert all(abs(p) <= config.projection_bound for p in controller.adaptive_vector)
+        previous = out.delta_l
+
+
+def test_output_limits_freeze_the_adaptation():
+    config = AfsmcConfig(output_limit=0.01, output_rate_limit=1.0)
+    controller = AfsmcController(config)
+    outputs = [controller.step(k * 1e-3, 1.0, 0.0, 0.0, 0.0, 0.0) for k in range(100)]
+    # the law asks for -0.13 m; the rate limit ramps the command by 1 mm per step, then the
+    # range limit holds it
+    assert outputs[0].delta_l_raw < -0.1
+    assert outputs[0].delta_l == pytest.approx(-1e-3) and outputs[5].delta_l == pytest.approx(-6e-3)
+    assert all(out.delta_l == -0.01 for out in outputs[10:]) and all(out.limited for out in outputs)
+    assert all(p == 0.0 for p in controller.adaptive_vector)  # anti-windup: nothing integrated
 
 
 def test_law_matches_equations_3_and_6():
