@@ -5,7 +5,8 @@
 Waits until every publisher has a subscriber (the recorder), publishes joint_states, command,
 controller_state and /clock at `rate` Hz and reference windows at 10 Hz for `duration` s of wall
 time (stamps t_k = k / rate), waits until reliable messages are acknowledged, then prints one
-JSON line {topic: messages published} and exits. With --late-topic-after, /pendulum/late
+JSON line {topic: messages published} and exits; a line `publishing <ns>` (system time) is
+printed first, when publishing starts. With --late-topic-after, /pendulum/late
 (std_msgs/String) is created only that many seconds after the start, to test discovery.
 """
 
@@ -53,6 +54,7 @@ def main() -> int:
             return 1
         time.sleep(0.02)
     time.sleep(0.2)
+    print(f"publishing {time.time_ns()}", flush=True)
     counts = dict.fromkeys(publishers, 0)
     period_ns = round(1e9 / options.rate)
     start = time.monotonic()
