@@ -141,3 +141,14 @@ def test_core_modules_import_no_ros():
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == ""
+
+
+def test_rig_rehearsal_stabilises_the_upo_within_the_actuator_limits(tmp_path):
+    rows, metrics = _run(tmp_path, "rig_rehearsal", 30.0)
+    scenario = load_scenario("rig_rehearsal")
+    limit, rate = scenario.controller.output_limit, scenario.controller.output_rate_limit
+    assert metrics["rms_tracking_error"] <= 0.05
+    commands = [r["delta_l"] for r in rows]
+    assert max(abs(c) for c in commands) <= limit
+    assert max(abs(b - a) for a, b in zip(commands, commands[1:])) <= rate * 1e-3 + 1e-12
+    assert scenario.plant.sensor.angle_only and scenario.plant.sensor.counts_per_revolution == 1440
