@@ -159,9 +159,35 @@ def analysis_parser() -> argparse.ArgumentParser:
     sec.add_argument("--points", type=int, default=20000, help="section points of the attractor")
     sec.add_argument("--out", type=Path, default=Path("docs/poincare_section"),
                      help="output prefix: writes PREFIX.png and PREFIX.json")
-    for command in (lyap, bif, sec):
+    sec.add_argument("--steps-per-period", type=int, default=280,
+                     help="RK4 steps per forcing period of the attractor's ensemble (default %(default)s)")
+    track = sub.add_parser("tracking", help="simulate scenarios and compare tracking error and effort")
+    track.add_argument("--scenarios", nargs="+", default=["generic_orbit", "upo_period1", "upo_period2"])
+    track.add_argument("--duration", type=float, default=30.0, help="simulated time [s]")
+    track.add_argument("--out", type=Path, default=Path("docs/upo_tracking"),
+                       help="output prefix: writes PREFIX.png and PREFIX.json")
+    for command in (lyap, bif, sec, track):
         command.add_argument("--quiet", action="store_true")
     return parser
+
+
+def _tracking(scenarios: list[str], duration: float, figure: Path, progress: ProgressBar) -> dict:
+    from pendulum_sim.closed_loop import run_metrics, simulate
+    from pendulum_sim.scenario import load_scenario
+
+    from . import analysis
+
+    runs, summary = {}, {}
+    for i, name in enumerate(scenarios):
+        progress("simulate", i, len(scenarios))
+        result = simulate(load_scenario(name), duration)
+        summary[name] = run_metrics(result)
+        runs[name] = {column: result.column(column)
+                      for column in ("t", "phi", "phi_dot", "phi_ref", "phi_dot_ref", "delta_l")}
+    progress("simulate", len(scenarios), len(scenarios))
+    progress.close()
+    analysis.plot_tracking(runs, figure)
+    return summary
 
 
 def analysis_main(argv: list[str] | None = None) -> int:
@@ -196,9 +222,19 @@ def analysis_main(argv: list[str] | None = None) -> int:
             analysis.plot_bifurcation(sweep, Path(f"{args.out}.png"))
             text = (f"bifurcation diagram: {args.count} frequencies in [{args.omega_min:g}, "
                     f"{args.omega_max:g}] rad/s, {args.record} section points each")
+        elif args.command == "tracking":
+            summary = _tracking(args.scenarios, args.duration, Path(f"{args.out}.png"), bar)
+            Path(f"{args.out}.json").write_text(json.dumps(summary, indent=2) + "\n")
+            first = args.scenarios[0]
+            base = summary[first]["control_energy"]
+            text = "\n".join(
+                f"{name:<16} rms error {m['rms_tracking_error']:.4g} rad, control energy "
+                f"{m['control_energy']:.4g} m^2 s ({m['control_energy'] / base:.4f} x {first})"
+                for name, m in summary.items())
         else:
             catalog = load_catalog(args.catalog)
-            points = analysis.attractor_section(catalog.section, args.points, progress=bar)
+            points = analysis.attractor_section(catalog.section, args.points,
+                                                steps_per_period=args.steps_per_period, progress=bar)
             bar.close()
             analysis.plot_section(points, catalog, Path(f"{args.out}.png"))
             marked = {o.id: [[float(v) for v in x] for x in o.section_points] for o in catalog.orbits}
