@@ -78,35 +78,38 @@ SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s",
            "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements")
 
 _DEFAULTS = AfsmcConfig()
-_GAINS = (
-    ("surface_slope", "1/s", "lambda of the sliding variable s = e_dot + lambda e (> 0)"),
-    ("reaching_rate", "rad/s^2", "eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0)"),
-    ("adaptation_rate", "1/s", "gamma of the adaptation law dP_hat/dt = gamma s Psi(s) (> 0)"),
-    ("gain_margin", "", "H, bound of h_hat/h in [1/H, H] (>= 1)"),
-    ("boundary_layer", "rad/s", "thickness of the saturation sat(s / boundary_layer) (> 0)"),
-    ("uncertainty_bound", "rad/s^2", "F of |f_hat - f| <= F (>= 0)"),
-    ("disturbance_bound", "rad/s^2", "P of |p| <= P (>= 0)"),
-    ("centres", "rad/s", "centres of the fuzzy sets over s (at least 2, strictly increasing)"),
-    ("projection_bound", "rad/s^2", "bound of each |P_hat_r| (> 0)"),
-    ("fuzzy_enabled", "", "false gives the baseline SMC (p_hat = 0, no adaptation)"),
-    ("control_period", "s", "step of the adaptation law's integration (> 0)"),
-)
+#: the AfsmcConfig fields declared as parameters -> (unit, description)
+_GAIN_TEXT = {
+    "surface_slope": ("1/s", "lambda of the sliding variable s = e_dot + lambda e (> 0)"),
+    "reaching_rate": ("rad/s^2", "eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0)"),
+    "adaptation_rate": ("1/s", "gamma of the adaptation law dP_hat/dt = gamma s Psi(s) (> 0)"),
+    "gain_margin": ("", "H, bound of h_hat/h in [1/H, H] (>= 1)"),
+    "boundary_layer": ("rad/s", "thickness of the saturation sat(s / boundary_layer) (> 0)"),
+    "uncertainty_bound": ("rad/s^2", "F of |f_hat - f| <= F (>= 0)"),
+    "disturbance_bound": ("rad/s^2", "P of |p| <= P (>= 0)"),
+    "centres": ("rad/s", "centres of the fuzzy sets over s (at least 2, strictly increasing)"),
+    "projection_bound": ("rad/s^2", "bound of each |P_hat_r| (> 0)"),
+    "fuzzy_enabled": ("", "false gives the baseline SMC (p_hat = 0, no adaptation)"),
+    "control_period": ("s", "step of the adaptation law's integration (> 0)"),
+}
 _NOMINAL_UNITS = {"a": "m", "b": "m", "d": "m", "D": "m", "m": "kg", "I": "kg m^2", "k": "N/m",
                   "zeta": "kg m^2/s", "mu": "N m", "g": "m/s^2", "omega": "rad/s"}
 
 
-def _gain_spec(name: str, unit: str, description: str) -> ParameterSpec:
+def _gain_spec(name: str) -> ParameterSpec:
     default = getattr(_DEFAULTS, name)
-    if name == "centres":
-        return ParameterSpec(name, "double_array", tuple(default), unit, description)
+    unit, description = _GAIN_TEXT[name]
+    if isinstance(default, tuple):
+        return ParameterSpec(name, "double_array", tuple(float(v) for v in default), unit, description)
     if isinstance(default, bool):
         return ParameterSpec(name, "bool", default, unit, description)
-    lower = AfsmcConfig.BOUNDS[name][0]
+    lower = AfsmcConfig.BOUNDS.get(name, (None, True))[0]
     return ParameterSpec(name, "double", float(default), unit, description, minimum=lower)
 
 
+GAIN_NAMES = tuple(_GAIN_TEXT)
 PARAMETERS: tuple[ParameterSpec, ...] = (
-    *(_gain_spec(*gain) for gain in _GAINS),
+    *(_gain_spec(name) for name in GAIN_NAMES),
     *(ParameterSpec(f"nominal.{f.name}", "double", float(f.default), _NOMINAL_UNITS[f.name],
                     f"nominal model {f.name} of Eq. 1 that f_hat and h_hat are built from",
                     minimum=0.0, read_only=True)
@@ -116,11 +119,11 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("actuator_name", "string", "string_actuator", "", "actuator named in command",
                   read_only=True),
 )
-GAIN_NAMES = tuple(name for name, _unit, _text in _GAINS)
 
 
 def config_from(values: dict) -> AfsmcConfig:
-    """Return the AfsmcConfig of the gain parameters in `values` (ValueError if invalid)."""
+    """Return the AfsmcConfig of the gain parameters in `values` (ValueError if invalid);
+    AfsmcConfig fields that are not parameters keep their defaults."""
     check_finite({name: values[name] for name in GAIN_NAMES})
     return AfsmcConfig(**{name: values[name] for name in GAIN_NAMES})
 
@@ -275,8 +278,11 @@ class AfsmcControllerNode(Node):
         self._command_publisher.publish(command)
         state = self._state
         state.header.stamp = command.header.stamp
+        raw = getattr(out, "delta_l_raw", -out.u)
+        if not math.isfinite(raw):
+            raw = -out.u
         state.position = [phi_d, phi_dot_d, phi_ddot_d, out.error, out.error_rate, out.s,
-                          out.p_hat, out.gain, out.u_hat, out.u, out.delta_l, out.delta_l,
+                          out.p_hat, out.gain, out.u_hat, out.u, raw, out.delta_l,
                           out.f_hat, float(self.rejected_measurements), *out.adaptive_vector]
         self._state_publisher.publish(state)
 

@@ -192,6 +192,7 @@ class PendulumSimNode(Node):
         changes = changed_values(parameters)
         candidate = {**self._values, **changes}
         try:
+            check_finite(changes)
             _check_live(candidate)
             disturbance = Disturbance(**group(candidate, "disturbance"))
         except (TypeError, ValueError) as error:

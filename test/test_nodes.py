@@ -1,0 +1,434 @@
+"""Node-level tests of the ROS graph: each node alone, driven and observed by an rclpy probe.
+
+Each test starts its node(s) as separate processes in a ROS domain of its own (the `ros_env`
+fixture) and checks the topic contract of DESIGN.md section 3 against the offline core: the
+plant's states and the controller's commands are compared bit for bit with PendulumPlant and
+AfsmcController fed the same inputs.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytest.importorskip("rclpy")
+
+from builtin_interfaces.msg import Duration  # noqa: E402
+from node_harness import ROOT, NodeProcess, Probe  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from afsmc_controller import node as controller_node  # noqa: E402
+from afsmc_controller.law import AfsmcController  # noqa: E402
+from pendulum_sim import node as plant_node  # noqa: E402
+from pendulum_sim.model import Disturbance  # noqa: E402
+from pendulum_sim.plant import PendulumPlant, PlantConfig, time_from_nanoseconds  # noqa: E402
+from pendulum_sim.ros_interface import (  # noqa: E402
+    CLOCK_QOS,
+    REFERENCE_QOS,
+    STREAM_QOS,
+    flatten_params,
+    set_stamp,
+    stamp_to_ns,
+)
+from upo_planner import reference_node  # noqa: E402
+from upo_planner.reference import GenericOrbit  # noqa: E402
+
+MS = 1_000_000  # ns
+TABLES = {"pendulum_sim": plant_node.PARAMETERS, "afsmc_controller": controller_node.PARAMETERS,
+          "orbit_reference": reference_node.PARAMETERS}
+SIGNALS = ["phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s", "p_hat", "gain",
+           "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements"]
+
+
+def _measurement(stamp_ns: int, phi: float, phi_dot: float, name: str = "pendulum") -> JointState:
+    msg = JointState(name=[name], position=[phi], velocity=[phi_dot])
+    set_stamp(msg.header.stamp, stamp_ns)
+    return msg
+
+
+def _command(stamp_ns: int, delta_l: float) -> JointState:
+    msg = JointState(name=["string_actuator"], position=[delta_l])
+    set_stamp(msg.header.stamp, stamp_ns)
+    return msg
+
+
+def _stamps(messages: list) -> list[int]:
+    return [stamp_to_ns(m.header.stamp) for m in messages]
+
+
+def _reasons(results) -> list[str]:
+    return [r.reason for r in results if not r.successful]
+
+
+# ---------------------------------------------------------------------------------------------
+# no ROS processes
+
+
+def test_config_files_hold_every_parameter_default():
+    """config/<node>.yaml names exactly the parameters of the node's table, with its defaults."""
+    for name, table in TABLES.items():
+        document = yaml.safe_load((ROOT / "config" / f"{name}.yaml").read_text())
+        assert list(document) == ["/**"], name
+        values = flatten_params(document["/**"]["ros__parameters"])
+        assert list(values) == [spec.name for spec in table], name
+        for spec in table:
+            value = values[spec.name]
+            if spec.kind == "double_array":
+                assert tuple(value) == spec.default and all(isinstance(v, float) for v in value)
+            else:
+                assert value == spec.default and type(value) is type(spec.default), spec.name
+
+
+def test_parameter_descriptors_state_unit_and_range():
+    for table in TABLES.values():
+        for spec in table:
+            descriptor = spec.descriptor
+            assert descriptor.name == spec.name and descriptor.description
+            if spec.unit:
+                assert f"[{spec.unit}]" in descriptor.description
+            if spec.minimum is not None and spec.kind == "double":
+                assert descriptor.floating_point_range[0].from_value == spec.minimum
+            if spec.minimum is not None and spec.kind == "int":
+                assert descriptor.integer_range[0].from_value == spec.minimum
+    by_name = {spec.name: spec for spec in controller_node.PARAMETERS}
+    assert by_name["surface_slope"].default == 10.0 and by_name["centres"].kind == "double_array"
+    assert by_name["nominal.I"].read_only and not by_name["boundary_layer"].read_only
+
+
+def test_ros2_run_finds_every_console_script(ros_env):
+    """`ros2 run afsmc_pendulum <exe>` looks up <prefix>/lib/afsmc_pendulum/<exe> of the package
+    found in the ament index; every console script of setup.py must be there, executable."""
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+    os.environ["AMENT_PREFIX_PATH"] = ros_env["AMENT_PREFIX_PATH"]
+    prefix = Path(get_package_prefix("afsmc_pendulum"))
+    tree = ast.parse((ROOT / "setup.py").read_text())
+    scripts = next(ast.literal_eval(node.value) for node in ast.walk(tree) if isinstance(node, ast.Assign)
+                   and getattr(node.targets[0], "id", "") == "CONSOLE_SCRIPTS")
+    names = [entry.split("=")[0].strip() for entry in scripts]
+    assert {"pendulum_sim", "afsmc_controller", "orbit_reference"} <= set(names)
+    for name in names:
+        path = prefix / "lib" / "afsmc_pendulum" / name
+        assert path.is_file() and os.access(path, os.X_OK), f"{path} is not an executable file"
+    share = Path(get_package_share_directory("afsmc_pendulum"))
+    assert (share / "launch" / "afsmc.launch.py").is_file()
+    for name in TABLES:
+        assert (share / "config" / f"{name}.yaml").is_file()
+
+
+# ---------------------------------------------------------------------------------------------
+# pendulum_sim
+
+
+def test_plant_lockstep_contract(ros_env, tmp_path):
+    """t0 is re-published until answered; each command stamped t_k steps the plant exactly as
+    PendulumPlant does; other stamps are ignored; a missing command is held after the timeout."""
+    timeout = 0.5
+    ros_args = ["-p", "initial_state:=[0.3, -0.2]", "-p", f"lockstep_timeout:={timeout}",
+                "-p", "disturbance.bias:=1.5", "-p", "model.zeta:=3.0e-5"]
+    with NodeProcess("pendulum_sim", ros_env, tmp_path, ros_args) as sim, Probe(ros_env) as probe:
+        states = probe.listen(JointState, "/pendulum/joint_states", STREAM_QOS)
+        clocks = probe.listen(Clock, "/clock", CLOCK_QOS)
+        commands = probe.node.create_publisher(JointState, "/pendulum/command", STREAM_QOS)
+        probe.spin_until(lambda: len(states) >= 3 and clocks, 30.0, "t0 re-published")
+        assert set(_stamps(states)) == {0}, "the plant must not step before the first command"
+        assert {stamp_to_ns(c.clock) for c in clocks} == {0}
+        first = states[0]
+        assert list(first.name) == ["pendulum"]
+        assert list(first.position) == [0.3] and list(first.velocity) == [-0.2]
+        assert ("pendulum_sim", "/pendulum") in probe.node.get_node_names_and_namespaces()
+        probe.wait_for_subscriber(commands)
+
+        offline = PendulumPlant(PlantConfig(
+            parameters=PlantConfig().parameters.with_values(zeta=3.0e-5),
+            disturbance=Disturbance(bias=1.5), initial_state=(0.3, -0.2)))
+        steps = 30
+        for k in range(steps):
+            stamp = k * MS
+            probe.spin_until(lambda stamp=stamp: stamp in _stamps(states), 20.0, f"the state at t_{k}")
+            state = states[_stamps(states).index(stamp)]
+            _, phi, phi_dot = offline.state
+            assert (state.position[0], state.velocity[0]) == (phi, phi_dot), f"step {k}"
+            delta_l = 1e-3 * math.sin(0.3 * k)
+            commands.publish(_command(stamp + 7 * MS, -0.05))  # another stamp: ignored
+            commands.publish(_command(stamp, delta_l))
+            offline.set_command(delta_l)
+            offline.update()
+        final = steps * MS
+        probe.spin_until(lambda: final in _stamps(states), 20.0, "the last answered step")
+        assert states[_stamps(states).index(final)].position[0] == offline.phi
+        probe.spin_until(lambda: final in {stamp_to_ns(c.clock) for c in clocks}, 20.0, "/clock at t_n")
+
+        # no answer: after lockstep_timeout the plant holds the last command and steps on
+        start = time.monotonic()
+        probe.spin_until(lambda: final + MS in _stamps(states), 20.0, "a step after the timeout")
+        assert time.monotonic() - start >= 0.8 * timeout
+        offline.update()
+        held = states[_stamps(states).index(final + MS)]
+        assert (held.position[0], held.velocity[0]) == (offline.phi, offline.phi_dot)
+        assert sim.stop(signal.SIGINT) == 0
+        output = sim.output()
+        assert "1 lockstep timeouts" in output and f"{steps} ignored" in output
+
+
+def test_plant_parameters_refused_with_reason_and_disturbance_live(ros_env, tmp_path):
+    with NodeProcess("pendulum_sim", ros_env, tmp_path) as sim, Probe(ros_env) as probe:
+        states = probe.listen(JointState, "/pendulum/joint_states", STREAM_QOS)
+        commands = probe.node.create_publisher(JointState, "/pendulum/command", STREAM_QOS)
+        name = "/pendulum/pendulum_sim"
+        refused = {
+            "model.a": Parameter("model.a", Parameter.Type.DOUBLE, 0.2),
+            "control_period": Parameter("control_period", Parameter.Type.DOUBLE, -1.0e-3),
+            "disturbance.bias": Parameter("disturbance.bias", Parameter.Type.DOUBLE, math.nan),
+            "disturbance.frequency": Parameter("disturbance.frequency", Parameter.Type.DOUBLE, -1.0),
+            "lockstep_timeout": Parameter("lockstep_timeout", Parameter.Type.DOUBLE, 0.0),
+        }
+        for key, parameter in refused.items():
+            reasons = _reasons(probe.set_parameters(name, [parameter]))
+            assert reasons and reasons[0], f"{key} = {parameter.value} must be refused with a reason"
+            assert key in reasons[0] or "read-only" in reasons[0], reasons[0]
+        assert probe.get_parameters(name, ["model.a", "disturbance.bias"]) == [0.16, 0.0]
+
+        # a valid disturbance acts from the next step on
+        ok = probe.set_parameters(name, [Parameter("disturbance.bias", Parameter.Type.DOUBLE, 4.0)])
+        assert all(r.successful for r in ok)
+        probe.spin_until(lambda: states, 20.0, "the t0 state")
+        probe.wait_for_subscriber(commands)
+        commands.publish(_command(0, 0.0))
+        probe.spin_until(lambda: MS in _stamps(states), 20.0, "the first step")
+        offline = PendulumPlant(PlantConfig(disturbance=Disturbance(bias=4.0)))
+        offline.update()
+        assert states[_stamps(states).index(MS)].velocity[0] == offline.phi_dot != 0.0
+        assert sim.stop(signal.SIGTERM) == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# afsmc_controller
+
+
+def _window_message(start_ns: int, points: int, sample_ns: int = MS) -> JointTrajectory:
+    """A reference window built with plain rclpy messages (not the node's CDR packer)."""
+    orbit = GenericOrbit()
+    msg = JointTrajectory(joint_names=["pendulum"])
+    set_stamp(msg.header.stamp, start_ns)
+    for j in range(points):
+        phi, phi_dot, phi_ddot = orbit.sample(time_from_nanoseconds(start_ns + j * sample_ns))
+        sec, nanosec = divmod(j * sample_ns, 1_000_000_000)
+        msg.points.append(JointTrajectoryPoint(positions=[phi], velocities=[phi_dot],
+                                               accelerations=[phi_ddot],
+                                               time_from_start=Duration(sec=sec, nanosec=nanosec)))
+    return msg
+
+
+def test_controller_contract_and_live_parameters(ros_env, tmp_path):
+    """One command per measurement, stamped with it, equal to AfsmcController fed the same
+    reference sample; nothing before a window covers the stamp; stale, NaN and malformed
+    measurements cause no adaptation step; invalid gains are refused with the AfsmcConfig
+    reason, valid ones act in the next step."""
+    with NodeProcess("afsmc_controller", ros_env, tmp_path) as ctl, Probe(ros_env) as probe:
+        commands = probe.listen(JointState, "/pendulum/command", STREAM_QOS)
+        signals = probe.listen(JointState, "/pendulum/controller_state", STREAM_QOS)
+        measurements = probe.node.create_publisher(JointState, "/pendulum/joint_states", STREAM_QOS)
+        reference = probe.node.create_publisher(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
+        probe.wait_for_subscriber(measurements)
+        probe.wait_for_subscriber(reference)
+        probe.spin_until(lambda: probe.node.count_publishers("/pendulum/command") > 0, 20.0,
+                         "the command publisher")
+        time.sleep(0.3)  # let the reverse (publisher -> probe) match settle
+
+        offline = AfsmcController()
+        orbit = GenericOrbit()
+
+        def expect(stamp_ns: int, phi: float, phi_dot: float) -> JointState:
+            """Wait for the command and the signals stamped `stamp_ns`; check them offline."""
+            probe.spin_until(lambda: stamp_ns in _stamps(commands) and stamp_ns in _stamps(signals),
+                             20.0, f"the command stamped {stamp_ns} ns")
+            assert _stamps(commands).count(stamp_ns) == 1 and _stamps(signals).count(stamp_ns) == 1
+            command = commands[_stamps(commands).index(stamp_ns)]
+            assert list(command.name) == ["string_actuator"]
+            out = offline.step(time_from_nanoseconds(stamp_ns), phi, phi_dot,
+                               *orbit.sample(time_from_nanoseconds(stamp_ns)))
+            assert command.position[0] == out.delta_l
+            state = signals[_stamps(signals).index(stamp_ns)]
+            values = dict(zip(state.name, state.position))
+            assert values["s"] == out.s and values["delta_l"] == out.delta_l
+            assert values["delta_l_raw"] == getattr(out, "delta_l_raw", -out.u) == -out.u
+            assert [values[f"P_hat_{r}"] for r in range(7)] == list(out.adaptive_vector)
+            return state
+
+        # no window yet: the measurement waits, nothing is published
+        measurements.publish(_measurement(0, 0.1, 0.0))
+        probe.spin_for(1.0)
+        assert commands == [] and signals == []
+        # a window covering t = 0: the waiting measurement is answered
+        reference.publish(_window_message(0, 201))
+        state = expect(0, 0.1, 0.0)
+        assert list(state.name) == SIGNALS + [f"P_hat_{r}" for r in range(7)]
+        phi_ref = dict(zip(state.name, state.position))["phi_ref"]
+        assert phi_ref == orbit.sample(0.0).phi
+
+        for k in range(1, 6):
+            measurements.publish(_measurement(k * MS, 0.1 + 0.01 * k, 0.5))
+            expect(k * MS, 0.1 + 0.01 * k, 0.5)
+        # stale stamp: ignored; same stamp: the same command again, no adaptation step
+        measurements.publish(_measurement(3 * MS, 0.9, 0.9))
+        measurements.publish(_measurement(5 * MS, 0.9, 0.9))
+        probe.spin_until(lambda: len(commands) >= 7, 20.0, "the re-sent command")
+        assert _stamps(commands) == [k * MS for k in range(6)] + [5 * MS]
+        assert commands[6].position[0] == commands[5].position[0]
+        assert len(signals) == 6, "no second adaptation step for one stamp"
+        # NaN and malformed measurements: skipped and counted
+        measurements.publish(_measurement(6 * MS, math.nan, 0.0))
+        bad = JointState(name=["pendulum"], position=[0.2])  # no velocity
+        set_stamp(bad.header.stamp, 7 * MS)
+        measurements.publish(bad)
+        measurements.publish(_measurement(8 * MS, 0.2, 0.4))
+        state = expect(8 * MS, 0.2, 0.4)
+        assert dict(zip(state.name, state.position))["rejected_measurements"] == 2.0
+
+        # between two window samples: Hermite phi_d, linear derivatives
+        stamp = 8 * MS + 400_000
+        measurements.publish(_measurement(stamp, 0.2, 0.4))
+        probe.spin_until(lambda: stamp in _stamps(signals), 20.0, "the off-grid command")
+        values = dict(zip(signals[-1].name, signals[-1].position))
+        exact = orbit.sample(time_from_nanoseconds(stamp))
+        assert abs(values["phi_ref"] - exact.phi) < 1e-10
+        assert abs(values["phi_dot_ref"] - exact.phi_dot) < 1e-4
+        assert abs(values["phi_ddot_ref"] - exact.phi_ddot) < 1e-3
+        offline.step(time_from_nanoseconds(stamp), 0.2, 0.4, values["phi_ref"], values["phi_dot_ref"],
+                     values["phi_ddot_ref"])
+
+        # parameters: invalid ones refused with the reason, valid ones in the next step
+        name = "/pendulum/afsmc_controller"
+        invalid = {
+            "surface_slope": [Parameter("surface_slope", Parameter.Type.DOUBLE, 0.0)],
+            "boundary_layer": [Parameter("boundary_layer", Parameter.Type.DOUBLE, -0.5)],
+            "centres": [Parameter("centres", Parameter.Type.DOUBLE_ARRAY, [0.0, 1.0, 0.5])],
+            "reaching_rate": [Parameter("reaching_rate", Parameter.Type.DOUBLE, math.nan)],
+            "control_period": [Parameter("control_period", Parameter.Type.DOUBLE, -1.0e-3)],
+        }
+        for key, parameters in invalid.items():
+            reasons = _reasons(probe.set_parameters(name, parameters))
+            assert reasons and key in reasons[0], (key, reasons)
+        assert probe.get_parameters(name, ["surface_slope"]) == [10.0]
+        results = probe.set_parameters(name, [Parameter("surface_slope", Parameter.Type.DOUBLE, 25.0),
+                                              Parameter("centres", Parameter.Type.DOUBLE_ARRAY,
+                                                        [-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.5])])
+        assert all(r.successful for r in results)
+        offline.configure(offline.config.__class__(**{**offline.config.as_dict(), "surface_slope": 25.0,
+                                                      "centres": (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.5)}))
+        measurements.publish(_measurement(9 * MS, 0.25, 0.3))
+        expect(9 * MS, 0.25, 0.3)
+        assert ctl.stop(signal.SIGINT) == 0
+        assert "Traceback" not in ctl.stderr()
+
+
+# ---------------------------------------------------------------------------------------------
+# orbit_reference
+
+
+def test_reference_windows_follow_the_sim_clock(ros_env, tmp_path):
+    """No window before /clock; at the first /clock (t = 0) a window from t_s = 0 with the
+    offline samples exactly; past the middle of a window, at once a new one from the clock
+    rounded down; a late subscriber gets the latest window (transient local)."""
+    with NodeProcess("orbit_reference", ros_env, tmp_path, ["-p", "window:=0.5"]) as ref, \
+            Probe(ros_env) as probe:
+        windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
+        clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
+        probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+        probe.spin_until(lambda: probe.node.count_publishers("/pendulum/reference") > 0, 20.0,
+                         "the reference publisher")
+        probe.spin_for(0.5)
+        assert windows == [], "no window before the clock is valid"
+        orbit = GenericOrbit()
+
+        def check(window: JointTrajectory, start_ns: int) -> None:
+            assert stamp_to_ns(window.header.stamp) == start_ns
+            assert list(window.joint_names) == ["pendulum"]
+            assert len(window.points) == 501
+            for j, point in enumerate(window.points):
+                assert stamp_to_ns(point.time_from_start) == j * MS
+                expected = orbit.sample(time_from_nanoseconds(start_ns + j * MS))
+                assert (point.positions[0], point.velocities[0], point.accelerations[0]) == expected
+
+        clock.publish(Clock())  # t = 0 is a valid sim time
+        probe.spin_until(lambda: windows, 20.0, "the first window")
+        check(windows[0], 0)
+        now = Clock()
+        set_stamp(now.clock, 260_400_000)  # past the middle (0.25 s) of the first window
+        clock.publish(now)
+        probe.spin_until(lambda: 260 * MS in _stamps(windows), 20.0, "the window from 0.260 s")
+        check(windows[_stamps(windows).index(260 * MS)], 260 * MS)
+
+        late: list = []
+        probe.node.create_subscription(JointTrajectory, "/pendulum/reference", late.append, REFERENCE_QOS)
+        probe.spin_until(lambda: late, 20.0, "the latched window")
+        assert stamp_to_ns(late[0].header.stamp) == max(_stamps(windows))
+        assert ref.stop(signal.SIGTERM) == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# process behaviour
+
+
+def _executable(ros_env: dict[str, str], name: str) -> str | None:
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    os.environ["AMENT_PREFIX_PATH"] = ros_env["AMENT_PREFIX_PATH"]
+    try:
+        path = Path(get_package_prefix("afsmc_pendulum")) / "lib" / "afsmc_pendulum" / name
+    except PackageNotFoundError:
+        return None
+    return str(path) if path.is_file() else None
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signals_exit_cleanly(ros_env, tmp_path, signum):
+    """The installed executables (what `ros2 run` starts) exit with status 0, no traceback."""
+    names = list(TABLES)
+    with Probe(ros_env) as probe:
+        processes = [NodeProcess(name, ros_env, tmp_path, executable=_executable(ros_env, name))
+                     for name in names]
+        try:
+            probe.spin_until(lambda: all((name, "/pendulum") in probe.node.get_node_names_and_namespaces()
+                                         for name in names), 30.0, "the three nodes")
+            probe.spin_for(0.5)
+            for process in processes:
+                process.process.send_signal(signum)
+            for process in processes:
+                assert process.stop(signum) == 0, process.output()
+                assert "Traceback" not in process.stderr(), process.stderr()
+        finally:
+            for process in processes:
+                process.kill()
+
+
+def test_invalid_start_up_parameters_exit_with_reason(ros_env, tmp_path):
+    with NodeProcess("afsmc_controller", ros_env, tmp_path,
+                     ["-p", "boundary_layer:=-1.0"]) as ctl:
+        assert ctl.process.wait(timeout=30.0) == 2
+        assert "boundary_layer" in ctl.output() and "Traceback" not in ctl.stderr()
+    with NodeProcess("pendulum_sim", ros_env, tmp_path, ["-p", "mode:=fast"]) as sim:
+        assert sim.process.wait(timeout=30.0) == 2
+        assert "mode" in sim.output()
+
+
+def test_namespace_remap_and_params_file(ros_env, tmp_path):
+    """-r __ns:= moves the node and its relative topics; --params-file sets parameters."""
+    params = tmp_path / "ctl.yaml"
+    params.write_text("/**:\n  ros__parameters:\n    surface_slope: 12.5\n    use_sim_time: false\n")
+    with NodeProcess("afsmc_controller", ros_env, tmp_path,
+                     ["-r", "__ns:=/rig", "--params-file", str(params)]), Probe(ros_env) as probe:
+        probe.spin_until(lambda: ("afsmc_controller", "/rig") in probe.node.get_node_names_and_namespaces(),
+                         30.0, "the controller in /rig")
+        values = probe.get_parameters("/rig/afsmc_controller", ["surface_slope", "use_sim_time"])
+        assert values == [12.5, False]
+        probe.spin_until(lambda: probe.node.count_publishers("/rig/command") == 1, 20.0, "/rig/command")
