@@ -284,6 +284,8 @@ def plot_tracking(runs: dict[str, dict[str, np.ndarray]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, len(runs), figsize=(4.2 * len(runs), 6.4), dpi=120, squeeze=False)
+    for ax in axes[1, 1:]:
+        ax.sharey(axes[1, 0])  # one command scale: the effort of each reference side by side
     for j, (label, data) in enumerate(runs.items()):
         t = data["t"]
         steady = t >= t[-1] / 2

@@ -24,11 +24,13 @@ LOG = logging.getLogger(__name__)
 class ProgressBar:
     """A one-line text progress bar on stderr: `stage [#####.....] done/total`."""
 
-    def __init__(self, stream=sys.stderr, width: int = 30, enabled: bool = True) -> None:
-        self.stream = stream
+    def __init__(self, stream=None, width: int = 30, enabled: bool = True) -> None:
+        self.stream = stream if stream is not None else sys.stderr
         self.width = width
-        self.enabled = enabled and stream is not None
+        # redrawn in place on a terminal only; a log file gets nothing
+        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
         self._stage = None
+        self._drawn = None
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         if not self.enabled:
@@ -38,6 +40,9 @@ class ProgressBar:
         self._stage = stage
         fraction = min(max(done / total, 0.0), 1.0) if total else 1.0
         filled = int(round(fraction * self.width))
+        if (stage, filled, done == total) == self._drawn:
+            return
+        self._drawn = (stage, filled, done == total)
         self.stream.write(f"\r{stage:<16} [{'#' * filled}{'.' * (self.width - filled)}] {done}/{total}")
         self.stream.flush()
 
@@ -46,6 +51,7 @@ class ProgressBar:
             self.stream.write("\n")
             self.stream.flush()
         self._stage = None
+        self._drawn = None
 
 
 def _parameter_overrides(items: list[str]) -> dict[str, float]:
@@ -136,9 +142,9 @@ def analysis_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     lyap = sub.add_parser("lyapunov", help="largest Lyapunov exponent, with its spread")
     lyap.add_argument("--omega", type=float, default=PendulumParameters().omega, help="forcing [rad/s]")
-    lyap.add_argument("--trajectories", type=int, default=8, help="initial conditions")
+    lyap.add_argument("--trajectories", type=int, default=16, help="initial conditions")
     lyap.add_argument("--periods", type=int, default=300, help="forcing periods per trajectory")
-    lyap.add_argument("--segments", type=int, default=5, help="segments each trajectory is cut into")
+    lyap.add_argument("--segments", type=int, default=6, help="segments each trajectory is cut into")
     lyap.add_argument("--transient", type=int, default=20, help="forcing periods discarded first")
     lyap.add_argument("--steps-per-period", type=int, default=DEFAULT_STEPS_PER_PERIOD)
     lyap.add_argument("--seed", type=int, default=2)
