@@ -157,7 +157,7 @@ class NewtonShooting:
     """
 
     tolerance: float = 1e-10
-    max_iterations: int = 20
+    max_iterations: int = 10
     fd_step: float = 1e-7
     max_step: float = 0.3
     scale: tuple[float, float] = (2.4, 7.8)
@@ -246,6 +246,8 @@ class OrbitFinder:
         search: the close-return search
         shooting: the Newton refinement on the catalog's section map
         coarse_tolerance: Newton tolerance on the search's coarse map before the final refinement
+        coarse_iterations: Newton iterations on the coarse map (candidates in a basin converge
+            within about 8; the others are dropped)
         samples_per_period: rows of an orbit's samples per forcing period (divides the section's
             steps_per_period)
     """
@@ -253,6 +255,7 @@ class OrbitFinder:
     search: CloseReturnSearch = field(default_factory=CloseReturnSearch)
     shooting: NewtonShooting = field(default_factory=NewtonShooting)
     coarse_tolerance: float = 1e-8
+    coarse_iterations: int = 10
     samples_per_period: int = 112
 
     def find(self, section: StroboscopicSection, periods: Iterable[int],
@@ -273,7 +276,8 @@ class OrbitFinder:
         if not candidates:
             return []
         coarse = replace(section, steps_per_period=self.search.steps_per_period)
-        coarse_shooting = replace(self.shooting, tolerance=self.coarse_tolerance)
+        coarse_shooting = replace(self.shooting, tolerance=self.coarse_tolerance,
+                                  max_iterations=self.coarse_iterations)
         coarse_progress = None if progress is None else (lambda s, d, t: progress(f"{s} (coarse)", d, t))
         first = distinct_orbits(coarse_shooting.refine(
             coarse, np.array([c.period for c in candidates]), np.array([c.state for c in candidates]),
