@@ -50,9 +50,11 @@ from dataclasses import fields
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from pendulum_sim.joint_state_cdr import JointStateLayout
 from pendulum_sim.model import PendulumParameters
 from pendulum_sim.plant import time_from_nanoseconds
 from pendulum_sim.ros_interface import (
@@ -65,7 +67,7 @@ from pendulum_sim.ros_interface import (
     declare_parameters,
     group,
     run_node,
-    set_stamp,
+    stamp_to_ns,
     use_sim_time_by_default,
 )
 from upo_planner.trajectory_cdr import ReferenceWindow, WindowError, decode_window
@@ -154,16 +156,17 @@ class AfsmcControllerNode(Node):
         self._window_bytes: bytes | None = None  # newest window, decoded when needed
         self._window_middle_ns = 0
 
-        self._command = JointState()
-        self._command.name = [self.actuator_name]
-        self._command.position = [0.0]
-        self._state = JointState()
+        # the hot loop's messages as CDR bytes of a fixed layout (see joint_state_cdr)
+        self._measurement_layout = JointStateLayout([self.joint_name], positions=1, velocities=1)
+        self._command_layout = JointStateLayout([self.actuator_name], positions=1)
+        self._command_bytes = b""
         self._set_signal_names()
         self._command_publisher = self.create_publisher(JointState, "command", STREAM_QOS)
         self._state_publisher = self.create_publisher(JointState, "controller_state", STREAM_QOS)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, REFERENCE_QOS,
                                  raw=True)
-        self.create_subscription(JointState, "joint_states", self._on_measurement, STREAM_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_measurement_bytes, STREAM_QOS,
+                                 raw=True)
         self.get_logger().info(
             f"AFSMC on {self.get_namespace()}: lambda={self.controller.config.surface_slope}, "
             f"{self.controller.partition.size} rules, fuzzy "
@@ -184,8 +187,8 @@ class AfsmcControllerNode(Node):
 
     def _set_signal_names(self) -> None:
         size = self.controller.partition.size
-        self._state.name = [*SIGNALS, *(f"P_hat_{r}" for r in range(size))]
-        self._state.position = [0.0] * (len(SIGNALS) + size)
+        names = [*SIGNALS, *(f"P_hat_{r}" for r in range(size))]
+        self._state_layout = JointStateLayout(names, positions=len(names))
 
     # reference ----------------------------------------------------------------------------
     def _on_reference(self, data: bytes) -> None:
@@ -224,14 +227,35 @@ class AfsmcControllerNode(Node):
         return None
 
     # measurements -------------------------------------------------------------------------
+    def _on_measurement_bytes(self, data: bytes) -> None:
+        """Decode a measurement: the fixed layout at known offsets, any other through rclpy."""
+        decoded = self._measurement_layout.decode(data)
+        if decoded is None:
+            try:
+                msg = deserialize_message(data, JointState)
+            except Exception as error:  # noqa: BLE001 - a malformed message must not stop the loop
+                self._reject(-1, f"undecodable message ({error})")
+                return
+            self._on_measurement(msg)
+            return
+        stamp_ns, (phi,), (phi_dot,) = decoded
+        if self._is_new(stamp_ns):
+            self._on_state(stamp_ns, phi, phi_dot)
+
+    def _is_new(self, stamp_ns: int) -> bool:
+        """False for a stamp already answered (its command is re-sent) or older (ignored)."""
+        if stamp_ns > self._last_answered_ns:
+            return True
+        if stamp_ns == self._last_answered_ns:
+            self._command_publisher.publish(self._command_bytes)  # no second adaptation step
+        else:
+            self.stale_measurements += 1
+        return False
+
     def _on_measurement(self, msg: JointState) -> None:
-        stamp = msg.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        if stamp_ns <= self._last_answered_ns:
-            if stamp_ns == self._last_answered_ns:
-                self._command_publisher.publish(self._command)  # no second adaptation step
-            else:
-                self.stale_measurements += 1
+        """A measurement of any layout: find the joint by name (first entry if unnamed)."""
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if not self._is_new(stamp_ns):
             return
         names = msg.name
         index = 0
@@ -242,7 +266,9 @@ class AfsmcControllerNode(Node):
             self._reject(stamp_ns, f"no position and velocity of joint {self.joint_name!r} "
                                    f"(names {list(names)})")
             return
-        phi, phi_dot = position[index], velocity[index]
+        self._on_state(stamp_ns, position[index], velocity[index])
+
+    def _on_state(self, stamp_ns: int, phi: float, phi_dot: float) -> None:
         if not (math.isfinite(phi) and math.isfinite(phi_dot)):
             self._reject(stamp_ns, f"non-finite state phi={phi}, phi_dot={phi_dot}")
             return
@@ -266,25 +292,21 @@ class AfsmcControllerNode(Node):
         if self._pending_config is not None:
             self.controller.configure(self._pending_config)
             self._pending_config = None
-            if len(self._state.name) != len(SIGNALS) + self.controller.partition.size:
+            if len(self._state_layout.names) != len(SIGNALS) + self.controller.partition.size:
                 self._set_signal_names()
         phi_d, phi_dot_d, phi_ddot_d = self._window.sample(stamp_ns)
         out = self.controller.step(time_from_nanoseconds(stamp_ns), phi, phi_dot,
                                    phi_d, phi_dot_d, phi_ddot_d)
         self._last_answered_ns = stamp_ns
-        command = self._command
-        set_stamp(command.header.stamp, stamp_ns)
-        command.position[0] = out.delta_l
-        self._command_publisher.publish(command)
-        state = self._state
-        state.header.stamp = command.header.stamp
+        self._command_bytes = self._command_layout.encode(stamp_ns, (out.delta_l,))
+        self._command_publisher.publish(self._command_bytes)
         raw = getattr(out, "delta_l_raw", -out.u)
         if not math.isfinite(raw):
             raw = -out.u
-        state.position = [phi_d, phi_dot_d, phi_ddot_d, out.error, out.error_rate, out.s,
-                          out.p_hat, out.gain, out.u_hat, out.u, raw, out.delta_l,
-                          out.f_hat, float(self.rejected_measurements), *out.adaptive_vector]
-        self._state_publisher.publish(state)
+        self._state_publisher.publish(self._state_layout.encode(stamp_ns, (
+            phi_d, phi_dot_d, phi_ddot_d, out.error, out.error_rate, out.s, out.p_hat, out.gain,
+            out.u_hat, out.u, raw, out.delta_l, out.f_hat, float(self.rejected_measurements),
+            *out.adaptive_vector)))
 
 
 def main(args: list[str] | None = None) -> int:

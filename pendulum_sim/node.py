@@ -40,9 +40,11 @@ from dataclasses import fields, replace
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from .joint_state_cdr import ClockLayout, JointStateLayout
 from .model import Disturbance, PendulumParameters
 from .plant import PendulumPlant, PlantConfig, Timing
 from .ros_interface import (
@@ -55,7 +57,7 @@ from .ros_interface import (
     declare_parameters,
     group,
     run_node,
-    set_stamp,
+    stamp_to_ns,
 )
 
 NODE_NAME = "pendulum_sim"
@@ -163,15 +165,14 @@ class PendulumSimNode(Node):
         self._published_wall = 0.0
         self._pace_origin: tuple[float, int] | None = None
 
-        self._joint_state = JointState()
-        self._joint_state.name = [values["joint_name"]]
-        self._joint_state.position = [0.0]
-        self._joint_state.velocity = [0.0]
-        self._clock_msg = Clock()
+        # the hot loop's messages as CDR bytes of a fixed layout (see joint_state_cdr)
+        self._state_layout = JointStateLayout([values["joint_name"]], positions=1, velocities=1)
+        self._command_layout = JointStateLayout([self.actuator_name], positions=1)
         self._state_publisher = self.create_publisher(JointState, "joint_states", STREAM_QOS)
         self._clock_publisher = self.create_publisher(Clock, "/clock", CLOCK_QOS)
-        on_command = self._on_command_lockstep if self.mode == "lockstep" else self._on_command_realtime
-        self.create_subscription(JointState, "command", on_command, STREAM_QOS)
+        self._on_command = (self._on_command_lockstep if self.mode == "lockstep"
+                            else self._on_command_realtime)
+        self.create_subscription(JointState, "command", self._on_command_bytes, STREAM_QOS, raw=True)
         self._wait_timer = self.create_timer(WAIT_PERIOD, self._on_wait_timer)
         self._tick_timer = None
         self._publish_state()
@@ -217,16 +218,10 @@ class PendulumSimNode(Node):
         plant = self.plant
         stamp_ns = self._timing.t0_ns + plant.step_index * self._period_ns
         self._stamp_ns = stamp_ns
-        clock = self._clock_msg.clock
-        set_stamp(clock, stamp_ns)
-        msg = self._joint_state
-        msg.header.stamp = clock
-        msg.position[0] = plant.phi
-        msg.velocity[0] = plant.phi_dot
         self._published_wall = time.monotonic()
         # the measurement first: it is what the controller waits for
-        self._state_publisher.publish(msg)
-        self._clock_publisher.publish(self._clock_msg)
+        self._state_publisher.publish(self._state_layout.encode(stamp_ns, (plant.phi,), (plant.phi_dot,)))
+        self._clock_publisher.publish(ClockLayout.encode(stamp_ns))
 
     def _step(self) -> None:
         """Integrate one control period with the held command, then publish the new sample."""
@@ -252,6 +247,30 @@ class PendulumSimNode(Node):
         if delay > 0.0:
             time.sleep(delay)
 
+    def _on_command_bytes(self, data: bytes) -> None:
+        """Decode a command: the fixed layout at known offsets, any other through rclpy."""
+        decoded = self._command_layout.decode(data)
+        if decoded is not None:
+            stamp_ns, (value,), _ = decoded
+        else:
+            try:
+                msg = deserialize_message(data, JointState)
+            except Exception as error:  # noqa: BLE001 - a malformed message must not stop the plant
+                self.rejected_commands += 1
+                self.get_logger().warn(f"rejecting an undecodable command: {error}",
+                                       throttle_duration_sec=2.0)
+                return
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            value = self._command_value(msg)
+            if value is None:
+                return
+        if not math.isfinite(value):
+            self.rejected_commands += 1
+            self.get_logger().warn(f"rejecting a non-finite command ({self.rejected_commands} so far): "
+                                   "holding the last one", throttle_duration_sec=2.0)
+            return
+        self._on_command(stamp_ns, value)
+
     def _command_value(self, msg: JointState) -> float | None:
         names = msg.name
         if len(names) and names[0] != self.actuator_name:
@@ -269,13 +288,9 @@ class PendulumSimNode(Node):
             return None
         return position[index]
 
-    def _on_command_lockstep(self, msg: JointState) -> None:
-        stamp = msg.header.stamp
-        if stamp.sec * 1_000_000_000 + stamp.nanosec != self._stamp_ns or self._answered:
+    def _on_command_lockstep(self, stamp_ns: int, value: float) -> None:
+        if stamp_ns != self._stamp_ns or self._answered:
             self.ignored_commands += 1
-            return
-        value = self._command_value(msg)
-        if value is None:
             return
         self.plant.set_command(value)
         self._answered = True
@@ -284,13 +299,9 @@ class PendulumSimNode(Node):
             self._start_wall = time.monotonic()
         self._step()
 
-    def _on_command_realtime(self, msg: JointState) -> None:
-        stamp = msg.header.stamp
-        if stamp.sec * 1_000_000_000 + stamp.nanosec != self._stamp_ns or self._answered:
+    def _on_command_realtime(self, stamp_ns: int, value: float) -> None:
+        if stamp_ns != self._stamp_ns or self._answered:
             self.ignored_commands += 1
-            return
-        value = self._command_value(msg)
-        if value is None:
             return
         self.latencies.append(time.monotonic() - self._published_wall)
         self.plant.set_command(value)

@@ -29,6 +29,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
+from pendulum_sim.joint_state_cdr import ClockLayout
 from pendulum_sim.plant import time_from_nanoseconds
 from pendulum_sim.ros_interface import (
     CLOCK_QOS,
@@ -38,7 +39,6 @@ from pendulum_sim.ros_interface import (
     check_finite,
     declare_parameters,
     run_node,
-    stamp_to_ns,
     use_sim_time_by_default,
     whole_nanoseconds,
 )
@@ -118,7 +118,7 @@ class OrbitReferenceNode(Node):
             # the time source's own /clock subscription sets the clock; this one only tells
             # when the first message has come (t = 0 is valid) and watches the window middle
             self._clock_subscription = self.create_subscription(
-                Clock, "/clock", self._on_clock, CLOCK_QOS)
+                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
         self._timer = self.create_timer(time_from_nanoseconds(self.timing.publish_ns),
                                         self._on_timer, clock=self.get_clock())
         if not self._sim_time:
@@ -128,8 +128,10 @@ class OrbitReferenceNode(Node):
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
             f"{'sim' if self._sim_time else 'system'} time")
 
-    def _on_clock(self, msg: Clock) -> None:
-        now_ns = stamp_to_ns(msg.clock)
+    def _on_clock(self, data: bytes) -> None:
+        now_ns = ClockLayout.decode(data)
+        if now_ns is None:
+            return
         if self._last_start_ns is None or now_ns >= self._middle_ns:
             self.publish_window(now_ns)
 
@@ -175,8 +177,12 @@ class OrbitReferenceNode(Node):
         self.windows_published += 1
 
 
+    def close(self) -> None:
+        self.get_logger().info(f"{self.windows_published} windows published")
+
+
 def main(args: list[str] | None = None) -> int:
-    return run_node(OrbitReferenceNode, args, executor="single")
+    return run_node(OrbitReferenceNode, args)
 
 
 if __name__ == "__main__":
