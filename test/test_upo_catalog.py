@@ -83,6 +83,17 @@ def test_multipliers_agree_with_a_finite_difference_jacobian(catalog):
         assert abs(fd[1] - cat[1]) <= 0.005 * abs(cat[0]), (orbit.id, fd, cat)
 
 
+def test_tangent_integration_follows_the_plants_rk4_exactly(catalog):
+    section = catalog.section
+    rng = np.random.default_rng(4)
+    states = np.column_stack([rng.uniform(-1.5, 6.0, 12), rng.uniform(-15.0, 15.0, 12)])
+    tangent = section_jacobian(section, states, 1, saltation=True)
+    phi, phi_dot = section.apply(states[:, 0].copy(), states[:, 1].copy())
+    np.testing.assert_array_equal(tangent.phi, phi)
+    np.testing.assert_array_equal(tangent.phi_dot, phi_dot)
+    assert np.all(tangent.crossings >= 1) and not np.any(tangent.grazing)
+
+
 def test_piecewise_jacobian_is_the_rk4_maps_derivative_and_saltation_is_the_flows(catalog):
     """Without saltation the tangent map equals central differences of step 1e-6 (on one stair of
     the RK4 map); with saltation it differs from it by the friction jumps (several per cent), and

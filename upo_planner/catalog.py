@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -260,7 +260,3 @@ def load_catalog(name_or_file: str | os.PathLike = DEFAULT_CATALOG) -> UpoCatalo
     if key not in _CACHE:
         _CACHE[key] = UpoCatalog.read(path)
     return _CACHE[key]
-
-
-def catalog_from_orbits(section: StroboscopicSection, orbits: Iterable[PeriodicOrbit]) -> UpoCatalog:
-    return UpoCatalog(section, tuple(orbits))

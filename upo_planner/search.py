@@ -172,7 +172,6 @@ class NewtonShooting:
         """Refine each (period, state) row; return the converged ones (the others are dropped)."""
         periods = np.asarray(periods, dtype=int)
         x = np.array(states, dtype=float).reshape(-1, 2)
-        index = np.arange(x.shape[0])
         scale = np.asarray(self.scale, dtype=float)
         h = self.fd_step
         out: list[Refined] = []
@@ -207,9 +206,9 @@ class NewtonShooting:
             step = np.linalg.solve(matrix[ok], -residual_vector[ok][..., None])[..., 0]
             length = np.linalg.norm(step / scale, axis=1)
             factor = np.minimum(1.0, self.max_step / np.maximum(length, 1e-300))
-            x, periods, index = x[ok] + factor[:, None] * step, periods[ok], index[ok]
+            x, periods = x[ok] + factor[:, None] * step, periods[ok]
             keep = np.all(np.abs(x) < 1e3, axis=1)
-            x, periods, index = x[keep], periods[keep], index[keep]
+            x, periods = x[keep], periods[keep]
         return out
 
 
