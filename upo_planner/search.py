@@ -220,9 +220,14 @@ def _minimal_period(points: np.ndarray, period: int, tolerance: float) -> int:
     return period
 
 
-def distinct_orbits(refined: Iterable[Refined], tolerance: float = 1e-6) -> list[Refined]:
+def distinct_orbits(refined: Iterable[Refined], tolerance: float = 1e-3) -> list[Refined]:
     """Reduce refinements to distinct orbits of minimal period, each at its canonical section
-    point (the one of smallest phi): the p section points of one orbit are one orbit."""
+    point (the one of smallest phi): the p section points of one orbit are one orbit.
+
+    Points closer than `tolerance` (rad, rad/s) are one point: the RK4 map's friction stairs can
+    hold several fixed points within a few dt mu / I of one orbit of the flow (seen on the
+    coarse map), while distinct orbits of the attractor lie far apart (> 0.1 here). The first
+    refinement of an orbit is kept."""
     distinct: list[Refined] = []
     for item in refined:
         p = _minimal_period(item.points, item.period, tolerance)
