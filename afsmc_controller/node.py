@@ -3,7 +3,8 @@
 One command per measurement. Topics (relative, in the node's namespace, /pendulum by default):
 
 * subscribes ``joint_states`` (sensor_msgs/JointState): position [phi] rad, velocity [phi_dot]
-  rad/s of the joint `joint_name` (first entry when the message names no joint);
+  rad/s of the joint `joint_name` (first entry when the message names no joint); with no
+  velocity at all (an angle-only sensor) the law's observer estimates phi_dot;
   header.stamp = the sample time t_k.
 * subscribes ``reference`` (trajectory_msgs/JointTrajectory windows, transient_local): the
   reference at t_k is taken from the latest window that covers it. On a window sample
@@ -80,7 +81,7 @@ SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s",
            "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements")
 
 _DEFAULTS = AfsmcConfig()
-#: the AfsmcConfig fields declared as parameters -> (unit, description)
+#: AfsmcConfig field -> (unit, description); every field is declared as a parameter
 _GAIN_TEXT = {
     "surface_slope": ("1/s", "lambda of the sliding variable s = e_dot + lambda e (> 0)"),
     "reaching_rate": ("rad/s^2", "eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0)"),
@@ -93,6 +94,10 @@ _GAIN_TEXT = {
     "projection_bound": ("rad/s^2", "bound of each |P_hat_r| (> 0)"),
     "fuzzy_enabled": ("", "false gives the baseline SMC (p_hat = 0, no adaptation)"),
     "control_period": ("s", "step of the adaptation law's integration (> 0)"),
+    "output_limit": ("m", "range of the command, |delta_l| <= output_limit (> 0)"),
+    "output_rate_limit": ("m/s", "bound of |d delta_l / dt| (>= 0, 0: no rate limit)"),
+    "observer_bandwidth": ("rad/s", "bandwidth of the rate observer used when a measurement has "
+                                    "no velocity (> 0, times control_period < 1)"),
 }
 _NOMINAL_UNITS = {"a": "m", "b": "m", "d": "m", "D": "m", "m": "kg", "I": "kg m^2", "k": "N/m",
                   "zeta": "kg m^2/s", "mu": "N m", "g": "m/s^2", "omega": "rad/s"}
@@ -100,7 +105,7 @@ _NOMINAL_UNITS = {"a": "m", "b": "m", "d": "m", "D": "m", "m": "kg", "I": "kg m^
 
 def _gain_spec(name: str) -> ParameterSpec:
     default = getattr(_DEFAULTS, name)
-    unit, description = _GAIN_TEXT[name]
+    unit, description = _GAIN_TEXT.get(name, ("", f"AFSMC setting {name} (see AfsmcConfig)"))
     if isinstance(default, tuple):
         return ParameterSpec(name, "double_array", tuple(float(v) for v in default), unit, description)
     if isinstance(default, bool):
@@ -109,7 +114,7 @@ def _gain_spec(name: str) -> ParameterSpec:
     return ParameterSpec(name, "double", float(default), unit, description, minimum=lower)
 
 
-GAIN_NAMES = tuple(_GAIN_TEXT)
+GAIN_NAMES = tuple(f.name for f in fields(AfsmcConfig))
 PARAMETERS: tuple[ParameterSpec, ...] = (
     *(_gain_spec(name) for name in GAIN_NAMES),
     *(ParameterSpec(f"nominal.{f.name}", "double", float(f.default), _NOMINAL_UNITS[f.name],
@@ -124,8 +129,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
 
 
 def config_from(values: dict) -> AfsmcConfig:
-    """Return the AfsmcConfig of the gain parameters in `values` (ValueError if invalid);
-    AfsmcConfig fields that are not parameters keep their defaults."""
+    """Return the AfsmcConfig of the gain parameters in `values` (ValueError if invalid)."""
     check_finite({name: values[name] for name in GAIN_NAMES})
     return AfsmcConfig(**{name: values[name] for name in GAIN_NAMES})
 
@@ -262,14 +266,15 @@ class AfsmcControllerNode(Node):
         if len(names) and names[0] != self.joint_name:
             index = names.index(self.joint_name) if self.joint_name in names else -1
         position, velocity = msg.position, msg.velocity
-        if index < 0 or len(position) <= index or len(velocity) <= index:
-            self._reject(stamp_ns, f"no position and velocity of joint {self.joint_name!r} "
+        if index < 0 or len(position) <= index or 0 < len(velocity) <= index:
+            self._reject(stamp_ns, f"no position (or a short velocity) of joint {self.joint_name!r} "
                                    f"(names {list(names)})")
             return
-        self._on_state(stamp_ns, position[index], velocity[index])
+        # no velocity at all: an angle-only sensor, the law's observer estimates the rate
+        self._on_state(stamp_ns, position[index], velocity[index] if len(velocity) else None)
 
-    def _on_state(self, stamp_ns: int, phi: float, phi_dot: float) -> None:
-        if not (math.isfinite(phi) and math.isfinite(phi_dot)):
+    def _on_state(self, stamp_ns: int, phi: float, phi_dot: float | None) -> None:
+        if not (math.isfinite(phi) and (phi_dot is None or math.isfinite(phi_dot))):
             self._reject(stamp_ns, f"non-finite state phi={phi}, phi_dot={phi_dot}")
             return
         if self._reference_window(stamp_ns) is None:
@@ -287,7 +292,7 @@ class AfsmcControllerNode(Node):
         self.get_logger().warn(f"skipping the measurement at {stamp_ns} ns: {why} "
                                f"({self.rejected_measurements} skipped)", throttle_duration_sec=2.0)
 
-    def _answer(self, stamp_ns: int, phi: float, phi_dot: float) -> None:
+    def _answer(self, stamp_ns: int, phi: float, phi_dot: float | None) -> None:
         """Run one step of the law and publish the command and the internal signals."""
         if self._pending_config is not None:
             self.controller.configure(self._pending_config)
@@ -298,6 +303,8 @@ class AfsmcControllerNode(Node):
         out = self.controller.step(time_from_nanoseconds(stamp_ns), phi, phi_dot,
                                    phi_d, phi_dot_d, phi_ddot_d)
         self._last_answered_ns = stamp_ns
+        if not out.accepted:  # the law held its last command (e.g. an overflow on the way)
+            self._reject(stamp_ns, "the control law could not use it; holding the last command")
         self._command_bytes = self._command_layout.encode(stamp_ns, (out.delta_l,))
         self._command_publisher.publish(self._command_bytes)
         raw = getattr(out, "delta_l_raw", -out.u)

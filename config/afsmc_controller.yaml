@@ -1,6 +1,7 @@
 # Parameters of afsmc_controller (the AFSMC law, Eqs. 3-7), with their defaults.
 # Use: ros2 run afsmc_pendulum afsmc_controller --ros-args --params-file config/afsmc_controller.yaml
-# The table in afsmc_controller/node.py (PARAMETERS) is the source; test_node_config checks this file.
+# Generated from PARAMETERS in afsmc_controller/node.py by
+# `python -m pendulum_sim.ros_interface`; test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
     # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, inf]
@@ -25,6 +26,12 @@
     fuzzy_enabled: true
     # step of the adaptation law's integration (> 0) [s], range [0.0, inf]
     control_period: 0.001
+    # range of the command, |delta_l| <= output_limit (> 0) [m], range [0.0, inf]
+    output_limit: 1.0
+    # bound of |d delta_l / dt| (>= 0, 0: no rate limit) [m/s], range [0.0, inf]
+    output_rate_limit: 0.0
+    # bandwidth of the rate observer used when a measurement has no velocity (> 0, times control_period < 1) [rad/s], range [0.0, inf]
+    observer_bandwidth: 100.0
     nominal:
       # nominal model a of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
       a: 0.16

@@ -1,14 +1,21 @@
 # Parameters of orbit_reference (the streamed reference windows), with their defaults.
 # Use: ros2 run afsmc_pendulum orbit_reference --ros-args --params-file config/orbit_reference.yaml
-# The table in upo_planner/reference_node.py (PARAMETERS) is the source; test_node_config checks this file.
+# Generated from PARAMETERS in upo_planner/reference_node.py by
+# `python -m pendulum_sim.ros_interface`; test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
-    # kind of reference streamed, one of generic_orbit, read-only after start
+    # kind of reference streamed, one of generic_orbit, switching, upo, read-only after start
     reference_type: "generic_orbit"
     # amplitude A of the generic orbit phi_d = A sin(2 pi f t) [rad], read-only after start
     amplitude: 2.3
     # frequency f of the generic orbit (> 0) [Hz], range [0.0, inf], read-only after start
     frequency: 1.0
+    # UPO catalog (a shipped name or a file) of reference_type upo, read-only after start
+    catalog: "upo_catalog"
+    # orbit of the catalog of reference_type upo, read-only after start
+    orbit: "P1a"
+    # the reference's options as a YAML mapping (e.g. a switching schedule); when set, they replace the typed options above, read-only after start
+    options: ""
     # length of each streamed window (> 0, a whole multiple of sample_period) [s], range [0.0, inf], read-only after start
     window: 1.0
     # ROS time between two windows (> 0) [s], range [0.0, inf], read-only after start

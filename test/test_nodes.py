@@ -288,7 +288,7 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
         assert len(signals) == 6, "no second adaptation step for one stamp"
         # NaN and malformed measurements: skipped and counted
         measurements.publish(_measurement(6 * MS, math.nan, 0.0))
-        bad = JointState(name=["pendulum"], position=[0.2])  # no velocity
+        bad = JointState(name=["pendulum"], position=[], velocity=[0.2])  # no angle
         set_stamp(bad.header.stamp, 7 * MS)
         measurements.publish(bad)
         measurements.publish(_measurement(8 * MS, 0.2, 0.4))

@@ -16,7 +16,9 @@ message arrives (t = 0 is a valid sim time); then every publish_period of ROS ti
 once whenever the clock passes the middle of the last window.
 
 The reference is built by `reference_from_spec({type: reference_type, ...})`, so any type in
-REFERENCE_TYPES streams the same way; REFERENCE_OPTIONS names the parameters each type takes.
+REFERENCE_TYPES streams the same way: REFERENCE_OPTIONS names the parameters each type takes
+(generic_orbit: amplitude, frequency; upo: catalog, orbit), and the string parameter `options`
+(a YAML mapping) gives any type its options, e.g. a switching schedule.
 Samples are cached by absolute sample index, so consecutive overlapping windows evaluate each
 time once, and a window is packed into CDR bytes in one call (see trajectory_cdr).
 """
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import math
 
+import yaml
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
@@ -48,8 +51,9 @@ from .trajectory_cdr import encode_window
 
 NODE_NAME = "orbit_reference"
 
-#: reference type -> the parameters of this node passed to its factory
-REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", "frequency")}
+#: reference type -> the parameters of this node passed to its factory as options
+REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", "frequency"),
+                                                 "upo": ("catalog", "orbit")}
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("reference_type", "string", "generic_orbit", "",
@@ -58,6 +62,13 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "amplitude A of the generic orbit phi_d = A sin(2 pi f t)", read_only=True),
     ParameterSpec("frequency", "double", 1.0, "Hz",
                   "frequency f of the generic orbit (> 0)", minimum=0.0, read_only=True),
+    ParameterSpec("catalog", "string", "upo_catalog", "",
+                  "UPO catalog (a shipped name or a file) of reference_type upo", read_only=True),
+    ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo",
+                  read_only=True),
+    ParameterSpec("options", "string", "", "",
+                  "the reference's options as a YAML mapping (e.g. a switching schedule); when "
+                  "set, they replace the typed options above", read_only=True),
     ParameterSpec("window", "double", 1.0, "s",
                   "length of each streamed window (> 0, a whole multiple of sample_period)",
                   minimum=0.0, read_only=True),
@@ -69,6 +80,20 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("joint_name", "string", "pendulum", "", "joint the reference is for",
                   read_only=True),
 )
+
+
+def reference_options(kind: str, values: dict) -> dict:
+    """Return the options of reference `kind`: the `options` YAML mapping when it is set,
+    else the typed parameters REFERENCE_OPTIONS names for the kind."""
+    if values["options"].strip():
+        try:
+            options = yaml.safe_load(values["options"])
+        except yaml.YAMLError as error:
+            raise ValueError(f"options is not YAML: {error}") from None
+        if not isinstance(options, dict) or "type" in options:
+            raise ValueError(f"options must be a YAML mapping without 'type', got {values['options']!r}")
+        return options
+    return {name: values[name] for name in REFERENCE_OPTIONS.get(kind, ())}
 
 
 class WindowTiming:
@@ -103,7 +128,7 @@ class OrbitReferenceNode(Node):
         self.joint_name = values["joint_name"]
         self.timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
         kind = values["reference_type"]
-        spec = {"type": kind, **{name: values[name] for name in REFERENCE_OPTIONS.get(kind, ())}}
+        spec = {"type": kind, **reference_options(kind, values)}
         self.reference = reference_from_spec(spec)
         if self.reference is None:
             raise ValueError("reference_type none streams nothing; name a reference")
