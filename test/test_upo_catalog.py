@@ -13,6 +13,7 @@ from pendulum_sim.integrator import integrate_scalar
 from pendulum_sim.model import PendulumParameters, drift
 from pendulum_sim.scenario import ScenarioError, scenario_from_mapping
 from upo_planner.catalog import CatalogError, CatalogModelMismatch, UpoCatalog, load_catalog
+from upo_planner.orbit import PeriodicOrbit
 from upo_planner.reference import reference_from_spec
 from upo_planner.search import CloseReturnSearch, NewtonShooting, OrbitFinder, distinct_orbits
 from upo_planner.section import section_jacobian
@@ -164,6 +165,14 @@ def test_catalog_round_trips_through_yaml(catalog, tmp_path):
     for a, b in zip(again.orbits, catalog.orbits):
         assert a.section_point == b.section_point and a.multipliers == b.multipliers
         np.testing.assert_array_equal(a.samples, b.samples)
+    # complex multipliers travel as [re, im] pairs, and the stable flag follows them
+    p1 = catalog.orbit("P1a")
+    focus = PeriodicOrbit("P1z", 1, p1.forcing_period, p1.section_point, (0.5 + 0.25j, 0.5 - 0.25j),
+                          p1.residual, p1.samples, p1.sample_interval, p1.crossings)
+    path = UpoCatalog(catalog.section, (focus,)).write(tmp_path / "focus.yaml")
+    assert "[0.5, 0.25]" in path.read_text()
+    again = UpoCatalog.read(path).orbit("P1z")
+    assert again.multipliers == focus.multipliers and again.stable
 
 
 def test_catalog_for_other_model_parameters_is_refused_with_a_clear_message(catalog):
