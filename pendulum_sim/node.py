@@ -18,7 +18,8 @@ Modes:
   seconds, the last command is held, the miss is counted with a throttled warning and the plant
   steps on: it never deadlocks.
 * ``realtime``: a wall-clock timer at control_period; each tick integrates one period with the
-  latest command held (zero-order hold) and publishes; a tick whose command has not come is
+  latest command held (zero-order hold: the newest stamp applied so far wins, also when it
+  answers an earlier sample) and publishes; a tick whose sample's command has not come is
   counted late. The latency from publishing t_k to receiving its command is recorded and
   summarised at exit.
 
@@ -162,6 +163,7 @@ class PendulumSimNode(Node):
         self._finish_wall = 0.0
         self._stamp_ns = self._timing.stamp_ns(0)  # the sample published last
         self._answered = False                       # its command has come
+        self._applied_ns = -1                        # realtime: stamp of the command applied
         self._published_wall = 0.0
         self._pace_origin: tuple[float, int] | None = None
 
@@ -175,6 +177,9 @@ class PendulumSimNode(Node):
         self.create_subscription(JointState, "command", self._on_command_bytes, STREAM_QOS, raw=True)
         self._wait_timer = self.create_timer(WAIT_PERIOD, self._on_wait_timer)
         self._tick_timer = None
+        if self.mode == "realtime":  # made now (timers made in a callback may not fire), started later
+            self._tick_timer = self.create_timer(self._timing.control_period, self._on_tick)
+            self._tick_timer.cancel()
         self._publish_state()
         self.get_logger().info(
             f"{self.mode} plant on {self.get_namespace()}: period {self._period_ns} ns, "
@@ -300,16 +305,21 @@ class PendulumSimNode(Node):
         self._step()
 
     def _on_command_realtime(self, stamp_ns: int, value: float) -> None:
-        if stamp_ns != self._stamp_ns or self._answered:
+        # the latest command wins, also one that answers an earlier sample and comes late;
+        # commands older than the one applied, or for samples not yet published, are ignored
+        if stamp_ns <= self._applied_ns or stamp_ns > self._stamp_ns:
             self.ignored_commands += 1
             return
-        self.latencies.append(time.monotonic() - self._published_wall)
+        self._applied_ns = stamp_ns
         self.plant.set_command(value)
+        if stamp_ns != self._stamp_ns:
+            return  # late: counted by the tick that went without it
+        self.latencies.append(time.monotonic() - self._published_wall)
         self._answered = True
         if not self.started:
             self.started = True
             self._start_wall = time.monotonic()
-            self._tick_timer = self.create_timer(self._timing.control_period, self._on_tick)
+            self._tick_timer.reset()
 
     def _on_tick(self) -> None:
         if not self._answered:

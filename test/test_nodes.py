@@ -180,6 +180,40 @@ def test_plant_lockstep_contract(ros_env, tmp_path):
         assert "1 lockstep timeouts" in output and f"{steps} ignored" in output
 
 
+def test_plant_realtime_runs_on_the_wall_clock(ros_env, tmp_path):
+    """Realtime: t0 until the first command, then one sample per control period of wall time
+    with the latest command held; the latency summary at exit."""
+    with NodeProcess("pendulum_sim", ros_env, tmp_path, ["-p", "mode:=realtime"]) as sim, \
+            Probe(ros_env) as probe:
+        states = probe.listen(JointState, "/pendulum/joint_states", STREAM_QOS)
+        commands = probe.node.create_publisher(JointState, "/pendulum/command", STREAM_QOS)
+        answering = []
+
+        def answer(msg: JointState) -> None:
+            if answering:
+                commands.publish(_command(stamp_to_ns(msg.header.stamp), 1e-3))
+
+        probe.node.create_subscription(JointState, "/pendulum/joint_states", answer, STREAM_QOS)
+        probe.spin_until(lambda: len(states) >= 2, 30.0, "t0 re-published")
+        probe.wait_for_subscriber(commands)
+        probe.spin_for(0.3)
+        assert set(_stamps(states)) == {0}, "no tick before the first command"
+        answering.append(True)
+        probe.spin_until(lambda: max(_stamps(states)) > 0, 20.0, "the first tick")
+        start_wall, start_ns = time.monotonic(), max(_stamps(states))
+        probe.spin_for(1.5)
+        elapsed_ns = max(_stamps(states)) - start_ns
+        wall = time.monotonic() - start_wall
+        stamps = _stamps(states)
+        assert all(stamp % MS == 0 for stamp in stamps)
+        ticks = [stamp for stamp in stamps if stamp > 0]
+        assert all(b > a for a, b in zip(ticks, ticks[1:])), "samples in order"
+        # sim time follows the wall clock (loosely: the machine is shared, the timer may lag)
+        assert 0.3 * wall * 1e9 <= elapsed_ns <= 1.1 * wall * 1e9 + 50 * MS
+        assert sim.stop(signal.SIGINT) == 0
+        assert "command latency median" in sim.output() and "late periods" in sim.output()
+
+
 def test_plant_parameters_refused_with_reason_and_disturbance_live(ros_env, tmp_path):
     with NodeProcess("pendulum_sim", ros_env, tmp_path) as sim, Probe(ros_env) as probe:
         states = probe.listen(JointState, "/pendulum/joint_states", STREAM_QOS)
