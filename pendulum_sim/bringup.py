@@ -24,6 +24,7 @@ import json
 import logging
 import math
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -32,6 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -83,8 +85,82 @@ class RunOptions:
     stop_timeout: float = 5.0
 
 
-def _floats(values: Sequence[float]) -> list[float]:
-    return [float(v) for v in values]
+REQUIRED = object()  # marks a parameter every node of the contract must declare
+
+
+def _node_tables() -> dict[str, dict]:
+    """Return {node name: {parameter name: ParameterSpec}}: what each node declares."""
+    from afsmc_controller.node import PARAMETERS as controller_table
+    from upo_planner.reference_node import PARAMETERS as reference_table
+
+    from .node import PARAMETERS as plant_table
+    return {name: {spec.name: spec for spec in table}
+            for name, table in ((PLANT, plant_table), (CONTROLLER, controller_table),
+                                (REFERENCE, reference_table))}
+
+
+def _typed(kind: str, value: Any) -> Any:
+    """Return `value` as the ROS parameter type `kind` (a params file is typed by its text)."""
+    if kind == "double":
+        return float(value)
+    if kind == "int":
+        return int(value)
+    if kind == "double_array":
+        return [float(v) for v in value]
+    if kind == "bool":
+        return bool(value)
+    return str(value)
+
+
+def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions) -> dict[str, dict]:
+    """Return {node: {parameter: (value, default)}}; default is REQUIRED for the contract's own
+    parameters, else the value that means "not used" (a node that does not declare such a
+    parameter can still run the scenario when the scenario leaves it at that value)."""
+    from afsmc_controller.law import AfsmcConfig
+    from upo_planner.reference_node import REFERENCE_OPTIONS
+
+    from .instruments import ActuatorConfig, SensorConfig
+
+    timing, plant = scenario.timing, scenario.plant
+    wanted: dict[str, dict] = {}
+    plant_wanted = {
+        "mode": options.mode, "control_period": timing.control_period, "substeps": timing.substeps,
+        "t0": timing.t0, "initial_state": plant.initial_state,
+        "lockstep_timeout": options.lockstep_timeout, "real_time_factor": options.real_time_factor,
+        "duration": duration, "joint_name": JOINT_NAME, "actuator_name": ACTUATOR_NAME,
+        **{f"model.{k}": v for k, v in plant.parameters.as_dict().items()},
+        **{f"disturbance.{k}": getattr(plant.disturbance, k) for k in ("bias", "amplitude", "frequency",
+                                                                      "phase")},
+    }
+    wanted[PLANT] = {name: (value, REQUIRED) for name, value in plant_wanted.items()}
+    sensor = getattr(plant, "sensor", SensorConfig())
+    ideal_sensor = SensorConfig(seed=sensor.seed)
+    wanted[PLANT].update({f"sensor.{k}": (v, getattr(ideal_sensor, k)) for k, v in sensor.as_dict().items()})
+    actuator = getattr(plant, "actuator", ActuatorConfig())
+    wanted[PLANT].update({f"actuator.{k}": (v, getattr(ActuatorConfig(), k))
+                          for k, v in actuator.as_dict().items()})
+    if scenario.controller_enabled:
+        defaults = AfsmcConfig().as_dict()
+        wanted[CONTROLLER] = {name: (value, defaults[name])
+                              for name, value in scenario.controller.as_dict().items()}
+        wanted[CONTROLLER].update({f"nominal.{k}": (v, REQUIRED)
+                                   for k, v in scenario.nominal.as_dict().items()})
+        wanted[CONTROLLER].update({"joint_name": (JOINT_NAME, REQUIRED),
+                                   "actuator_name": (ACTUATOR_NAME, REQUIRED)})
+    if scenario.reference is not None:
+        spec = dict(scenario.spec.get("reference") or {})
+        kind = str(spec.pop("type"))
+        if kind not in REFERENCE_OPTIONS:
+            raise BringupError(f"scenario {scenario.name}: the {REFERENCE} node streams "
+                               f"{sorted(REFERENCE_OPTIONS)}, not reference type {kind!r} "
+                               "(simulate runs it offline)")
+        wanted[REFERENCE] = {"reference_type": (kind, REQUIRED),
+                             **{name: (value, REQUIRED) for name, value in spec.items()},
+                             "window": (REFERENCE_WINDOW, REQUIRED),
+                             "publish_period": (REFERENCE_PUBLISH_PERIOD, REQUIRED),
+                             "sample_period": (timing.control_period, REQUIRED),
+                             "joint_name": (JOINT_NAME, REQUIRED)}
+    return wanted
 
 
 def node_parameters(scenario: Scenario, duration: float, options: RunOptions) -> dict[str, dict]:
@@ -94,45 +170,35 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
     its AfsmcConfig and the nominal model; the reference its type and options, sampled at the
     control period so that the controller finds the reference at every sample time exactly.
     A disabled controller starts no controller node; no reference starts no reference node.
+    Values are typed after each node's parameter table; a scenario setting that a node does not
+    declare (e.g. a sensor model the plant node lacks) raises BringupError naming it, rather than
+    running a graph that differs from `simulate`. Controller and reference run on sim time.
     """
-    timing = scenario.timing
-    plant = scenario.plant
+    tables = _node_tables()
     params: dict[str, dict] = {}
-    plant_params = {
-        "mode": options.mode,
-        "control_period": float(timing.control_period),
-        "substeps": int(timing.substeps),
-        "t0": float(timing.t0),
-        "initial_state": _floats(plant.initial_state),
-        "lockstep_timeout": float(options.lockstep_timeout),
-        "real_time_factor": float(options.real_time_factor),
-        "duration": float(duration),
-        "joint_name": JOINT_NAME,
-        "actuator_name": ACTUATOR_NAME,
-    }
-    plant_params.update({f"model.{k}": float(v) for k, v in plant.parameters.as_dict().items()})
-    plant_params.update({f"disturbance.{k}": float(getattr(plant.disturbance, k))
-                         for k in ("bias", "amplitude", "frequency", "phase")})
-    params[PLANT] = plant_params
-    if scenario.controller_enabled:
-        controller = scenario.controller.as_dict()
-        controller["centres"] = _floats(controller["centres"])
-        controller_params = {k: (v if isinstance(v, (bool, list)) else float(v))
-                             for k, v in controller.items()}
-        controller_params.update({f"nominal.{k}": float(v) for k, v in scenario.nominal.as_dict().items()})
-        controller_params.update({"joint_name": JOINT_NAME, "actuator_name": ACTUATOR_NAME,
-                                  "use_sim_time": True})
-        params[CONTROLLER] = controller_params
-    if scenario.reference is not None:
-        spec = dict(scenario.spec.get("reference") or {})
-        reference_params = {"reference_type": str(spec.pop("type"))}
-        reference_params.update({k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
-                                     else v) for k, v in spec.items()})
-        reference_params.update({"window": REFERENCE_WINDOW, "publish_period": REFERENCE_PUBLISH_PERIOD,
-                                 "sample_period": float(timing.control_period),
-                                 "joint_name": JOINT_NAME, "use_sim_time": True})
-        params[REFERENCE] = reference_params
+    unsupported: list[str] = []
+    for node, wanted in _wanted_parameters(scenario, duration, options).items():
+        table = tables[node]
+        values: dict[str, Any] = {}
+        for name, (value, default) in wanted.items():
+            spec = table.get(name)
+            if spec is not None:
+                values[name] = _typed(spec.kind, value)
+            elif default is REQUIRED:
+                unsupported.append(f"{node} declares no parameter {name}")
+            elif _plain(value) != _plain(default):
+                unsupported.append(f"{node} has no parameter {name} (scenario: {_plain(value)!r})")
+        if node != PLANT:
+            values["use_sim_time"] = True
+        params[node] = values
+    if unsupported:
+        raise BringupError(f"scenario {scenario.name} cannot run on the graph: " + "; ".join(unsupported)
+                           + " (simulate runs it offline)")
     return params
+
+
+def _plain(value: Any) -> Any:
+    return [float(v) for v in value] if isinstance(value, (tuple, list)) else value
 
 
 def write_params_file(path: Path, node_name: str, namespace: str, parameters: dict) -> Path:
@@ -307,7 +373,7 @@ class GraphRecorder:
     """bringup's own node: checks the graph, records its topics, drives a controller-less lockstep."""
 
     def __init__(self, namespace: str, nodes: Sequence[str], drive_commands: bool,
-                 record_reference: bool, depth: int = 100_000) -> None:
+                 record_reference: bool, probe_commands: bool = False, depth: int = 100_000) -> None:
         import rclpy
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -327,9 +393,10 @@ class GraphRecorder:
                 JointState, self.topic["joint_states"], self._on_joint_states, qos, raw=True),
             "controller_state": self.node.create_subscription(
                 JointState, self.topic["controller_state"], self._on_controller_state, qos, raw=True),
-            "command": self.node.create_subscription(
-                JointState, self.topic["command"], self._on_command, qos, raw=True),
         }
+        if probe_commands:  # realtime: the recorder's own view of the answer time
+            self.subscriptions["command"] = self.node.create_subscription(
+                JointState, self.topic["command"], self._on_command, qos, raw=True)
         if record_reference:
             latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                                  reliability=ReliabilityPolicy.RELIABLE,
@@ -408,7 +475,8 @@ class GraphRecorder:
             missing += [f"{name} does not subscribe to {x}" for x in sorted(wanted_subs - subs)]
         matched = {"joint_states": PLANT, "controller_state": CONTROLLER, "command": CONTROLLER}
         for key, owner in matched.items():
-            if owner in nodes and self.subscriptions[key].get_publisher_count() < 1:
+            if owner in nodes and key in self.subscriptions \
+                    and self.subscriptions[key].get_publisher_count() < 1:
                 missing.append(f"recorder not yet matched to {t[key]}")
         if self.command_publisher is not None and PLANT in nodes \
                 and self.command_publisher.get_subscription_count() < 1:
@@ -561,6 +629,7 @@ class RunRecord:
     latency: dict | None
     out: Path
     graph_up: float
+    plant_report: dict | None = None
 
 
 def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptions,
@@ -612,7 +681,8 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
         try:
             uncontrolled = CONTROLLER not in processes
             recorder = GraphRecorder(options.namespace, list(processes), drive_commands=uncontrolled,
-                                     record_reference=REFERENCE in processes and uncontrolled)
+                                     record_reference=REFERENCE in processes and uncontrolled,
+                                     probe_commands=options.mode == "realtime")
             executor = EventsExecutor()
             executor.add_node(recorder.node)
 
@@ -649,7 +719,7 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             need_controller = CONTROLLER in processes
             try:
                 while True:
-                    executor.spin_once(timeout_sec=0.05)
+                    spin_for(executor, 0.1)
                     guard.check("during the run")
                     check_alive("during the run")
                     now = time.monotonic()
@@ -668,9 +738,7 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             finally:
                 bar.close()
             # the last messages of the run may still be in flight on the other topics
-            settle = time.monotonic() + 0.2
-            while time.monotonic() < settle:
-                executor.spin_once(timeout_sec=0.02)
+            spin_for(executor, 0.2)
         finally:
             statuses = stop_processes(list(processes.values()), options.stop_timeout)
             if executor is not None:
@@ -683,26 +751,90 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
                 if code not in (0, None) and guard.received is None:
                     LOG.warning("%s exited with status %s when stopped", name, code)
     rows = assemble_rows(rec, stamps, need_controller, scenario.reference is not None)
-    received = [s for s in stamps if s in rec.received_ns]
+    # the loop runs from the first command on: time it from sample 1 (sample 0 waits for the graph)
+    received = [s for s in stamps[1:] if s in rec.received_ns]
     wall = (rec.received_ns[received[-1]] - rec.received_ns[received[0]]) * 1e-9 if len(received) > 1 else 0.0
     steps_per_second = (len(received) - 1) / wall if wall > 0 else math.nan
+    plant_report = parse_plant_summary(processes[PLANT].log_path)
     latency = None
     if options.mode == "realtime":
-        latency = latency_figures(rec, stamps, timing.control_period)
+        latency = {"plant": plant_latency(plant_report, timing.control_period),
+                   "probe": latency_figures(rec, stamps, timing.control_period)}
     incomplete = len(rows.missing_states) + len(rows.missing_controller)
     if incomplete and options.mode == "lockstep":
+        lost = sorted(rows.missing_states + rows.missing_controller)
         raise BringupError(f"the recording lacks {len(rows.missing_states)} joint_states and "
-                           f"{len(rows.missing_controller)} controller_state samples of {len(stamps)}")
+                           f"{len(rows.missing_controller)} controller_state samples of {len(stamps)} "
+                           f"(first at t = {time_from_nanoseconds(lost[0]):g} s, last at "
+                           f"t = {time_from_nanoseconds(lost[-1]):g} s)")
+    if incomplete:
+        log(f"{len(rows.missing_states)} joint_states and {len(rows.missing_controller)} controller_state "
+            f"samples of {len(stamps)} are missing; trajectory.csv has the {rows.data.shape[0]} "
+            "complete rows")
     if rows.data.shape[0] == 0:
         raise BringupError("no complete sample was recorded")
+    if options.mode == "lockstep" and plant_report and plant_report.get("lockstep_timeouts"):
+        log(f"warning: the plant held its last command {plant_report['lockstep_timeouts']} times "
+            "(lockstep timeouts): this run is not the deterministic one")
     metrics = compute_metrics(rows.data[:, 0], rows.data[:, 1], rows.data[:, 3], rows.data[:, 6],
                               scenario.window(duration), timing.control_period)
+    graph = {"mode": options.mode, "steps_per_second": steps_per_second, "wall": wall,
+             "graph_up": graph_up, "samples": len(stamps), "rows": int(rows.data.shape[0]),
+             "plant": plant_report}
     if write:
         write_trajectory(out / "trajectory.csv", rows.data)
         write_metrics(out / "metrics.json", metrics)
+        (out / "graph.json").write_text(json.dumps(graph, indent=2) + "\n")
         if latency is not None:
             (out / "latency.json").write_text(json.dumps(latency, indent=2) + "\n")
-    return RunRecord(scenario, duration, rows, metrics, wall, steps_per_second, latency, out, graph_up)
+    return RunRecord(scenario, duration, rows, metrics, wall, steps_per_second, latency, out, graph_up,
+                     plant_report)
+
+
+_SUMMARY = re.compile(
+    r"(?P<steps>\d+) steps to t = (?P<t>\S+) s; (?P<lockstep_timeouts>\d+) lockstep timeouts, "
+    r"(?P<ignored_commands>\d+) ignored and (?P<rejected_commands>\d+) rejected commands"
+    r"(?:; (?P<steps_per_second>[\d.]+) steps/s of wall time)?"
+    r"(?:; command latency median (?P<median_ms>[\d.]+) ms, p99 (?P<p99_ms>[\d.]+) ms, "
+    r"(?P<late_periods>\d+) late periods)?")
+
+
+def parse_plant_summary(log_path: Path) -> dict | None:
+    """Return the counters of the plant's last summary line (it logs one when it stops), or None.
+
+    The plant measures the command latency where it can be measured: from publishing t_k to
+    receiving the command stamped t_k, in its own process. It reports it only in this line.
+    """
+    try:
+        text = log_path.read_text(errors="replace")
+    except OSError:
+        return None
+    matches = list(_SUMMARY.finditer(text))
+    if not matches:
+        return None
+    found = {k: v for k, v in matches[-1].groupdict().items() if v is not None}
+    report: dict[str, Any] = {}
+    for key, value in found.items():
+        report[key] = float(value) if ("." in value or key == "t") else int(value)
+    return report
+
+
+def plant_latency(report: dict | None, control_period: float) -> dict:
+    """Latency figures [s] from the plant's summary (see `parse_plant_summary`)."""
+    if not report or "median_ms" not in report:
+        return {"measured_at": "pendulum_sim (no latency in its summary)"}
+    steps = max(int(report["steps"]), 1)
+    return {"measured_at": "pendulum_sim (publishing t_k -> receiving its command)",
+            "median": report["median_ms"] * 1e-3, "p99": report["p99_ms"] * 1e-3,
+            "late_periods": report["late_periods"], "periods": steps,
+            "late_share": report["late_periods"] / steps, "control_period": control_period}
+
+
+def spin_for(executor, seconds: float) -> None:
+    """Process callbacks for `seconds` of wall time in one executor call (the per-message cost
+    stays in the executor, not in a Python loop around spin_once)."""
+    from rclpy.task import Future
+    executor.spin_until_future_complete(Future(), timeout_sec=seconds)
 
 
 def _rate(rec: Recording, stamps: Sequence[int]) -> float:
@@ -716,11 +848,17 @@ def _rate(rec: Recording, stamps: Sequence[int]) -> float:
 
 
 def format_latency(latency: dict) -> str:
-    if not latency.get("samples"):
-        return "  command latency      n/a (no answered sample)"
-    return (f"  command latency      median {latency['median'] * 1e3:.3f} ms, "
-            f"p99 {latency['p99'] * 1e3:.3f} ms, late {100 * latency['late_share']:.3f} %"
-            f" ({latency['measured_at']})")
+    """Return the summary lines of the realtime latency figures (plant first, then the probe)."""
+    lines = []
+    for key, label in (("plant", "command latency"), ("probe", "  seen by bringup")):
+        figures = latency.get(key) or {}
+        if "median" not in figures:
+            lines.append(f"  {label:20s} n/a ({figures.get('measured_at', 'not measured')})")
+            continue
+        lines.append(f"  {label:20s} median {figures['median'] * 1e3:.3f} ms, "
+                     f"p99 {figures['p99'] * 1e3:.3f} ms, late {100 * figures['late_share']:.3f} % "
+                     f"of periods ({figures['measured_at']})")
+    return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -784,12 +922,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bringup: {error}", file=sys.stderr)
         return EXIT_ERROR
     if not quiet:
-        print(format_summary(scenario.name, duration, record.metrics, record.wall, out))
+        summary = format_summary(scenario.name, duration, record.metrics, record.wall, out).splitlines()
+        written = ["trajectory.csv", "metrics.json", "graph.json"] + (
+            ["latency.json"] if record.latency is not None else [])
+        print("\n".join(summary[:-1]))  # simulate's lines, but for what bringup writes
         print(f"  graph                {options.mode}, {record.steps_per_second:.0f} steps/s, "
               f"up after {record.graph_up:.1f} s")
         if record.latency is not None:
             print(format_latency(record.latency))
-            print(f"  wrote {out / 'latency.json'}")
+        print(f"  wrote {', '.join(str(out / name) for name in written)}")
     return 0
 
 

@@ -1,0 +1,232 @@
+"""Loop rate of the ROS 2 graph in lockstep beside a bare rclpy ping-pong, and realtime latency.
+
+    python bench/graph.py [--repeats 3] [--steps-duration 5] [--pingpong-duration 3]
+                          [--duration 10] [--skip-realtime]
+
+Measured in one run, interleaved, medians over `repeats`:
+  - ping-pong: two processes, one sends a sensor_msgs/JointState (one joint, position and
+    velocity), the other answers with a JointState echoing its stamp; the next ping goes when
+    the answer arrives. Same QoS as the graph's streams (reliable, volatile, keep_last 100), with
+    the EventsExecutor (the nodes' executor) and with the SingleThreadedExecutor.
+  - lockstep graph: `bringup`'s graph (plant, controller and reference nodes, each its own
+    process, plus the recorder) on generic_orbit, as fast as possible; control steps per wall
+    second between the second and the last sample.
+  - the ratio lockstep / ping-pong with the nodes' executor (target >= 0.8): one control step is
+    one round trip plant -> controller -> plant, plus /clock, controller_state and the recorder.
+Then a realtime run at the scenario's control rate (1 kHz) for `--duration` s: the command
+latency and the share of late periods, as bringup reports them.
+
+Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
+environment (default: one of 101..230 picked from the pid).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pendulum_sim.bringup import RunOptions, child_environment, format_latency, run_graph  # noqa: E402
+from pendulum_sim.scenario import load_scenario  # noqa: E402
+
+NAMESPACE = "/bench_pingpong"
+EXECUTORS = ("events", "single")
+EXECUTOR_NAMES = {"events": "EventsExecutor", "single": "SingleThreadedExecutor"}
+
+
+def _stream_qos():
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def _executor(kind: str):
+    import rclpy.executors
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return rclpy.executors.SingleThreadedExecutor()
+
+
+def pong(executor_kind: str) -> int:
+    """Answer every ping with a JointState echoing its stamp, until SIGINT / SIGTERM."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node("pong", namespace=NAMESPACE)
+    publisher = node.create_publisher(JointState, "pong", _stream_qos())
+
+    def answer(ping: JointState) -> None:
+        msg = JointState()
+        msg.header.stamp = ping.header.stamp
+        msg.name = ["string_actuator"]
+        msg.position = [0.0]
+        publisher.publish(msg)
+
+    node.create_subscription(JointState, "ping", answer, _stream_qos())
+    executor = _executor(executor_kind)
+    executor.add_node(node)
+    try:
+        # spin_once in a loop: this Jazzy EventsExecutor never returns from (nor processes
+        # anything in) a spin without a timeout
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: float = 30.0) -> int:
+    """Send pings, each when the previous answer arrives; print round trips/s as JSON."""
+    import rclpy
+    from rclpy.task import Future
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node("ping", namespace=NAMESPACE)
+    publisher = node.create_publisher(JointState, "ping", _stream_qos())
+    state = {"k": 0, "sent": 0.0, "start": None, "start_k": 0}
+    done = Future()
+
+    def send() -> None:
+        msg = JointState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(state["k"], 1_000_000_000)
+        msg.name = ["pendulum"]
+        msg.position = [0.1]
+        msg.velocity = [0.2]
+        state["sent"] = time.perf_counter()
+        publisher.publish(msg)
+
+    def on_pong(msg: JointState) -> None:
+        k = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if k != state["k"] or done.done():
+            return
+        now = time.perf_counter()
+        if state["start"] is None and now - first_answer[0] >= warmup:
+            state["start"], state["start_k"] = now, k
+        elif state["start"] is not None and now - state["start"] >= duration:
+            done.set_result((k - state["start_k"]) / (now - state["start"]))
+            return
+        state["k"] += 1
+        send()
+
+    node.create_subscription(JointState, "pong", on_pong, _stream_qos())
+    executor = _executor(executor_kind)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout
+    while publisher.get_subscription_count() < 1 or node.count_publishers(f"{NAMESPACE}/pong") < 1:
+        if time.monotonic() > deadline:
+            print(json.dumps({"error": "pong not discovered"}))
+            return 1
+        executor.spin_once(timeout_sec=0.05)
+    # resend the current ping while the match is one-sided and the answer does not come
+    first_answer = [time.perf_counter()]
+    node.create_timer(0.5, lambda: send() if state["k"] == 0 or
+                      time.perf_counter() - state["sent"] > 0.5 else None)
+    send()
+    executor.spin_until_future_complete(done, timeout_sec=timeout + duration)
+    result = done.result() if done.done() else None
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    print(json.dumps({"round_trips_per_second": result}))
+    return 0 if result else 1
+
+
+def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> float:
+    """Run pong and ping as two processes; return ping's round trips per second."""
+    script = [sys.executable, str(Path(__file__).resolve())]
+    answerer = subprocess.Popen(script + ["--role", "pong", "--executor", executor_kind], env=env,
+                                start_new_session=True)
+    try:
+        out = subprocess.run(script + ["--role", "ping", "--executor", executor_kind,
+                                       "--pingpong-duration", str(duration)],
+                             env=env, capture_output=True, text=True, timeout=duration + 90)
+        value = json.loads(out.stdout.strip().splitlines()[-1]).get("round_trips_per_second")
+        if not value:
+            raise RuntimeError(f"ping-pong failed: {out.stdout} {out.stderr}")
+        return float(value)
+    finally:
+        os.killpg(answerer.pid, 2)
+        try:
+            answerer.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(answerer.pid, 9)
+            answerer.wait()
+
+
+def run_lockstep(duration: float, work: Path) -> float:
+    scenario = load_scenario("generic_orbit")
+    record = run_graph(scenario, duration, work, RunOptions(mode="lockstep"), progress=False, write=False)
+    return record.steps_per_second
+
+
+def show(values: list[float]) -> str:
+    return f"median {statistics.median(values):8.0f} /s   runs [{', '.join(f'{v:.0f}' for v in values)}]"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--role", choices=("bench", "ping", "pong"), default="bench", help=argparse.SUPPRESS)
+    parser.add_argument("--executor", choices=EXECUTORS, default="events", help=argparse.SUPPRESS)
+    parser.add_argument("--repeats", type=int, default=3, help="repetitions of each measurement")
+    parser.add_argument("--steps-duration", type=float, default=5.0,
+                        help="plant time of each lockstep run [s]")
+    parser.add_argument("--pingpong-duration", type=float, default=3.0,
+                        help="wall time of each ping-pong measurement [s]")
+    parser.add_argument("--duration", type=float, default=10.0, help="plant time of the realtime run [s]")
+    parser.add_argument("--skip-realtime", action="store_true", help="leave out the realtime run")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 130))
+    if args.role == "pong":
+        return pong(args.executor)
+    if args.role == "ping":
+        return ping(args.executor, args.pingpong_duration)
+
+    env = child_environment()
+    print(f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, "
+          f"{os.cpu_count()} cores")
+    pingpong = {kind: [] for kind in EXECUTORS}
+    lockstep: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
+        for repeat in range(args.repeats):
+            for kind in EXECUTORS:
+                pingpong[kind].append(run_pingpong(kind, args.pingpong_duration, env))
+            lockstep.append(run_lockstep(args.steps_duration, Path(tmp) / f"lockstep_{repeat}"))
+            print(f"  repeat {repeat + 1}/{args.repeats}: ping-pong events {pingpong['events'][-1]:.0f}/s, "
+                  f"single {pingpong['single'][-1]:.0f}/s; lockstep {lockstep[-1]:.0f} steps/s", flush=True)
+        print("ping-pong, two processes, JointState, reliable volatile keep_last 100 (round trips):")
+        for kind in EXECUTORS:
+            print(f"  {EXECUTOR_NAMES[kind]:24s} {show(pingpong[kind])}")
+        print("lockstep graph, generic_orbit (plant + controller + reference + recorder, control steps):")
+        print(f"  {'EventsExecutor nodes':24s} {show(lockstep)}")
+        ratio = statistics.median(lockstep) / statistics.median(pingpong["events"])
+        print(f"ratio lockstep / ping-pong (EventsExecutor): {ratio:.2f} (target >= 0.8)")
+        if not args.skip_realtime:
+            scenario = load_scenario("generic_orbit")
+            record = run_graph(scenario, args.duration, Path(tmp) / "realtime",
+                               RunOptions(mode="realtime"), progress=False, write=False)
+            period = scenario.timing.control_period
+            print(f"realtime, {1 / period:.0f} Hz, {args.duration:g} s:")
+            print(format_latency(record.latency))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
