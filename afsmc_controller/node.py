@@ -63,10 +63,12 @@ from pendulum_sim.ros_interface import (
     REFERENCE_QOS,
     STREAM_QOS,
     ParameterSpec,
+    apply_realtime_priority,
     changed_values,
     check_finite,
     declare_parameters,
     group,
+    realtime_priority_spec,
     run_node,
     stamp_to_ns,
     use_sim_time_by_default,
@@ -125,6 +127,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   read_only=True),
     ParameterSpec("actuator_name", "string", "string_actuator", "", "actuator named in command",
                   read_only=True),
+    realtime_priority_spec(),
 )
 
 
@@ -150,6 +153,7 @@ class AfsmcControllerNode(Node):
         self.actuator_name = values["actuator_name"]
         self._pending_config: AfsmcConfig | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        apply_realtime_priority(self, values["realtime_priority"])
 
         self.rejected_measurements = 0
         self.stale_measurements = 0

@@ -56,3 +56,5 @@
     joint_name: "pendulum"
     # actuator whose command is applied, read-only after start
     actuator_name: "string_actuator"
+    # SCHED_FIFO priority of every thread of the process (1..99; 0: normal scheduling); needs CAP_SYS_NICE, else a warning, range [0, 99], read-only after start
+    realtime_priority: 0

@@ -53,10 +53,12 @@ from .ros_interface import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
     ParameterSpec,
+    apply_realtime_priority,
     changed_values,
     check_finite,
     declare_parameters,
     group,
+    realtime_priority_spec,
     run_node,
     stamp_to_ns,
 )
@@ -109,6 +111,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   read_only=True),
     ParameterSpec("actuator_name", "string", "string_actuator", "",
                   "actuator whose command is applied", read_only=True),
+    realtime_priority_spec(),
 )
 
 _LIVE = ("lockstep_timeout", "real_time_factor", "duration")
@@ -151,6 +154,7 @@ class PendulumSimNode(Node):
         self._apply_live(values)
         self.actuator_name = values["actuator_name"]
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        apply_realtime_priority(self, values["realtime_priority"])
 
         self.timeouts = 0            # lockstep: samples stepped on with the held command
         self.ignored_commands = 0    # commands for another stamp (or another actuator)

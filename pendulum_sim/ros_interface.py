@@ -245,6 +245,31 @@ def use_sim_time_by_default(node: Node) -> None:
         node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
 
 
+def realtime_priority_spec() -> ParameterSpec:
+    """The `realtime_priority` parameter of the nodes on the hot loop."""
+    return ParameterSpec("realtime_priority", "int", 0, "",
+                         "SCHED_FIFO priority of every thread of the process (1..99; 0: normal "
+                         "scheduling); needs CAP_SYS_NICE, else a warning", minimum=0, maximum=99,
+                         read_only=True)
+
+
+def apply_realtime_priority(node: Node, priority: int) -> bool:
+    """Put every thread of this process (the executor's and the middleware's) under SCHED_FIFO
+    at `priority`, as a rig's driver runs; return whether it worked (0: leave scheduling)."""
+    if priority <= 0:
+        return False
+    try:
+        param = os.sched_param(priority)
+        for task in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(task), os.SCHED_FIFO, param)
+    except (OSError, AttributeError) as error:
+        node.get_logger().warn(f"cannot use SCHED_FIFO priority {priority}: {error}; "
+                               "running with normal scheduling")
+        return False
+    node.get_logger().info(f"running with SCHED_FIFO priority {priority}")
+    return True
+
+
 def make_executor(kind: str = "events") -> rclpy.executors.Executor:
     """Return the EventsExecutor (lower per-message overhead) or a SingleThreadedExecutor."""
     if kind == "events":
