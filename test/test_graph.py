@@ -1,0 +1,256 @@
+"""The whole graph: `bringup` starts the three nodes, runs a scenario and stops them.
+
+- the scenario reaches the nodes unchanged (their own parameter readers rebuild its configs);
+- a lockstep run of generic_orbit over ROS tracks the orbit and equals `simulate` sample for
+  sample (|phi_ROS - phi_offline| <= 1e-9 rad, the same metrics);
+- a realtime run reports the plant's command latency;
+- bringup leaves no process behind, after a run and when SIGINT / SIGTERM stops it mid-run;
+- a node that cannot start, or is not installed, ends bringup with one clear line.
+
+Every run has its own ROS_DOMAIN_ID and LOCALHOST discovery (the ros_env fixture).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from pendulum_sim.closed_loop import COLUMNS, read_trajectory, run_metrics, simulate
+from pendulum_sim.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+NODES = ("pendulum_sim", "afsmc_controller", "orbit_reference")
+RUN_TIMEOUT = 150.0  # wall s for one bringup run on a loaded 2-core machine
+
+
+def package_prefix(env: dict[str, str]) -> Path:
+    """The install prefix of afsmc_pendulum that `ros2 run` (and bringup) would use."""
+    for entry in env["AMENT_PREFIX_PATH"].split(os.pathsep):
+        index = Path(entry) / "share" / "ament_index" / "resource_index" / "packages"
+        if (index / "afsmc_pendulum").is_file():
+            return Path(entry)
+    pytest.skip("afsmc_pendulum is not installed on AMENT_PREFIX_PATH (colcon build first)")
+
+
+def alive(pid: int) -> bool:
+    """True while `pid` exists and is not a zombie."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state != "Z"
+
+
+def group_members(pgid: int) -> list[int]:
+    """Pids of the live processes in process group `pgid`."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members
+
+
+class Bringup:
+    """`python -m pendulum_sim.bringup ...` as a child; on exit it and every node it started die."""
+
+    def __init__(self, env: dict[str, str], out: Path, *args: str) -> None:
+        self.out = out
+        env = dict(env)
+        env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "pendulum_sim.bringup", "--out", str(out), *args], env=env,
+            cwd=out.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            start_new_session=True)
+        self.stdout = self.stderr = ""
+
+    def __enter__(self) -> Bringup:
+        return self
+
+    def wait(self, timeout: float = RUN_TIMEOUT) -> int:
+        self.stdout, self.stderr = self.process.communicate(timeout=timeout)
+        return self.process.returncode
+
+    def node_pids(self) -> dict[str, int]:
+        path = self.out / "nodes.json"
+        if not path.is_file():
+            return {}
+        manifest = json.loads(path.read_text())
+        return {name: manifest[name]["pid"] for name in NODES if manifest.get(name, {}).get("pid")}
+
+    def __exit__(self, *exc: object) -> None:
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGKILL)
+            self.process.communicate()
+        for pid in self.node_pids().values():  # a test that failed must not leave nodes behind
+            for member in group_members(pid):
+                os.kill(member, signal.SIGKILL)
+
+
+def assert_no_process_left(run: Bringup) -> None:
+    pids = run.node_pids()
+    assert pids, "bringup wrote no nodes.json with the nodes' pids"
+    left = {name: pid for name, pid in pids.items() if alive(pid) or group_members(pid)}
+    assert not left, f"processes left behind: {left}"
+
+
+def test_scenario_reaches_the_nodes_unchanged(tmp_path):
+    """The params files bringup writes, read back by the nodes' own readers, give the scenario."""
+    from afsmc_controller.node import config_from
+    from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
+    from pendulum_sim.node import plant_config_from
+
+    scenario = load_scenario("generic_orbit")
+    params = node_parameters(scenario, 10.0, RunOptions())
+    assert set(params) == set(NODES)
+    read = {}
+    for name, values in params.items():
+        path = write_params_file(tmp_path / f"{name}.yaml", name, "/pendulum", values)
+        read[name] = yaml.safe_load(path.read_text())[f"/pendulum/{name}"]["ros__parameters"]
+    plant = {k: tuple(v) if isinstance(v, list) else v for k, v in read["pendulum_sim"].items()}
+    assert plant_config_from(plant) == scenario.plant
+    assert read["pendulum_sim"]["duration"] == 10.0 and read["pendulum_sim"]["mode"] == "lockstep"
+    controller = {k: tuple(v) if isinstance(v, list) else v for k, v in read["afsmc_controller"].items()}
+    assert config_from(controller) == scenario.controller
+    assert {k: controller[f"nominal.{k}"] for k in scenario.nominal.as_dict()} == scenario.nominal.as_dict()
+    assert read["orbit_reference"]["sample_period"] == scenario.timing.control_period
+    assert read["afsmc_controller"]["use_sim_time"] and read["orbit_reference"]["use_sim_time"]
+    free = node_parameters(load_scenario("free"), 5.0, RunOptions())
+    assert set(free) == {"pendulum_sim"}  # no controller, no reference: no such nodes
+
+
+def test_lockstep_graph_equals_simulate_and_tracks_the_orbit(ros_env, tmp_path):
+    duration = 5.0
+    package_prefix(ros_env)
+    assert (package_prefix(ros_env) / "lib" / "afsmc_pendulum" / "bringup").is_file()
+    with Bringup(ros_env, tmp_path / "run", "--scenario", "generic_orbit", "--duration", str(duration),
+                 "--mode", "lockstep") as run:
+        code = run.wait()
+        assert code == 0, f"bringup failed ({code}): {run.stderr[-2000:]}"
+        assert_no_process_left(run)
+    offline = simulate(load_scenario("generic_orbit"), duration)
+    ros = read_trajectory(run.out / "trajectory.csv")
+    assert list(ros) == list(COLUMNS)
+    assert ros["t"].shape == offline.column("t").shape == (int(round(duration / 1e-3)) + 1,)
+    assert np.array_equal(ros["t"], offline.column("t"))
+    assert np.max(np.abs(ros["phi"] - offline.column("phi"))) <= 1e-9
+    for name in COLUMNS:  # on one machine the graph reproduces the offline loop bit for bit
+        np.testing.assert_allclose(ros[name], offline.column(name), rtol=0, atol=1e-9, err_msg=name)
+    metrics = json.loads((run.out / "metrics.json").read_text())
+    expected = run_metrics(offline)
+    assert metrics.keys() == expected.keys()
+    for key, value in expected.items():
+        assert metrics[key] == pytest.approx(value, rel=1e-9, abs=1e-15), key
+    # the orbit is tracked: large initial error, small in the second half
+    error = ros["phi"] - ros["phi_ref"]
+    second_half = ros["t"] >= duration / 2
+    assert np.max(np.abs(error[ros["t"] <= 1.0])) > 0.5
+    assert np.max(np.abs(error[second_half])) < 0.1
+    assert math.sqrt(np.mean(error[second_half] ** 2)) < 0.05
+    graph = json.loads((run.out / "graph.json").read_text())
+    assert graph["plant"]["lockstep_timeouts"] == 0
+    assert "rms tracking error" in run.stdout and "steps/s" in run.stdout
+
+
+def test_realtime_run_reports_the_plant_latency(ros_env, tmp_path):
+    package_prefix(ros_env)
+    duration = 3.0
+    with Bringup(ros_env, tmp_path / "run", "--duration", str(duration), "--mode", "realtime") as run:
+        code = run.wait()
+        assert code == 0, f"bringup failed ({code}): {run.stderr[-2000:]}"
+        assert_no_process_left(run)
+    latency = json.loads((run.out / "latency.json").read_text())
+    plant = latency["plant"]
+    assert plant["periods"] == int(round(duration / 1e-3))
+    assert 0.0 < plant["median"] <= plant["p99"] < 1.0
+    assert 0.0 <= plant["late_share"] <= 1.0
+    rows = read_trajectory(run.out / "trajectory.csv")
+    assert rows["t"][-1] == pytest.approx(duration)
+    assert np.all(np.diff(rows["t"]) > 0)
+    assert "command latency" in run.stdout
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_bringup_stops_every_node(ros_env, tmp_path, signum):
+    package_prefix(ros_env)
+    with Bringup(ros_env, tmp_path / "run", "--duration", "600", "--mode", "lockstep") as run:
+        deadline = time.monotonic() + RUN_TIMEOUT
+        while time.monotonic() < deadline and run.process.poll() is None \
+                and not (len(run.node_pids()) == 3 and _reference_streaming(run.out)):
+            time.sleep(0.2)
+        assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+        time.sleep(1.5)
+        run.process.send_signal(signum)
+        code = run.wait(timeout=60)
+        assert code == 128 + signum, run.stderr[-2000:]
+        assert "interrupted" in run.stderr.splitlines()[-1]
+        assert_no_process_left(run)
+        assert not (run.out / "trajectory.csv").exists()
+
+
+def _reference_streaming(out: Path) -> bool:
+    """True once the last node is up: the reference streams, the controller answers, the loop runs."""
+    log = out / "logs" / "orbit_reference.log"
+    return log.is_file() and "streaming" in log.read_text(errors="replace")
+
+
+def fake_prefix(tmp_path: Path, real: Path, replace: dict[str, str | None]) -> Path:
+    """An ament prefix with afsmc_pendulum whose executables are the real ones, except that each
+    name in `replace` is the given shell script (or absent for None)."""
+    prefix = tmp_path / "prefix"
+    index = prefix / "share" / "ament_index" / "resource_index" / "packages"
+    index.mkdir(parents=True)
+    (index / "afsmc_pendulum").write_text("")
+    lib = prefix / "lib" / "afsmc_pendulum"
+    lib.mkdir(parents=True)
+    version = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    (prefix / "lib" / version).mkdir()
+    (prefix / "lib" / version / "site-packages").symlink_to(real / "lib" / version / "site-packages")
+    for name in NODES:
+        if name in replace:
+            if replace[name] is not None:
+                (lib / name).write_text(replace[name])
+                (lib / name).chmod(0o755)
+        else:
+            (lib / name).symlink_to(real / "lib" / "afsmc_pendulum" / name)
+    return prefix
+
+
+def test_a_node_that_cannot_start_ends_bringup_clearly(ros_env, tmp_path):
+    real = package_prefix(ros_env)
+    script = "#!/bin/sh\necho 'afsmc_controller: cannot open the rig' >&2\nexit 3\n"
+    env = dict(ros_env, AMENT_PREFIX_PATH=f"{fake_prefix(tmp_path, real, {'afsmc_controller': script})}"
+                                          f"{os.pathsep}{Path(sys.prefix)}")
+    started = time.monotonic()
+    with Bringup(env, tmp_path / "run", "--duration", "5") as run:
+        code = run.wait()
+        assert code == 1, run.stderr
+        last = run.stderr.strip().splitlines()[-1]
+        assert "node afsmc_controller exited with status 3" in last
+        assert "cannot open the rig" in last
+        assert_no_process_left(run)
+    assert time.monotonic() - started < 60.0  # no waiting out the graph timeout
+
+
+def test_a_missing_executable_is_named(ros_env, tmp_path):
+    real = package_prefix(ros_env)
+    env = dict(ros_env, AMENT_PREFIX_PATH=f"{fake_prefix(tmp_path, real, {'orbit_reference': None})}"
+                                          f"{os.pathsep}{Path(sys.prefix)}")
+    with Bringup(env, tmp_path / "run", "--duration", "5") as run:
+        code = run.wait(timeout=60)
+    assert code == 1
+    assert "no executable orbit_reference" in run.stderr.strip().splitlines()[-1]
+    assert not run.node_pids()  # it looked every executable up before starting any node
