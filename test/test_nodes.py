@@ -426,10 +426,12 @@ def _executable(ros_env: dict[str, str], name: str) -> str | None:
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signals_exit_cleanly(ros_env, tmp_path, signum):
-    """The installed executables (what `ros2 run` starts) exit with status 0, no traceback."""
+    """The installed executables (what `ros2 run` starts), given their default params files,
+    exit with status 0 and no traceback."""
     names = list(TABLES)
     with Probe(ros_env) as probe:
-        processes = [NodeProcess(name, ros_env, tmp_path, executable=_executable(ros_env, name))
+        processes = [NodeProcess(name, ros_env, tmp_path, executable=_executable(ros_env, name),
+                                 ros_args=["--params-file", str(ROOT / "config" / f"{name}.yaml")])
                      for name in names]
         try:
             probe.spin_until(lambda: all((name, "/pendulum") in probe.node.get_node_names_and_namespaces()
@@ -466,3 +468,16 @@ def test_namespace_remap_and_params_file(ros_env, tmp_path):
         values = probe.get_parameters("/rig/afsmc_controller", ["surface_slope", "use_sim_time"])
         assert values == [12.5, False]
         probe.spin_until(lambda: probe.node.count_publishers("/rig/command") == 1, 20.0, "/rig/command")
+
+
+def test_launch_file_describes_the_three_nodes():
+    """Only where launch_ros is installed (a ROS install; not the pip wheels)."""
+    pytest.importorskip("launch_ros")
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("afsmc_launch", ROOT / "launch" / "afsmc.launch.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    arguments = {entity.name for entity in description.entities if hasattr(entity, "default_value")}
+    assert {"namespace", "use_sim_time", "params_file"} <= arguments
+    assert set(module.NODES) == set(TABLES)
