@@ -44,6 +44,8 @@ DEFAULT_NAMESPACE = "/pendulum"
 #: depth of the recorder's subscriptions: history does not affect compatibility, and a deep
 #: queue rides out a slow disk write at 1 kHz without dropping
 SUBSCRIPTION_DEPTH = 1000
+#: at most this many queued messages are taken in one callback
+DRAIN_LIMIT = 200
 
 
 def offered_profile(qos: QoSProfile) -> QosProfile:
@@ -132,6 +134,18 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {topic} ({type_name})")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        self._write(topic, data, info)
+        # drain what else is queued on this subscription: one executor wake-up per batch instead
+        # of per message (the executor's per-callback cost dominates at 1 kHz)
+        subscription = self._recorded[topic]
+        for _ in range(DRAIN_LIMIT):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+            if taken is None:
+                break
+            self._write(topic, *taken)
+
+    def _write(self, topic: str, data: bytes, info: dict) -> None:
         received = info.get("received_timestamp") or time.time_ns()
         source = info.get("source_timestamp") or received
         self.writer.write(topic, data, received, source)
