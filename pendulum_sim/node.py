@@ -28,6 +28,15 @@ first command for t0 arrives it re-publishes the t0 state and /clock every 0.1 s
 nodes can come up in any order. After `duration` s of sim time (0: never) it publishes the last
 state, applies no more steps and idles.
 
+At exit (and on reaching the duration) the node logs one summary line that tools parse:
+"<steps> steps to t = <t> s; <n> lockstep timeouts, <n> ignored and <n> rejected commands;
+<rate> steps/s of wall time" (realtime adds "; command latency median <ms> ms, p99 <ms> ms,
+<n> late periods (<share> %)").
+
+`realtime_priority` > 0 puts every thread of the process under SCHED_FIFO (as a rig's driver
+runs; it needs CAP_SYS_NICE), which is what keeps a 1 kHz realtime loop on time on a busy
+machine.
+
 Model and timing parameters are read-only after start; the disturbance p(t), lockstep_timeout,
 real_time_factor and duration may change live.
 """

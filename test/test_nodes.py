@@ -370,11 +370,14 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
 # orbit_reference
 
 
-def test_reference_windows_follow_the_sim_clock(ros_env, tmp_path):
+@pytest.mark.parametrize("publish_period", [0.1, 10.0])
+def test_reference_windows_follow_the_sim_clock(ros_env, tmp_path, publish_period):
     """No window before /clock; at the first /clock (t = 0) a window from t_s = 0 with the
-    offline samples exactly; past the middle of a window, at once a new one from the clock
-    rounded down; a late subscriber gets the latest window (transient local)."""
-    with NodeProcess("orbit_reference", ros_env, tmp_path, ["-p", "window:=0.5"]) as ref, \
+    offline samples exactly; past the middle of a window a new one from the clock rounded down
+    (by the periodic timer, or by the middle check when publish_period > window / 2); a late
+    subscriber gets the latest window (transient local)."""
+    ros_args = ["-p", "window:=0.5", "-p", f"publish_period:={publish_period}"]
+    with NodeProcess("orbit_reference", ros_env, tmp_path, ros_args) as ref, \
             Probe(ros_env) as probe:
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)

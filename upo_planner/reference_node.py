@@ -12,8 +12,10 @@ Topic (relative, in the node's namespace, /pendulum by default):
 
 Timing: the node runs on the ROS clock (use_sim_time is true unless given otherwise). It
 publishes its first window as soon as the clock is valid: with sim time, when the first /clock
-message arrives (t = 0 is a valid sim time); then every publish_period of ROS time, and at
-once whenever the clock passes the middle of the last window.
+message arrives (t = 0 is a valid sim time; a one-shot subscription tells, besides the time
+source's); then every publish_period of ROS time (a timer on the node's clock), and, when
+publish_period is longer than half a window, also as soon as the clock passes the middle of
+the last window (checked every quarter window).
 
 The reference is built by `reference_from_spec({type: reference_type, ...})`, so any type in
 REFERENCE_TYPES streams the same way: REFERENCE_OPTIONS names the parameters each type takes
@@ -141,11 +143,19 @@ class OrbitReferenceNode(Node):
         self._clock_subscription = None
         if self._sim_time:
             # the time source's own /clock subscription sets the clock; this one only tells
-            # when the first message has come (t = 0 is valid) and watches the window middle
+            # when the first message has come (t = 0 is a valid sim time), then goes away
             self._clock_subscription = self.create_subscription(
-                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
+                Clock, "/clock", self._on_first_clock, CLOCK_QOS, raw=True)
+        clock = self.get_clock()
         self._timer = self.create_timer(time_from_nanoseconds(self.timing.publish_ns),
-                                        self._on_timer, clock=self.get_clock())
+                                        self._on_timer, clock=clock)
+        # the middle of a window comes before the next periodic window only when
+        # publish_period > window / 2: then a check at a quarter window catches it
+        self._middle_timer = None
+        if 2 * self.timing.publish_ns > self.timing.window_ns:
+            self._middle_timer = self.create_timer(
+                time_from_nanoseconds(max(self.timing.window_ns // 4, self.timing.sample_ns)),
+                self._on_middle_timer, clock=clock)
         if not self._sim_time:
             self.publish_window(self.get_clock().now().nanoseconds)
         self.get_logger().info(
@@ -153,17 +163,23 @@ class OrbitReferenceNode(Node):
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
             f"{'sim' if self._sim_time else 'system'} time")
 
-    def _on_clock(self, data: bytes) -> None:
+    def _on_first_clock(self, data: bytes) -> None:
         now_ns = ClockLayout.decode(data)
-        if now_ns is None:
+        if now_ns is None or self._clock_subscription is None:
             return
-        if self._last_start_ns is None or now_ns >= self._middle_ns:
-            self.publish_window(now_ns)
+        self.destroy_subscription(self._clock_subscription)
+        self._clock_subscription = None
+        self.publish_window(now_ns)
 
     def _on_timer(self) -> None:
         if self._sim_time and self._last_start_ns is None:
             return  # no /clock yet: the clock is not valid
         self.publish_window(self.get_clock().now().nanoseconds)
+
+    def _on_middle_timer(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        if self._last_start_ns is not None and now_ns >= self._middle_ns:
+            self.publish_window(now_ns)
 
     def window_start(self, now_ns: int) -> int:
         """Return t_s = now rounded down to a multiple of sample_period [ns]."""
