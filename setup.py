@@ -14,6 +14,7 @@ CONSOLE_SCRIPTS = [
     "bringup = pendulum_sim.bringup:main",
     "recorder = pendulum_bag.recorder:main",
     "recover = pendulum_bag.recover:main",
+    "player = pendulum_bag.player:main",
     "upo_search = upo_planner.cli:search_main",
     "upo_analysis = upo_planner.cli:analysis_main",
 ]
