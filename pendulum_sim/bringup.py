@@ -373,7 +373,7 @@ class GraphRecorder:
     """bringup's own node: checks the graph, records its topics, drives a controller-less lockstep."""
 
     def __init__(self, namespace: str, nodes: Sequence[str], drive_commands: bool,
-                 record_reference: bool, probe_commands: bool = False, depth: int = 100_000) -> None:
+                 record_reference: bool, probe_commands: bool = False) -> None:
         import rclpy
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -383,8 +383,11 @@ class GraphRecorder:
         self.nodes = list(nodes)
         self.recording = Recording()
         self.node = rclpy.create_node("bringup_recorder", namespace=namespace or "/")
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+        # KEEP_ALL: a keep-last reader, however deep, lost samples here when it fell behind
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        stream_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
         self.topic = {name: f"{self.namespace}/{name}"
                       for name in ("joint_states", "command", "controller_state", "reference")}
         self.topic["clock"] = "/clock"
@@ -404,7 +407,7 @@ class GraphRecorder:
             self.subscriptions["reference"] = self.node.create_subscription(
                 JointTrajectory, self.topic["reference"], self._on_reference, latched, raw=True)
         self._JointState = JointState
-        self.command_publisher = (self.node.create_publisher(JointState, self.topic["command"], qos)
+        self.command_publisher = (self.node.create_publisher(JointState, self.topic["command"], stream_qos)
                                   if drive_commands else None)
         self.driving = False
 
