@@ -15,6 +15,7 @@ CONSOLE_SCRIPTS = [
     "recorder = pendulum_bag.recorder:main",
     "recover = pendulum_bag.recover:main",
     "player = pendulum_bag.player:main",
+    "report = pendulum_bag.report:main",
     "upo_search = upo_planner.cli:search_main",
     "upo_analysis = upo_planner.cli:analysis_main",
 ]

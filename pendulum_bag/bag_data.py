@@ -1,0 +1,138 @@
+"""A bag's run as arrays: the step from messages to numbers that the report (and tests) use.
+
+`load_run(path)` reads a finished bag (ours: simulate's or the recorder's) and returns a
+`BagRun`: per measurement stamp t_k, phi and phi_dot from joint_states, delta_l from the command
+answering it, the controller's signals from controller_state (phi_ref, s, ...), and the run
+information of the metadata records. Messages are decoded with rclpy's deserialize_message
+(no graph is needed); samples are joined by header stamp, so the arrays line up even when the
+recorder received the topics in a different order.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from mcap.reader import make_reader
+
+from pendulum_sim.plant import time_from_nanoseconds
+
+from .bag_reader import BagError, check_file
+
+NAMESPACE = "/pendulum"
+
+
+@dataclass
+class BagRun:
+    """One run read back from a bag; arrays share the index of `stamps_ns` (measurements)."""
+
+    path: Path
+    stamps_ns: np.ndarray
+    t: np.ndarray
+    phi: np.ndarray
+    phi_dot: np.ndarray
+    delta_l: np.ndarray
+    signals: dict[str, np.ndarray]
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        run = self.metadata.get("afsmc_pendulum", {})
+        return run.get("scenario") or self.metadata.get("run", {}).get("scenario") or self.path.stem
+
+    def signal(self, name: str) -> np.ndarray:
+        """A controller_state signal by name (NaN where it was not recorded)."""
+        return self.signals.get(name, np.full(len(self.t), math.nan))
+
+    @property
+    def duration(self) -> float:
+        """The run's duration [s]: as recorded by simulate, else first to last measurement."""
+        recorded = self.metadata.get("afsmc_pendulum", {}).get("duration")
+        if recorded is not None:
+            try:
+                return float(json.loads(recorded))
+            except (ValueError, TypeError):
+                pass
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+    @property
+    def control_period(self) -> float:
+        steps = np.diff(self.stamps_ns)
+        return float(np.median(steps)) / 1e9 if steps.size else math.nan
+
+    def scenario(self):
+        """The scenario stored in the bag (simulate's `scenario` record), or None."""
+        text = self.metadata.get("scenario", {}).get("yaml")
+        if not text:
+            return None
+        from pendulum_sim.scenario import ScenarioError, scenario_from_mapping
+
+        try:
+            return scenario_from_mapping(yaml.safe_load(text), name=self.metadata["scenario"].get("name", ""))
+        except (ScenarioError, yaml.YAMLError):
+            return None
+
+    def steady_window(self) -> tuple[float, float]:
+        """The scenario's steady window, else the second half of the run."""
+        scenario = self.scenario()
+        if scenario is not None:
+            return scenario.window(self.duration)
+        start = float(self.t[0]) if len(self.t) else 0.0
+        return (start + 0.5 * self.duration, start + self.duration)
+
+
+def _stamp(message) -> int:
+    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+
+
+def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
+    """Read the run in the finished bag `path` (topics under `namespace`)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    path = check_file(path)
+    states: dict[int, tuple[float, float]] = {}
+    commands: dict[int, float] = {}
+    controller: dict[int, dict[str, float]] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    topics = {f"{namespace}/joint_states", f"{namespace}/command", f"{namespace}/controller_state"}
+    try:
+        with path.open("rb") as stream:
+            reader = make_reader(stream)
+            if reader.get_header().profile != "ros2":
+                raise BagError(f"{path}: not a ROS 2 bag (MCAP profile is not 'ros2')")
+            for record in reader.iter_metadata():
+                metadata[record.name] = dict(record.metadata)
+            for _, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=False):
+                decoded = deserialize_message(message.data, JointState)
+                stamp = _stamp(decoded)
+                if channel.topic.endswith("/joint_states"):
+                    velocity = decoded.velocity[0] if len(decoded.velocity) else math.nan
+                    states[stamp] = (decoded.position[0], velocity)
+                elif channel.topic.endswith("/command"):
+                    commands[stamp] = decoded.position[0]
+                else:
+                    controller[stamp] = dict(zip(decoded.name, decoded.position))
+    except BagError:
+        raise
+    except Exception as error:  # noqa: BLE001 - the mcap library raises many kinds
+        raise BagError(f"{path}: cannot read the bag ({type(error).__name__}: {error}); "
+                       "if it was cut short, run `recover` on it first") from None
+    if not states:
+        raise BagError(f"{path}: no {namespace}/joint_states messages")
+    stamps = np.array(sorted(states), dtype=np.int64)
+    nan = math.nan
+    names = sorted({name for values in controller.values() for name in values})
+    signals = {name: np.array([controller.get(int(s), {}).get(name, nan) for s in stamps]) for name in names}
+    return BagRun(
+        path=path, stamps_ns=stamps,
+        t=np.array([time_from_nanoseconds(int(s)) for s in stamps]),
+        phi=np.array([states[int(s)][0] for s in stamps]),
+        phi_dot=np.array([states[int(s)][1] for s in stamps]),
+        # no command at all: the uncontrolled pendulum, whose command is 0 (as in simulate's rows)
+        delta_l=np.array([commands.get(int(s), nan if commands else 0.0) for s in stamps]),
+        signals=signals, metadata=metadata)

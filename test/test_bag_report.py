@@ -1,0 +1,87 @@
+"""`report` from bags alone: simulate's metrics exactly, the figures, two runs side by side,
+samples joined by stamp, and one-line errors for bad files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pendulum_bag import cdr
+from pendulum_bag.bag_data import load_run
+from pendulum_bag.mcap_writer import Ros2McapWriter
+from pendulum_bag.offline import STREAM_QOS
+from pendulum_bag.report import main as report_main
+from pendulum_sim.simulate_cli import main as simulate_main
+
+ROOT = Path(__file__).resolve().parent.parent
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two 1.5 s offline runs (AFSMC and SMC) with their bags and metrics."""
+    base = tmp_path_factory.mktemp("report")
+    for scenario in ("generic_orbit", "generic_orbit_smc"):
+        assert simulate_main(["--scenario", scenario, "--duration", "1.5", "--out", str(base / scenario),
+                              "--quiet"]) == 0
+    return base
+
+
+def test_report_gives_simulates_metrics_and_the_figures(runs, tmp_path):
+    out = tmp_path / "report"
+    assert report_main([str(runs / "generic_orbit" / "run.mcap"), "--out", str(out)]) == 0
+    expected = json.loads((runs / "generic_orbit" / "metrics.json").read_text())
+    assert json.loads((out / "metrics.json").read_text()) == expected
+    for name in ("phase_portrait.png", "control_action.png", "tracking.png"):
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 10_000
+
+
+def test_report_of_two_runs_side_by_side(runs, tmp_path):
+    out = tmp_path / "both"
+    bags = [str(runs / name / "run.mcap") for name in ("generic_orbit", "generic_orbit_smc")]
+    assert report_main([*bags, "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["A"] == json.loads((runs / "generic_orbit" / "metrics.json").read_text())
+    assert metrics["B"] == json.loads((runs / "generic_orbit_smc" / "metrics.json").read_text())
+
+
+def test_bag_data_joins_topics_by_stamp(tmp_path):
+    """A recorder receives topics in any order; the arrays line up by header stamp."""
+    path = tmp_path / "recorded.mcap"
+    with Ros2McapWriter(path) as bag:
+        for topic in ("/pendulum/joint_states", "/pendulum/command", "/pendulum/controller_state"):
+            bag.add_topic(topic, "sensor_msgs/msg/JointState", [STREAM_QOS])
+        for k in reversed(range(5)):
+            stamp = 1_000_000 * k
+            command = cdr.joint_state(stamp, ["string_actuator"], [0.01 * k])
+            bag.write("/pendulum/command", command, 10 + k, stamp)
+        for k in range(5):
+            stamp = 1_000_000 * k
+            bag.write("/pendulum/joint_states", cdr.joint_state(stamp, ["pendulum"], [0.1 * k], [1.0 * k]),
+                      20 + k, stamp)
+            if k % 2 == 0:
+                bag.write("/pendulum/controller_state",
+                          cdr.joint_state(stamp, ["phi_ref", "s"], [0.5 * k, -1.0 * k]), 30 + k, stamp)
+    run = load_run(path)
+    assert list(run.stamps_ns) == [0, 1_000_000, 2_000_000, 3_000_000, 4_000_000]
+    assert np.allclose(run.phi, [0.0, 0.1, 0.2, 0.3, 0.4])
+    assert np.allclose(run.delta_l, [0.0, 0.01, 0.02, 0.03, 0.04])
+    assert np.allclose(run.signal("s"), [0.0, np.nan, -2.0, np.nan, -4.0], equal_nan=True)
+    assert run.control_period == pytest.approx(1e-3)
+    assert run.steady_window() == pytest.approx((0.002, 0.004))
+
+
+def test_report_rejects_bad_files_in_one_line(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"hello")
+    command = [sys.executable, "-m", "pendulum_bag.report", str(bad), "--out", str(tmp_path / "r")]
+    run = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("report: ") and "not an MCAP file" in lines[0]
