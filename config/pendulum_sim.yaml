@@ -52,6 +52,8 @@
     real_time_factor: 0.0
     # sim time after which the plant stops stepping and idles (0: forever) [s], range [0.0, inf]
     duration: 0.0
+    # sim time between two /clock messages (0: at every sample; the samples' own stamps never depend on it) [s], range [0.0, inf]
+    clock_period: 0.0
     # joint named in joint_states, read-only after start
     joint_name: "pendulum"
     # actuator whose command is applied, read-only after start

@@ -4,8 +4,9 @@ Topics (relative names land in the node's namespace, /pendulum by default):
 
 * publishes ``joint_states`` (sensor_msgs/JointState): name [joint_name], position [phi] rad,
   velocity [phi_dot] rad/s, header.stamp = the sample time t_k = Timing.stamp_ns(k);
-* publishes ``/clock`` (rosgraph_msgs/Clock) = t_k at every sample, so that the controller and
-  the reference run on the plant's time (this node itself runs on system time);
+* publishes ``/clock`` (rosgraph_msgs/Clock) = t_k at every sample (or every `clock_period` of
+  sim time, and always at t0 and at the last sample), so that the controller and the reference
+  run on the plant's time (this node itself runs on system time);
 * subscribes ``command`` (sensor_msgs/JointState): name [actuator_name], position [delta_l] m,
   header.stamp = the stamp of the measurement it answers.
 
@@ -116,6 +117,9 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("duration", "double", 0.0, "s",
                   "sim time after which the plant stops stepping and idles (0: forever)",
                   minimum=0.0),
+    ParameterSpec("clock_period", "double", 0.0, "s",
+                  "sim time between two /clock messages (0: at every sample; the samples' own "
+                  "stamps never depend on it)", minimum=0.0),
     ParameterSpec("joint_name", "string", "pendulum", "", "joint named in joint_states",
                   read_only=True),
     ParameterSpec("actuator_name", "string", "string_actuator", "",
@@ -123,7 +127,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     realtime_priority_spec(),
 )
 
-_LIVE = ("lockstep_timeout", "real_time_factor", "duration")
+_LIVE = ("lockstep_timeout", "real_time_factor", "duration", "clock_period")
 
 
 def plant_config_from(values: dict) -> PlantConfig:
@@ -141,7 +145,7 @@ def _check_live(values: dict) -> None:
     check_finite({name: values[name] for name in _LIVE})
     if values["lockstep_timeout"] <= 0.0:
         raise ValueError(f"lockstep_timeout must be > 0 s, got {values['lockstep_timeout']}")
-    for name in ("real_time_factor", "duration"):
+    for name in ("real_time_factor", "duration", "clock_period"):
         if values[name] < 0.0:
             raise ValueError(f"{name} must be >= 0, got {values[name]}")
 
@@ -205,6 +209,8 @@ class PendulumSimNode(Node):
         self._real_time_factor = values["real_time_factor"]
         duration = values["duration"]
         self._last_step = self._timing.steps_for(duration) if duration > 0.0 else None
+        self._clock_period_ns = round(values["clock_period"] * 1e9)
+        self._next_clock_ns = 0
         self._pace_origin = None
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
@@ -239,7 +245,9 @@ class PendulumSimNode(Node):
         self._published_wall = time.monotonic()
         # the measurement first: it is what the controller waits for
         self._state_publisher.publish(self._state_layout.encode(stamp_ns, (plant.phi,), (plant.phi_dot,)))
-        self._clock_publisher.publish(ClockLayout.encode(stamp_ns))
+        if stamp_ns >= self._next_clock_ns or self.finished or not self.started:
+            self._clock_publisher.publish(ClockLayout.encode(stamp_ns))
+            self._next_clock_ns = stamp_ns + self._clock_period_ns
 
     def _step(self) -> None:
         """Integrate one control period with the held command, then publish the new sample."""

@@ -167,6 +167,8 @@ def test_plant_lockstep_contract(ros_env, tmp_path):
         probe.spin_until(lambda: final in _stamps(states), 20.0, "the last answered step")
         assert states[_stamps(states).index(final)].position[0] == offline.phi
         probe.spin_until(lambda: final in {stamp_to_ns(c.clock) for c in clocks}, 20.0, "/clock at t_n")
+        assert {k * MS for k in range(steps + 1)} <= {stamp_to_ns(c.clock) for c in clocks}, \
+            "/clock at every sample"
 
         # no answer: after lockstep_timeout the plant holds the last command and steps on
         start = time.monotonic()
@@ -225,6 +227,7 @@ def test_plant_parameters_refused_with_reason_and_disturbance_live(ros_env, tmp_
             "disturbance.bias": Parameter("disturbance.bias", Parameter.Type.DOUBLE, math.nan),
             "disturbance.frequency": Parameter("disturbance.frequency", Parameter.Type.DOUBLE, -1.0),
             "lockstep_timeout": Parameter("lockstep_timeout", Parameter.Type.DOUBLE, 0.0),
+            "clock_period": Parameter("clock_period", Parameter.Type.DOUBLE, -0.01),
         }
         for key, parameter in refused.items():
             reasons = _reasons(probe.set_parameters(name, [parameter]))
