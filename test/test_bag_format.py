@@ -401,3 +401,19 @@ def test_recover_rejects_a_foreign_mcap_profile(tmp_path):
         writer.finish()
     with pytest.raises(BagError, match="not a ROS 2 bag"):
         recover(path, tmp_path / "out.mcap")
+
+
+def test_idle_chunk_is_flushed_by_wall_time(tmp_path):
+    """A recorder whose topics fall silent still hands its last messages to the file."""
+    import time
+
+    path = tmp_path / "idle.mcap"
+    with Ros2McapWriter(path) as writer:
+        writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
+        for k in range(10):
+            writer.write("/clock", cdr.clock(k), k, k)
+        writer.flush_if_older_than(5.0)
+        assert _stream_messages(path) == []
+        time.sleep(0.3)
+        writer.flush_if_older_than(0.2)
+        assert len(_stream_messages(path)) == 10
