@@ -139,7 +139,9 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
     node.create_timer(0.5, lambda: send() if state["k"] == 0 or
                       time.perf_counter() - state["sent"] > 0.5 else None)
     send()
-    executor.spin_until_future_complete(done, timeout_sec=timeout + duration)
+    end = time.monotonic() + timeout + duration
+    while not done.done() and time.monotonic() < end:  # spun the way the nodes spin
+        executor.spin_once(timeout_sec=0.1)
     result = done.result() if done.done() else None
     executor.shutdown()
     node.destroy_node()
@@ -170,10 +172,48 @@ def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> fl
             answerer.wait()
 
 
-def run_lockstep(duration: float, work: Path) -> float:
+def run_lockstep(duration: float, work: Path, record: bool) -> float:
+    """Steps/s of one lockstep run of generic_orbit: the plant's own figure with record=False (the
+    graph alone), the recorder's with record=True (what bringup achieves while it records)."""
     scenario = load_scenario("generic_orbit")
-    record = run_graph(scenario, duration, work, RunOptions(mode="lockstep"), progress=False, write=False)
-    return record.steps_per_second
+    record_ = run_graph(scenario, duration, work, RunOptions(mode="lockstep"), progress=False,
+                        write=False, record=record)
+    return record_.steps_per_second
+
+
+def core_rate(steps: int = 3000) -> float:
+    """Steps/s of the same step computed in one process without ROS: reference sample, AFSMC
+    step and one control period of the plant (what the graph adds to each round trip)."""
+    from afsmc_controller.law import AfsmcController
+    from pendulum_sim.plant import PendulumPlant
+
+    scenario = load_scenario("generic_orbit")
+    plant = PendulumPlant(scenario.plant)
+    controller = AfsmcController(scenario.controller, scenario.nominal)
+    reference = scenario.reference
+    start = time.perf_counter()
+    for _ in range(steps):
+        t, phi, phi_dot = plant.state
+        plant.set_command(controller.step(t, phi, phi_dot, *reference.sample(t)).delta_l)
+        plant.update()
+    return steps / (time.perf_counter() - start)
+
+
+def report_lockstep(pingpong: dict[str, list[float]], alone: list[float], recorded: list[float],
+                    core: list[float]) -> None:
+    print("ping-pong, two processes, JointState, reliable volatile keep_last 100 (round trips):")
+    for kind in EXECUTORS:
+        print(f"  {EXECUTOR_NAMES[kind]:34s} {show(pingpong[kind])}")
+    print("lockstep graph, generic_orbit, EventsExecutor nodes (control steps):")
+    print(f"  {'plant + controller + reference':34s} {show(alone)}")
+    print(f"  {'  + bringup recording every sample':34s} {show(recorded)}")
+    print(f"  {'core step without ROS (1 process)':34s} {show(core)}")
+    events = statistics.median(pingpong["events"])
+    ceiling = 1.0 / (1.0 / events + 1.0 / statistics.median(core))
+    print(f"  {'one round trip + one core step':34s} median {ceiling:8.0f} /s (the graph's ceiling)")
+    for label, values in (("graph alone", alone), ("graph + recorder", recorded)):
+        ratio = statistics.median(values) / events
+        print(f"ratio lockstep ({label}) / ping-pong (EventsExecutor): {ratio:.2f} (target >= 0.8)")
 
 
 def show(values: list[float]) -> str:
@@ -191,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="wall time of each ping-pong measurement [s]")
     parser.add_argument("--duration", type=float, default=10.0, help="plant time of the realtime run [s]")
     parser.add_argument("--skip-realtime", action="store_true", help="leave out the realtime run")
+    parser.add_argument("--realtime-priority", type=int, default=0,
+                        help="SCHED_FIFO priority of plant and controller in the realtime run (0: normal)")
+    parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 130))
@@ -203,25 +246,26 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, "
           f"{os.cpu_count()} cores")
     pingpong = {kind: [] for kind in EXECUTORS}
-    lockstep: list[float] = []
+    alone: list[float] = []
+    recorded: list[float] = []
+    core: list[float] = []
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
-        for repeat in range(args.repeats):
+        for repeat in range(0 if args.skip_lockstep else args.repeats):
             for kind in EXECUTORS:
                 pingpong[kind].append(run_pingpong(kind, args.pingpong_duration, env))
-            lockstep.append(run_lockstep(args.steps_duration, Path(tmp) / f"lockstep_{repeat}"))
+            alone.append(run_lockstep(args.steps_duration, Path(tmp) / f"alone_{repeat}", record=False))
+            recorded.append(run_lockstep(args.steps_duration, Path(tmp) / f"recorded_{repeat}", record=True))
+            core.append(core_rate())
             print(f"  repeat {repeat + 1}/{args.repeats}: ping-pong events {pingpong['events'][-1]:.0f}/s, "
-                  f"single {pingpong['single'][-1]:.0f}/s; lockstep {lockstep[-1]:.0f} steps/s", flush=True)
-        print("ping-pong, two processes, JointState, reliable volatile keep_last 100 (round trips):")
-        for kind in EXECUTORS:
-            print(f"  {EXECUTOR_NAMES[kind]:24s} {show(pingpong[kind])}")
-        print("lockstep graph, generic_orbit (plant + controller + reference + recorder, control steps):")
-        print(f"  {'EventsExecutor nodes':24s} {show(lockstep)}")
-        ratio = statistics.median(lockstep) / statistics.median(pingpong["events"])
-        print(f"ratio lockstep / ping-pong (EventsExecutor): {ratio:.2f} (target >= 0.8)")
+                  f"single {pingpong['single'][-1]:.0f}/s; lockstep {alone[-1]:.0f} steps/s alone, "
+                  f"{recorded[-1]:.0f} recorded; core {core[-1]:.0f} steps/s", flush=True)
+        if alone:
+            report_lockstep(pingpong, alone, recorded, core)
         if not args.skip_realtime:
             scenario = load_scenario("generic_orbit")
             record = run_graph(scenario, args.duration, Path(tmp) / "realtime",
-                               RunOptions(mode="realtime"), progress=False, write=False)
+                               RunOptions(mode="realtime", realtime_priority=args.realtime_priority),
+                               progress=False, write=False)
             period = scenario.timing.control_period
             print(f"realtime, {1 / period:.0f} Hz, {args.duration:g} s:")
             print(format_latency(record.latency))

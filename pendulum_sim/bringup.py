@@ -83,6 +83,7 @@ class RunOptions:
     graph_timeout: float = 60.0
     stall_timeout: float = 20.0
     stop_timeout: float = 5.0
+    realtime_priority: int = 0
 
 
 REQUIRED = object()  # marks a parameter every node of the contract must declare
@@ -133,6 +134,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
                                                                       "phase")},
     }
     wanted[PLANT] = {name: (value, REQUIRED) for name, value in plant_wanted.items()}
+    wanted[PLANT]["realtime_priority"] = (options.realtime_priority, 0)
     sensor = getattr(plant, "sensor", SensorConfig())
     ideal_sensor = SensorConfig(seed=sensor.seed)
     wanted[PLANT].update({f"sensor.{k}": (v, getattr(ideal_sensor, k)) for k, v in sensor.as_dict().items()})
@@ -146,7 +148,8 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         wanted[CONTROLLER].update({f"nominal.{k}": (v, REQUIRED)
                                    for k, v in scenario.nominal.as_dict().items()})
         wanted[CONTROLLER].update({"joint_name": (JOINT_NAME, REQUIRED),
-                                   "actuator_name": (ACTUATOR_NAME, REQUIRED)})
+                                   "actuator_name": (ACTUATOR_NAME, REQUIRED),
+                                   "realtime_priority": (options.realtime_priority, 0)})
     if scenario.reference is not None:
         spec = dict(scenario.spec.get("reference") or {})
         kind = str(spec.pop("type"))
@@ -373,7 +376,7 @@ class GraphRecorder:
     """bringup's own node: checks the graph, records its topics, drives a controller-less lockstep."""
 
     def __init__(self, namespace: str, nodes: Sequence[str], drive_commands: bool,
-                 record_reference: bool, probe_commands: bool = False) -> None:
+                 record_reference: bool, probe_commands: bool = False, record: bool = True) -> None:
         import rclpy
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -391,12 +394,13 @@ class GraphRecorder:
         self.topic = {name: f"{self.namespace}/{name}"
                       for name in ("joint_states", "command", "controller_state", "reference")}
         self.topic["clock"] = "/clock"
-        self.subscriptions = {
-            "joint_states": self.node.create_subscription(
-                JointState, self.topic["joint_states"], self._on_joint_states, qos, raw=True),
-            "controller_state": self.node.create_subscription(
-                JointState, self.topic["controller_state"], self._on_controller_state, qos, raw=True),
-        }
+        self.subscriptions = {}
+        if record or drive_commands:
+            self.subscriptions["joint_states"] = self.node.create_subscription(
+                JointState, self.topic["joint_states"], self._on_joint_states, qos, raw=True)
+        if record:
+            self.subscriptions["controller_state"] = self.node.create_subscription(
+                JointState, self.topic["controller_state"], self._on_controller_state, qos, raw=True)
         if probe_commands:  # realtime: the recorder's own view of the answer time
             self.subscriptions["command"] = self.node.create_subscription(
                 JointState, self.topic["command"], self._on_command, qos, raw=True)
@@ -625,8 +629,8 @@ class RunRecord:
 
     scenario: Scenario
     duration: float
-    rows: Rows
-    metrics: dict
+    rows: Rows | None
+    metrics: dict | None
     wall: float
     steps_per_second: float
     latency: dict | None
@@ -637,8 +641,13 @@ class RunRecord:
 
 def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptions,
               log: Callable[[str], None] = lambda text: None, progress: bool = True,
-              write: bool = True) -> RunRecord:
-    """Start the scenario's nodes, run them for `duration` s of plant time and return the run."""
+              write: bool = True, record: bool = True) -> RunRecord:
+    """Start the scenario's nodes, run them for `duration` s of plant time and return the run.
+
+    record=False (the benchmark's graph alone): bringup subscribes to nothing once the graph is
+    up, waits for the plant to log that it reached the duration, and returns the plant's own
+    steps/s; no rows, no metrics, nothing written.
+    """
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -685,7 +694,8 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             uncontrolled = CONTROLLER not in processes
             recorder = GraphRecorder(options.namespace, list(processes), drive_commands=uncontrolled,
                                      record_reference=REFERENCE in processes and uncontrolled,
-                                     probe_commands=options.mode == "realtime")
+                                     probe_commands=record and options.mode == "realtime",
+                                     record=record)
             executor = EventsExecutor()
             executor.add_node(recorder.node)
 
@@ -720,8 +730,11 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             rec = recorder.recording
             last_stamp, last_change = None, time.monotonic()
             need_controller = CONTROLLER in processes
+            if not record:
+                _wait_for_plant_finish(processes[PLANT], steps, options, guard, check_alive,
+                                       lambda: spin_for(executor, 0.1))
             try:
-                while True:
+                while record:
                     spin_for(executor, 0.1)
                     guard.check("during the run")
                     check_alive("during the run")
@@ -753,6 +766,10 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             for name, code in statuses.items():
                 if code not in (0, None) and guard.received is None:
                     LOG.warning("%s exited with status %s when stopped", name, code)
+    if not record:
+        plant_report = parse_plant_summary(processes[PLANT].log_path) or {}
+        return RunRecord(scenario, duration, None, None, math.nan,
+                         plant_report.get("steps_per_second", math.nan), None, out, graph_up, plant_report)
     rows = assemble_rows(rec, stamps, need_controller, scenario.reference is not None)
     # the loop runs from the first command on: time it from sample 1 (sample 0 waits for the graph)
     received = [s for s in stamps[1:] if s in rec.received_ns]
@@ -792,6 +809,21 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             (out / "latency.json").write_text(json.dumps(latency, indent=2) + "\n")
     return RunRecord(scenario, duration, rows, metrics, wall, steps_per_second, latency, out, graph_up,
                      plant_report)
+
+
+def _wait_for_plant_finish(plant: NodeProcess, steps: int, options: RunOptions, guard: SignalGuard,
+                           check_alive: Callable[[str], None], spin: Callable[[], None]) -> None:
+    """Wait (without subscribing to anything) until the plant logs that it reached the duration."""
+    allowed = options.stall_timeout + steps / 200.0
+    deadline = time.monotonic() + allowed
+    while True:
+        spin()
+        guard.check("during the run")
+        check_alive("during the run")
+        if "reached the duration" in plant.log_path.read_text(errors="replace"):
+            return
+        if time.monotonic() > deadline:
+            raise BringupError(f"the plant did not reach the duration within {allowed:g} s")
 
 
 _SUMMARY = re.compile(
@@ -887,6 +919,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall time [s] allowed for the nodes to start and discover each other")
     parser.add_argument("--stall-timeout", type=float, default=RunOptions.stall_timeout,
                         help="wall time [s] without a new sample after which the run is abandoned")
+    parser.add_argument("--realtime-priority", type=int, default=RunOptions.realtime_priority,
+                        help="SCHED_FIFO priority (1..99) of the plant and controller processes; 0: normal "
+                             "scheduling (needs CAP_SYS_NICE)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return parser
 
@@ -912,9 +947,12 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as error:
         print(f"bringup: {error}", file=sys.stderr)
         return EXIT_USAGE
+    if not 0 <= args.realtime_priority <= 99:
+        print(f"bringup: --realtime-priority must be in 0..99, got {args.realtime_priority}", file=sys.stderr)
+        return EXIT_USAGE
     options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
                          real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
-                         stall_timeout=args.stall_timeout)
+                         stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     try:
         record = run_graph(scenario, duration, out, options, log=log, progress=not quiet)
