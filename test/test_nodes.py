@@ -160,7 +160,12 @@ def test_plant_lockstep_contract(ros_env, tmp_path):
             assert (state.position[0], state.velocity[0]) == (phi, phi_dot), f"step {k}"
             delta_l = 1e-3 * math.sin(0.3 * k)
             commands.publish(_command(stamp + 7 * MS, -0.05))  # another stamp: ignored
-            commands.publish(_command(stamp, delta_l))
+            if k % 10 == 5:  # another layout (two actuators): decoded through rclpy, by name
+                other = JointState(name=["motor", "string_actuator"], position=[9.0, delta_l])
+                set_stamp(other.header.stamp, stamp)
+                commands.publish(other)
+            else:
+                commands.publish(_command(stamp, delta_l))
             offline.set_command(delta_l)
             offline.update()
         final = steps * MS
@@ -365,6 +370,17 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
                                                       "centres": (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.5)}))
         measurements.publish(_measurement(9 * MS, 0.25, 0.3))
         expect(9 * MS, 0.25, 0.3)
+        # another layout (two joints, the pendulum second): found by name
+        two = JointState(name=["motor", "pendulum"], position=[5.0, 0.26], velocity=[5.0, 0.31])
+        set_stamp(two.header.stamp, 10 * MS)
+        measurements.publish(two)
+        expect(10 * MS, 0.26, 0.31)
+        # an angle-only measurement (no velocity): answered, with the observer's rate
+        angle_only = JointState(name=["pendulum"], position=[0.27])
+        set_stamp(angle_only.header.stamp, 11 * MS)
+        measurements.publish(angle_only)
+        probe.spin_until(lambda: 11 * MS in _stamps(commands), 20.0, "the angle-only answer")
+        assert math.isfinite(commands[-1].position[0])
         assert ctl.stop(signal.SIGINT) == 0
         assert "Traceback" not in ctl.stderr()
 
