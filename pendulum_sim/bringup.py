@@ -1,20 +1,31 @@
 """`bringup`: run a scenario on the ROS 2 graph and write what `simulate` writes.
 
+    bringup --scenario NAME|FILE --duration S --mode lockstep|realtime --out DIR
+
 Starts the plant, controller and reference nodes as separate processes (the executables that
 `ros2 run afsmc_pendulum <exe>` starts), each with a parameters file made from the scenario, waits
 until the graph has discovered itself, records `joint_states` and `controller_state` until the
-plant's time reaches t0 + duration, stops every process and writes DIR/trajectory.csv and
-DIR/metrics.json with exactly the columns and keys of `simulate`. DIR also receives the
-parameters files, the nodes' logs and nodes.json (executables, command lines, pids), so a run
-says how it was made.
+plant's time reaches t0 + duration, stops every process (SIGINT, then SIGTERM, then SIGKILL, to
+each node's own process group) and writes DIR/trajectory.csv and DIR/metrics.json with exactly
+the columns and keys of `simulate`: one row per sample t_k = joint_states(t_k) (t, phi, phi_dot)
++ controller_state(t_k) (phi_ref, phi_dot_ref, phi_ddot_ref, delta_l, s, p_hat). DIR also
+receives the scenario, the parameters files, the nodes' logs, nodes.json (executables, command
+lines, pids), graph.json (loop rate, the plant's counters) and, in realtime, latency.json.
 
 Start order: the plant and the controller first; the reference last, once the recorder's
 subscriptions are matched to them. The controller sends nothing until it has a reference and the
-lockstep plant does not step before the first command, so no sample is published before the
-recorder listens.
+plant does not step before the first command, so no sample is published before the recorder
+listens. A scenario without a controller starts no controller node: bringup then answers each
+sample with delta_l = 0 (the uncontrolled plant of `simulate`).
 
-Modes (DESIGN.md section 3): `lockstep` must reproduce `simulate` sample for sample; `realtime`
-runs the plant on its wall-clock timer, and bringup reports the command latency (latency.json).
+Modes (DESIGN.md section 3): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
+the plant on its wall-clock timer (delta_l in a row is the controller's answer to that sample,
+which the plant applies from when it arrives), and bringup reports the command latency that the
+plant measured (publishing t_k -> receiving its command) beside its own probe.
+
+Exit status: 0 done; 1 a node died, the graph did not come up, the run stalled or lost samples;
+2 bad arguments or a scenario the nodes cannot run (e.g. a sensor model the plant node lacks);
+128 + signal number when SIGINT / SIGTERM / SIGHUP stopped it (every node is stopped first).
 """
 
 from __future__ import annotations
@@ -60,6 +71,10 @@ EXIT_ERROR, EXIT_USAGE = 1, 2
 
 class BringupError(RuntimeError):
     """A run that cannot start or complete; the message is the one line the user sees."""
+
+
+class UnsupportedScenario(BringupError):
+    """A scenario setting that no node of the graph takes; `simulate` runs it offline."""
 
 
 class Interrupted(BringupError):
@@ -154,9 +169,9 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         spec = dict(scenario.spec.get("reference") or {})
         kind = str(spec.pop("type"))
         if kind not in REFERENCE_OPTIONS:
-            raise BringupError(f"scenario {scenario.name}: the {REFERENCE} node streams "
-                               f"{sorted(REFERENCE_OPTIONS)}, not reference type {kind!r} "
-                               "(simulate runs it offline)")
+            raise UnsupportedScenario(f"scenario {scenario.name}: the {REFERENCE} node streams "
+                                      f"{sorted(REFERENCE_OPTIONS)}, not reference type {kind!r} "
+                                      "(simulate runs it offline)")
         wanted[REFERENCE] = {"reference_type": (kind, REQUIRED),
                              **{name: (value, REQUIRED) for name, value in spec.items()},
                              "window": (REFERENCE_WINDOW, REQUIRED),
@@ -195,8 +210,8 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
             values["use_sim_time"] = True
         params[node] = values
     if unsupported:
-        raise BringupError(f"scenario {scenario.name} cannot run on the graph: " + "; ".join(unsupported)
-                           + " (simulate runs it offline)")
+        raise UnsupportedScenario(f"scenario {scenario.name} cannot run on the graph: "
+                                  + "; ".join(unsupported) + " (simulate runs it offline)")
     return params
 
 
@@ -959,6 +974,9 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as error:
         print(f"bringup: {error}; stopped every node, wrote no results", file=sys.stderr)
         return 128 + error.signum
+    except UnsupportedScenario as error:
+        print(f"bringup: {error}", file=sys.stderr)
+        return EXIT_USAGE
     except (BringupError, OSError) as error:
         print(f"bringup: {error}", file=sys.stderr)
         return EXIT_ERROR
