@@ -1,7 +1,7 @@
 # Parameters of afsmc_controller (the AFSMC law, Eqs. 3-7), with their defaults.
 # Use: ros2 run afsmc_pendulum afsmc_controller --ros-args --params-file config/afsmc_controller.yaml
-# Generated from PARAMETERS in afsmc_controller/node.py by
-# `python -m pendulum_sim.ros_interface`; test/test_nodes.py checks that they agree.
+# Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;
+# test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
     # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, inf]

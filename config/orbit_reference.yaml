@@ -1,7 +1,7 @@
 # Parameters of orbit_reference (the streamed reference windows), with their defaults.
 # Use: ros2 run afsmc_pendulum orbit_reference --ros-args --params-file config/orbit_reference.yaml
-# Generated from PARAMETERS in upo_planner/reference_node.py by
-# `python -m pendulum_sim.ros_interface`; test/test_nodes.py checks that they agree.
+# Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;
+# test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
     # kind of reference streamed, one of generic_orbit, switching, upo, read-only after start

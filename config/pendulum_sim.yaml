@@ -1,7 +1,7 @@
 # Parameters of pendulum_sim (the simulated pendulum, Eq. 1), with their defaults.
 # Use: ros2 run afsmc_pendulum pendulum_sim --ros-args --params-file config/pendulum_sim.yaml
-# Generated from PARAMETERS in pendulum_sim/node.py by
-# `python -m pendulum_sim.ros_interface`; test/test_nodes.py checks that they agree.
+# Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;
+# test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
     # how the plant is stepped, one of lockstep, realtime, read-only after start

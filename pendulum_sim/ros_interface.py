@@ -326,31 +326,3 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         rclpy.try_shutdown()
     return 0
 
-
-def write_default_params_files(directory: str = "config") -> list[str]:
-    """Write config/<node>.yaml of the three nodes from their parameter tables; return the paths.
-
-        python -m pendulum_sim.ros_interface [config]
-    """
-    from afsmc_controller import node as controller_node
-    from pendulum_sim import node as plant_node
-    from upo_planner import reference_node
-
-    written = []
-    for name, module, what in (("pendulum_sim", plant_node, "the simulated pendulum, Eq. 1"),
-                               ("afsmc_controller", controller_node, "the AFSMC law, Eqs. 3-7"),
-                               ("orbit_reference", reference_node, "the streamed reference windows")):
-        header = (f"Parameters of {name} ({what}), with their defaults.\n"
-                  f"Use: ros2 run afsmc_pendulum {name} --ros-args --params-file config/{name}.yaml\n"
-                  f"Generated from PARAMETERS in {module.__name__.replace('.', '/')}.py by\n"
-                  "`python -m pendulum_sim.ros_interface`; test/test_nodes.py checks that they agree.")
-        path = os.path.join(directory, f"{name}.yaml")
-        with open(path, "w") as handle:
-            handle.write(params_file_text("/**", module.PARAMETERS, header))
-        written.append(path)
-    return written
-
-
-if __name__ == "__main__":
-    import sys
-    print("\n".join(write_default_params_files(*sys.argv[1:2])))

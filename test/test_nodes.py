@@ -89,6 +89,13 @@ def test_config_files_hold_every_parameter_default():
                 assert value == spec.default and type(value) is type(spec.default), spec.name
 
 
+def test_params_files_and_node_page_are_derived_from_the_tables():
+    """config/<node>.yaml and docs/nodes.md are what `python -m pendulum_sim.node_docs` writes."""
+    from pendulum_sim.node_docs import expected_files
+    for path, text in expected_files().items():
+        assert path.read_text() == text, f"{path} is stale: run python -m pendulum_sim.node_docs"
+
+
 def test_parameter_descriptors_state_unit_and_range():
     for table in TABLES.values():
         for spec in table:

@@ -1,0 +1,137 @@
+"""Write the nodes' params files and their reference page from the parameter tables.
+
+    python -m pendulum_sim.node_docs      # rewrites config/<node>.yaml and docs/nodes.md
+
+The tables (PARAMETERS in each node module) are the one place a parameter is declared; the
+files this writes are derived from them, and test/test_nodes.py checks that they agree.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .ros_interface import ParameterSpec, params_file_text
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_INTRO = """\
+# The ROS 2 nodes
+
+Three nodes, each a thin rclpy wrapper over the core (`ros2 run afsmc_pendulum <node>`; all three
+with `ros2 launch afsmc_pendulum afsmc.launch.py` on a ROS install). They run in the namespace
+`/pendulum` unless remapped (`--ros-args -r __ns:=/other`); topic names are relative, `/clock`
+is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
+
+{topics}
+
+- **pendulum_sim** (`pendulum_sim/node.py`): `mode` lockstep publishes t_k, waits for the
+  command stamped t_k, integrates one period, publishes t_k+1 (deterministic: the same numbers as
+  `simulate`); realtime steps on a wall-clock timer with the newest command held. Before the
+  first command it re-publishes t0 every 0.1 s, so the nodes can start in any order. A missing
+  lockstep command is held after `lockstep_timeout` (counted, warned): no deadlock.
+- **afsmc_controller** (`afsmc_controller/node.py`): one command per measurement, against the
+  reference at the measurement's stamp (a window sample exactly, or interpolated between two);
+  nothing until a window covers the stamp; NaN or malformed measurements are skipped and counted;
+  gains change live (checked by building an AfsmcConfig; a refusal gives its reason).
+- **orbit_reference** (`upo_planner/reference_node.py`): windows of any OrbitReference
+  (`reference_from_spec`) from the ROS clock rounded down to the sample grid, every
+  `publish_period` and whenever the clock passes the middle of the last window.
+
+The controller and the reference run on the plant's /clock (use_sim_time true unless given);
+the plant runs on system time. SIGINT and SIGTERM end every node with status 0.
+
+The defaults below are the `config/<node>.yaml` params files (`--ros-args --params-file`).
+"""
+
+
+_STREAM = "reliable, volatile, keep_last 100"
+#: (topic, type and content, from -> to, QoS)
+TOPICS = (
+    ("joint_states", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity "
+     "[phi_dot] rad/s, stamp = sample time t_k", "pendulum_sim -> afsmc_controller", _STREAM),
+    ("command", "sensor_msgs/JointState: name [string_actuator], position [delta_l] m, stamp = "
+     "the stamp of the measurement it answers", "afsmc_controller -> pendulum_sim", _STREAM),
+    ("reference", "trajectory_msgs/JointTrajectory: joint [pendulum], stamp = window start t_s, "
+     "points j = 0..M at j * sample_period with [phi_d], [phi_dot_d], [phi_ddot_d]",
+     "orbit_reference -> afsmc_controller", "reliable, transient_local, depth 1"),
+    ("controller_state", "sensor_msgs/JointState: stamp = the measurement's, name = signal "
+     "names, position = values (phi_ref, phi_dot_ref, phi_ddot_ref, error, error_rate, s, p_hat, "
+     "gain, u_hat, u, delta_l_raw, delta_l, f_hat, rejected_measurements, P_hat_0..P_hat_{N-1})",
+     "afsmc_controller -> recorder", _STREAM),
+    ("/clock", "rosgraph_msgs/Clock = t_k, at every sample (or every `clock_period`)",
+     "pendulum_sim -> the nodes on sim time", "reliable, volatile, depth 10"),
+)
+
+
+def _topics_table() -> str:
+    rows = ["| topic | type and content | from -> to | QoS |", "|---|---|---|---|"]
+    rows += [f"| `{topic}` | {content} | {route} | {qos} |" for topic, content, route, qos in TOPICS]
+    return "\n".join(rows)
+
+
+def _tables() -> list[tuple[str, str, tuple[ParameterSpec, ...]]]:
+    from afsmc_controller import node as controller_node
+    from upo_planner import reference_node
+
+    from . import node as plant_node
+    return [("pendulum_sim", "the simulated pendulum, Eq. 1", plant_node.PARAMETERS),
+            ("afsmc_controller", "the AFSMC law, Eqs. 3-7", controller_node.PARAMETERS),
+            ("orbit_reference", "the streamed reference windows", reference_node.PARAMETERS)]
+
+
+def _value(spec: ParameterSpec) -> str:
+    if spec.kind == "double_array":
+        return "[" + ", ".join(repr(float(v)) for v in spec.default) + "]"
+    if spec.kind == "string":
+        return f'"{spec.default}"'
+    if spec.kind == "bool":
+        return "true" if spec.default else "false"
+    return repr(spec.default)
+
+
+def nodes_markdown() -> str:
+    """Return docs/nodes.md: the topic contract and every node's parameter table."""
+    lines = [_INTRO.format(topics=_topics_table())]
+    for name, _what, table in _tables():
+        lines += [f"## {name} parameters", "",
+                  "| name | type | default | unit | range | live | description |",
+                  "|---|---|---|---|---|---|---|"]
+        for spec in table:
+            bounds = ""
+            if spec.minimum is not None or spec.maximum is not None:
+                low = "-inf" if spec.minimum is None else repr(spec.minimum)
+                high = "inf" if spec.maximum is None else repr(spec.maximum)
+                bounds = f"[{low}, {high}]"
+            text = spec.description + (f" (one of {', '.join(spec.choices)})" if spec.choices else "")
+            lines.append(f"| `{spec.name}` | {spec.kind} | `{_value(spec)}` | {spec.unit} | {bounds} | "
+                         f"{'no' if spec.read_only else 'yes'} | {text.replace('|', '/')} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def params_file(name: str, what: str, table: tuple[ParameterSpec, ...]) -> str:
+    """Return config/<name>.yaml for one node."""
+    header = (f"Parameters of {name} ({what}), with their defaults.\n"
+              f"Use: ros2 run afsmc_pendulum {name} --ros-args --params-file config/{name}.yaml\n"
+              "Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;\n"
+              "test/test_nodes.py checks that they agree.")
+    return params_file_text("/**", table, header)
+
+
+def expected_files(root: Path = ROOT) -> dict[Path, str]:
+    """Return {path: content} of every file derived from the parameter tables."""
+    files = {root / "config" / f"{name}.yaml": params_file(name, what, table)
+             for name, what, table in _tables()}
+    files[root / "docs" / "nodes.md"] = nodes_markdown()
+    return files
+
+
+def main() -> int:
+    for path, text in expected_files().items():
+        path.write_text(text)
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
