@@ -9,10 +9,11 @@ ROS graph every `--discovery-period` s, so that topics appearing later are picke
 the publishers it has when discovered (reliable if they all are, transient_local if they all
 are: rosbag2's adapt_request_to_offers), and its channel carries their offered profiles.
 
-Each message is written as received: log_time = its receive time (the rmw's reception timestamp,
-system clock), publish_time = its source timestamp [ns]. Chunks (zstd) are closed once they span
-`--chunk-interval` s of log time, and by a timer when the topics fall silent, so after a SIGKILL
-the file is readable by a streaming MCAP reader up to at most about that much before the kill.
+The subscriptions' queues are emptied every 10 ms, each batch written in order of receive time:
+log_time = the message's receive time (the rmw's reception timestamp, system clock),
+publish_time = its source timestamp [ns]. Chunks (zstd) are closed once they span
+`--chunk-interval` s of log time (0.9 s), and by a timer when the topics fall silent, so after a
+SIGKILL the streaming MCAP reader reads the file up to less than 1 s before the kill.
 SIGINT / SIGTERM finish the file (last chunk, rosbag2 metadata, summary) and exit 0.
 
 Metadata records: `afsmc_pendulum` (package version, the recorder's settings) and whatever the
@@ -35,7 +36,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from .mcap_writer import DEFAULT_CHUNK_INTERVAL_NS, Ros2McapWriter
+from .mcap_writer import Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
 from .run_info import RUN_RECORD, MetadataFileError, load_metadata_file, run_record
 
@@ -44,8 +45,14 @@ DEFAULT_NAMESPACE = "/pendulum"
 #: depth of the recorder's subscriptions: history does not affect compatibility, and a deep
 #: queue rides out a slow disk write at 1 kHz without dropping
 SUBSCRIPTION_DEPTH = 1000
-#: at most this many queued messages are taken in one callback
-DRAIN_LIMIT = 200
+#: how often the subscriptions' queues are emptied into the bag [s] (well under the 1 s that
+#: SUBSCRIPTION_DEPTH holds at 1 kHz)
+DEFAULT_TAKE_PERIOD = 0.01
+#: a chunk is closed once it spans this much log time [s]: with the take period, the time a
+#: batch waits to be written and the idle check, a SIGKILL then loses less than 1 s of data
+DEFAULT_CHUNK_INTERVAL = 0.9
+#: how often an open chunk is checked for being older than the chunk interval [s]
+IDLE_CHECK_PERIOD = 0.05
 
 
 def offered_profile(qos: QoSProfile) -> QosProfile:
@@ -88,18 +95,23 @@ class RecorderNode(Node):
 
     def __init__(self, writer: Ros2McapWriter, *, namespace: str = DEFAULT_NAMESPACE,
                  topics: Sequence[str] | None = None, discovery_period: float = 0.2,
-                 chunk_interval: float = DEFAULT_CHUNK_INTERVAL_NS / 1e9) -> None:
+                 chunk_interval: float = DEFAULT_CHUNK_INTERVAL,
+                 take_period: float = DEFAULT_TAKE_PERIOD) -> None:
         super().__init__(NODE_NAME)
         self.writer = writer
         self.namespace = namespace
         self.explicit_topics = set(topics) if topics else None
         self.chunk_interval = chunk_interval
+        # the subscriptions live on a node that no executor spins: a timer takes what they hold
+        # every take_period, so the executor wakes 100 times a second instead of once per message
+        self._subscriber = rclpy.create_node(f"{NODE_NAME}_subscriptions", context=self.context)
         self._recorded: dict[str, object] = {}
         self._skipped: set[str] = set()
         self.received: dict[str, int] = {}
         self._discover()
         self.create_timer(discovery_period, self._discover)
-        self.create_timer(min(0.25, chunk_interval / 4.0), self._flush_idle_chunk)
+        self.create_timer(take_period, self.take_all)
+        self.create_timer(min(IDLE_CHECK_PERIOD, chunk_interval / 4.0), self._flush_idle_chunk)
 
     def wants(self, topic: str) -> bool:
         if self.explicit_topics is not None:
@@ -128,28 +140,31 @@ class RecorderNode(Node):
             self._skipped.add(topic)
             return
         self.received[topic] = 0
-        self._recorded[topic] = self.create_subscription(
-            msg_type, topic, lambda data, info, topic=topic: self._on_message(topic, data, info),
-            subscription_qos(offers), raw=True)
+        self._recorded[topic] = self._subscriber.create_subscription(
+            msg_type, topic, lambda data, info: None, subscription_qos(offers), raw=True)
         self.get_logger().info(f"recording {topic} ({type_name})")
 
-    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
-        self._write(topic, data, info)
-        # drain what else is queued on this subscription: one executor wake-up per batch instead
-        # of per message (the executor's per-callback cost dominates at 1 kHz)
-        subscription = self._recorded[topic]
-        for _ in range(DRAIN_LIMIT):
-            with subscription.handle:
-                taken = subscription.handle.take_message(subscription.msg_type, True)
-            if taken is None:
-                break
-            self._write(topic, *taken)
+    def take_all(self) -> int:
+        """Write every message the subscriptions hold, in order of receive time; return how many."""
+        batch = []
+        for topic, subscription in self._recorded.items():
+            for _ in range(SUBSCRIPTION_DEPTH):
+                with subscription.handle:
+                    taken = subscription.handle.take_message(subscription.msg_type, True)
+                if taken is None:
+                    break
+                data, info = taken
+                received = info.get("received_timestamp") or time.time_ns()
+                batch.append((received, info.get("source_timestamp") or received, topic, data))
+        batch.sort(key=lambda item: item[0])
+        for received, source, topic, data in batch:
+            self.writer.write(topic, data, received, source)
+            self.received[topic] += 1
+        return len(batch)
 
-    def _write(self, topic: str, data: bytes, info: dict) -> None:
-        received = info.get("received_timestamp") or time.time_ns()
-        source = info.get("source_timestamp") or received
-        self.writer.write(topic, data, received, source)
-        self.received[topic] += 1
+    def destroy_node(self) -> None:
+        self._subscriber.destroy_node()
+        super().destroy_node()
 
     def _flush_idle_chunk(self) -> None:
         self.writer.flush_if_older_than(self.chunk_interval)
@@ -165,8 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="record exactly these topics instead")
     parser.add_argument("--metadata", type=Path, default=None,
                         help="JSON or YAML file of run information to store as metadata records")
-    parser.add_argument("--chunk-interval", type=float, default=DEFAULT_CHUNK_INTERVAL_NS / 1e9,
-                        help="close a chunk at least this often [s] (bounds the loss on a crash)")
+    parser.add_argument("--chunk-interval", type=float, default=DEFAULT_CHUNK_INTERVAL,
+                        help="close a chunk at least this often [s] (bounds the loss on a crash; "
+                             f"default {DEFAULT_CHUNK_INTERVAL})")
     parser.add_argument("--discovery-period", type=float, default=0.2,
                         help="how often to look for new topics [s]")
     return parser
@@ -203,6 +219,10 @@ def main(args: list[str] | None = None) -> int:
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
+            try:
+                node.take_all()  # what arrived since the last take
+            except Exception as error:  # noqa: BLE001 - a late take must not lose the file
+                print(f"recorder: could not take the last messages: {error}", file=sys.stderr)
             counts = dict(node.received)
             node.destroy_node()
             rclpy.try_shutdown()
