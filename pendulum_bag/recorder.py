@@ -16,9 +16,10 @@ publish_time = its source timestamp [ns]. Chunks (zstd) are closed once they spa
 SIGKILL the streaming MCAP reader reads the file up to less than 1 s before the kill.
 SIGINT / SIGTERM finish the file (last chunk, rosbag2 metadata, summary) and exit 0.
 
-Metadata records: `afsmc_pendulum` (package version, the recorder's settings) and whatever the
-`--metadata` JSON / YAML file holds (see run_info.load_metadata_file), e.g. the scenario and the
-nodes' parameters as the launcher knows them.
+Metadata records: `afsmc_pendulum` (package version, the recorder's settings), whatever the
+`--metadata` JSON / YAML file holds (see run_info.load_metadata_file), e.g. the scenario as the
+launcher knows it, and `parameters <node>` for every node of the namespace, asked once through
+its parameter services when it is discovered.
 """
 
 from __future__ import annotations
@@ -31,14 +32,16 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import rclpy
+from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
 from .mcap_writer import Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
-from .run_info import RUN_RECORD, MetadataFileError, load_metadata_file, run_record
+from .run_info import RUN_RECORD, MetadataFileError, as_record, load_metadata_file, run_record
 
 NODE_NAME = "pendulum_recorder"
 DEFAULT_NAMESPACE = "/pendulum"
@@ -108,6 +111,8 @@ class RecorderNode(Node):
         self._recorded: dict[str, object] = {}
         self._skipped: set[str] = set()
         self.received: dict[str, int] = {}
+        self._parameter_queries: dict[str, tuple] = {}  # node -> (list client, get client)
+        self.parameters_recorded: list[str] = []
         self._discover()
         self.create_timer(discovery_period, self._discover)
         self.create_timer(take_period, self.take_all)
@@ -119,6 +124,7 @@ class RecorderNode(Node):
         return topic == "/clock" or in_namespace(topic, self.namespace)
 
     def _discover(self) -> None:
+        self._query_parameters()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or topic in self._skipped or not self.wants(topic):
                 continue
@@ -143,6 +149,39 @@ class RecorderNode(Node):
         self._recorded[topic] = self._subscriber.create_subscription(
             msg_type, topic, lambda data, info: None, subscription_qos(offers), raw=True)
         self.get_logger().info(f"recording {topic} ({type_name})")
+
+    def _query_parameters(self) -> None:
+        """Ask each node of the namespace, once, for all its parameters; each answer becomes a
+        metadata record `parameters <node>` (name -> value, JSON for non-strings)."""
+        own = {self.get_fully_qualified_name(), self._subscriber.get_fully_qualified_name()}
+        for name, namespace in self.get_node_names_and_namespaces():
+            node = f"{namespace.rstrip('/')}/{name}"
+            if node in self._parameter_queries or node in own or not in_namespace(node, self.namespace):
+                continue
+            list_client = self.create_client(ListParameters, f"{node}/list_parameters")
+            get_client = self.create_client(GetParameters, f"{node}/get_parameters")
+            self._parameter_queries[node] = (list_client, get_client)
+        for node, (list_client, get_client) in list(self._parameter_queries.items()):
+            if list_client is None or not (list_client.service_is_ready() and get_client.service_is_ready()):
+                continue
+            self._parameter_queries[node] = (None, get_client)  # asked once
+            future = list_client.call_async(ListParameters.Request())
+            future.add_done_callback(
+                lambda f, node=node, client=get_client: self._get_parameters(node, client, f))
+
+    def _get_parameters(self, node: str, client, listed) -> None:
+        names = list(listed.result().result.names) if listed.result() is not None else []
+        future = client.call_async(GetParameters.Request(names=names))
+        future.add_done_callback(lambda f: self._record_parameters(node, names, f))
+
+    def _record_parameters(self, node: str, names: list[str], answered) -> None:
+        if answered.result() is None:
+            return
+        values = {name: parameter_value_to_python(value)
+                  for name, value in zip(names, answered.result().values)}
+        self.writer.add_metadata(f"parameters {node}", as_record(values))
+        self.parameters_recorded.append(node)
+        self.get_logger().info(f"recorded the {len(values)} parameters of {node}")
 
     def take_all(self) -> int:
         """Write every message the subscriptions hold, in order of receive time; return how many."""

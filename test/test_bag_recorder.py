@@ -116,6 +116,8 @@ def test_recorder_keeps_every_message_and_finishes_on_signal(ros_env, tmp_path, 
     assert metadata["afsmc_pendulum"]["created_by"] == "recorder"
     assert metadata["run"] == {"scenario": "generic_orbit"}
     assert metadata["afsmc_controller"] == {"surface_slope": "10.0", "fuzzy_enabled": "true"}
+    parameters = metadata["parameters /pendulum/bag_test_publisher"]  # asked from the node itself
+    assert parameters["rate"] == "500.0" and parameters["joint_name"] == "pendulum"
     rosbag2 = yaml.safe_load(metadata["rosbag2"]["serialized_metadata"])
     assert rosbag2["message_count"] == sum(published.values())
     assert rosbag2["custom_data"] == {"scenario": "generic_orbit"}
