@@ -5,14 +5,16 @@ One command per measurement. Topics (relative, in the node's namespace, /pendulu
 * subscribes ``joint_states`` (sensor_msgs/JointState): position [phi] rad, velocity [phi_dot]
   rad/s of the joint `joint_name` (first entry when the message names no joint); with no
   velocity at all (an angle-only sensor) the law's observer estimates phi_dot;
-  header.stamp = the sample time t_k.
+  header.stamp = the sample time t_k (acquisition time on a rig). A delayed sample may be
+  older than the newest reference window: the window before it is kept for it.
 * subscribes ``reference`` (trajectory_msgs/JointTrajectory windows, transient_local): the
   reference at t_k is taken from the latest window that covers it. On a window sample
   (t_k is exactly a point's time in ns) the sample's values are used unchanged, so a lockstep
   run over ROS sees the offline loop's numbers bit for bit; between samples phi_d is the cubic
   Hermite interpolant of (phi_d, phi_dot_d) and phi_dot_d, phi_ddot_d are linear.
 * publishes ``command`` (sensor_msgs/JointState): name [actuator_name], position [delta_l] m
-  (delta_l = -u), header.stamp = the stamp of the measurement it answers.
+  (delta_l = -u), header.stamp = the stamp of the measurement it answers (while stale: the
+  node's clock).
 * publishes ``controller_state`` (sensor_msgs/JointState): header.stamp = the measurement's
   stamp, name = the signal names below, position = their values (SI units):
 
@@ -28,18 +30,45 @@ One command per measurement. Topics (relative, in the node's namespace, /pendulu
   u_hat                   m          equivalent control
   u                       m          u = u_hat - K sat(s / boundary_layer)
   delta_l_raw             m          -u before the output limits
-  delta_l                 m          the command sent (no limits yet: equal to delta_l_raw)
+  delta_l                 m          the command sent: after output_limit and output_rate_limit
+                                     (0 while the output is disabled or the state stale)
   f_hat                   rad/s^2    nominal drift f_hat(phi, phi_dot, t)
-  rejected_measurements   count      measurements skipped so far (NaN/inf, malformed)
+  rejected_measurements   count      measurements rejected so far, every kind (and the law's)
+  rejected_nonfinite      count      ... with a NaN or infinite phi or phi_dot
+  rejected_joint          count      ... naming other joints only
+  rejected_layout         count      ... with empty or mismatched arrays (or undecodable)
+  rejected_backwards      count      ... stamped before the last answered measurement
+  stale                   0/1        1 while the watchdog commands delta_l = 0
+  watchdog_trips          count      times the watchdog went stale
+  output_enabled          0/1        the ~/enable_output state
   P_hat_0 .. P_hat_{N-1}  rad/s^2    adaptive vector after this step's update
   ======================  =========  ==================================================
 
-Rules: a measurement whose stamp is not newer than the last one answered gets no second
-adaptation step (the same stamp again: the cached command is re-sent, so a plant that missed
-it can still go on; an older stamp: ignored). Until a window covers the stamp the node
-publishes nothing and warns (throttled); it answers the newest waiting measurement as soon as
-such a window arrives. A NaN/inf or malformed measurement is skipped and counted, with a
-throttled warning. The gains (AfsmcConfig fields) change live: a change is validated by
+Validation: a measurement is rejected (counted by kind, throttled warning, never an
+exception; the last command stays with the plant) when phi or phi_dot is NaN or infinite,
+when it names joints but not `joint_name`, when its arrays are empty or mismatched (position
+not of the names' length, velocity neither empty nor of the position's length), or when its
+stamp is older than the last one answered (backwards). The stamp answered last, again, gets
+no second adaptation step: its cached command is re-sent, so a plant that missed it can go on
+(counted apart, not a fault). Until a window covers the stamp the node publishes nothing and
+warns (throttled); it answers the newest waiting measurement as soon as such a window arrives.
+
+Watchdog: when no measurement has been answered for `watchdog_timeout` seconds of steady
+(wall) time (checked every watchdog_timeout / 10, armed by the first answer), the node goes
+stale: it warns, commands delta_l = 0 once per control_period stamped with its own clock, and
+publishes controller_state with stale = 1 beside them. Steady time, not ROS time: with sim
+time a dead plant also stops /clock, and a rig's driver that hangs must still be caught. The
+first valid measurement after a stale period starts a new time base (a restarted plant counts
+from t0 again): the last-stamp tracking and the rate observer restart, the output restarts
+from 0 (under output_rate_limit), the adaptive vector P_hat is kept. A missing reference trips
+the watchdog too (nothing is answered).
+
+Services: ``~/enable_output`` (std_srvs/SetBool): false sends delta_l = 0 for every
+measurement with the adaptation frozen (the law and its observer still run, delta_l_raw shows
+what it would send), true resumes from 0 under the rate limit; ``~/reset_adaptation``
+(std_srvs/Trigger): P_hat = 0.
+
+The gains (AfsmcConfig fields) change live: a change is validated by
 building a new AfsmcConfig (refused with its ValueError text) and applied with
 `AfsmcController.configure` before the next step. The nominal model is fixed at start.
 """
@@ -47,12 +76,16 @@ building a new AfsmcConfig (refused with its ValueError text) and applied with
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import fields
 
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from pendulum_sim.joint_state_cdr import JointStateLayout
@@ -79,8 +112,14 @@ from .law import AfsmcConfig, AfsmcController
 
 NODE_NAME = "afsmc_controller"
 
+#: why a measurement is rejected -> its counter in controller_state
+REJECTION_KINDS = ("nonfinite", "joint", "layout", "backwards")
 SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s", "p_hat", "gain",
-           "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements")
+           "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements",
+           *(f"rejected_{kind}" for kind in REJECTION_KINDS), "stale", "watchdog_trips",
+           "output_enabled")
+#: a trip is checked this many times per watchdog_timeout
+WATCHDOG_CHECKS = 10
 
 _DEFAULTS = AfsmcConfig()
 #: AfsmcConfig field -> (unit, description); every field is declared as a parameter
@@ -127,6 +166,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   read_only=True),
     ParameterSpec("actuator_name", "string", "string_actuator", "", "actuator named in command",
                   read_only=True),
+    ParameterSpec("watchdog_timeout", "double", 0.05, "s",
+                  "wall (steady-clock) time without an answered measurement after which "
+                  "delta_l = 0 is commanded at the control rate and the state is stale (> 0)",
+                  minimum=0.0, read_only=True),
     realtime_priority_spec(),
 )
 
@@ -151,21 +194,33 @@ class AfsmcControllerNode(Node):
                                           PendulumParameters.from_mapping(nominal_values))
         self.joint_name = values["joint_name"]
         self.actuator_name = values["actuator_name"]
+        if not (math.isfinite(values["watchdog_timeout"]) and values["watchdog_timeout"] > 0.0):
+            raise ValueError(f"watchdog_timeout must be > 0 s, got {values['watchdog_timeout']}")
+        self.watchdog_timeout = values["watchdog_timeout"]
         self._pending_config: AfsmcConfig | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
 
-        self.rejected_measurements = 0
-        self.stale_measurements = 0
+        self.rejected_measurements = 0  # every rejection, including the law's own
+        self.rejected = dict.fromkeys(REJECTION_KINDS, 0)
         self.uncovered_measurements = 0
+        self.repeated_measurements = 0  # the stamp answered last again: its command re-sent
+        self.stale = False
+        self.watchdog_trips = 0
+        self.output_enabled = True
+        self._resync = False  # stale: the next valid measurement may start a new time base
+        self._armed = False   # the watchdog runs once a first measurement has been answered
+        self._last_answer_wall = 0.0
         self._last_answered_ns = -1
         self._waiting: tuple[int, float, float] | None = None
         self._window: ReferenceWindow | None = None
+        self._previous_window: ReferenceWindow | None = None  # for delayed measurements
         self._window_bytes: bytes | None = None  # newest window, decoded when needed
         self._window_middle_ns = 0
 
         # the hot loop's messages as CDR bytes of a fixed layout (see joint_state_cdr)
         self._measurement_layout = JointStateLayout([self.joint_name], positions=1, velocities=1)
+        self._angle_layout = JointStateLayout([self.joint_name], positions=1)  # angle-only rigs
         self._command_layout = JointStateLayout([self.actuator_name], positions=1)
         self._command_bytes = b""
         self._set_signal_names()
@@ -175,6 +230,15 @@ class AfsmcControllerNode(Node):
                                  raw=True)
         self.create_subscription(JointState, "joint_states", self._on_measurement_bytes, STREAM_QOS,
                                  raw=True)
+        self.create_service(SetBool, "~/enable_output", self._on_enable_output)
+        self.create_service(Trigger, "~/reset_adaptation", self._on_reset_adaptation)
+        # the watchdog runs on the steady clock: with sim time a dead plant also stops /clock
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self._watchdog_timer = self.create_timer(self.watchdog_timeout / WATCHDOG_CHECKS,
+                                                 self._on_watchdog, clock=steady)
+        self._stale_timer = self.create_timer(self.controller.config.control_period,
+                                              self._on_stale_tick, clock=steady)
+        self._stale_timer.cancel()  # made now (timers made in a callback may not fire)
         self.get_logger().info(
             f"AFSMC on {self.get_namespace()}: lambda={self.controller.config.surface_slope}, "
             f"{self.controller.partition.size} rules, fuzzy "
@@ -219,7 +283,7 @@ class AfsmcControllerNode(Node):
             self.get_logger().warn(f"ignoring a malformed reference window: {error}",
                                    throttle_duration_sec=5.0)
             return
-        self._window = window
+        self._previous_window, self._window = self._window, window
         self._window_middle_ns = (window.times_ns[0] + window.times_ns[-1]) // 2
 
     def _reference_window(self, stamp_ns: int) -> ReferenceWindow | None:
@@ -232,54 +296,64 @@ class AfsmcControllerNode(Node):
             window = self._window
         if window is not None and window.covers(stamp_ns):
             return window
+        previous = self._previous_window  # a delayed sample may precede the newest window
+        if previous is not None and previous.covers(stamp_ns):
+            return previous
         return None
 
     # measurements -------------------------------------------------------------------------
     def _on_measurement_bytes(self, data: bytes) -> None:
-        """Decode a measurement: the fixed layout at known offsets, any other through rclpy."""
+        """Decode a measurement: the fixed layouts at known offsets, any other through rclpy."""
         decoded = self._measurement_layout.decode(data)
-        if decoded is None:
-            try:
-                msg = deserialize_message(data, JointState)
-            except Exception as error:  # noqa: BLE001 - a malformed message must not stop the loop
-                self._reject(-1, f"undecodable message ({error})")
-                return
-            self._on_measurement(msg)
-            return
-        stamp_ns, (phi,), (phi_dot,) = decoded
-        if self._is_new(stamp_ns):
+        if decoded is not None:
+            stamp_ns, (phi,), (phi_dot,) = decoded
             self._on_state(stamp_ns, phi, phi_dot)
-
-    def _is_new(self, stamp_ns: int) -> bool:
-        """False for a stamp already answered (its command is re-sent) or older (ignored)."""
-        if stamp_ns > self._last_answered_ns:
-            return True
-        if stamp_ns == self._last_answered_ns:
-            self._command_publisher.publish(self._command_bytes)  # no second adaptation step
-        else:
-            self.stale_measurements += 1
-        return False
+            return
+        decoded = self._angle_layout.decode(data)
+        if decoded is not None:
+            stamp_ns, (phi,), _ = decoded
+            self._on_state(stamp_ns, phi, None)
+            return
+        try:
+            msg = deserialize_message(data, JointState)
+        except Exception as error:  # noqa: BLE001 - a malformed message must not stop the loop
+            self._reject("layout", -1, f"undecodable message ({error})")
+            return
+        self._on_measurement(msg)
 
     def _on_measurement(self, msg: JointState) -> None:
-        """A measurement of any layout: find the joint by name (first entry if unnamed)."""
+        """A measurement of any layout: find the joint by name (first entry if unnamed), check
+        the arrays (position and name of equal length, velocity empty or of that length)."""
         stamp_ns = stamp_to_ns(msg.header.stamp)
-        if not self._is_new(stamp_ns):
-            return
-        names = msg.name
+        names, position, velocity = msg.name, msg.position, msg.velocity
         index = 0
-        if len(names) and names[0] != self.joint_name:
-            index = names.index(self.joint_name) if self.joint_name in names else -1
-        position, velocity = msg.position, msg.velocity
-        if index < 0 or len(position) <= index or 0 < len(velocity) <= index:
-            self._reject(stamp_ns, f"no position (or a short velocity) of joint {self.joint_name!r} "
-                                   f"(names {list(names)})")
+        if len(names):
+            if self.joint_name not in names:
+                self._reject("joint", stamp_ns, f"no joint {self.joint_name!r} (names {list(names)})")
+                return
+            index = list(names).index(self.joint_name)
+        if (len(position) == 0 or (len(names) and len(position) != len(names))
+                or (len(velocity) and len(velocity) != len(position)) or len(position) <= index):
+            self._reject("layout", stamp_ns, f"empty or mismatched arrays ({len(names)} names, "
+                                             f"{len(position)} positions, {len(velocity)} velocities)")
             return
         # no velocity at all: an angle-only sensor, the law's observer estimates the rate
         self._on_state(stamp_ns, position[index], velocity[index] if len(velocity) else None)
 
     def _on_state(self, stamp_ns: int, phi: float, phi_dot: float | None) -> None:
+        """Validate one sample (finite, newer than the last answered) and answer it."""
         if not (math.isfinite(phi) and (phi_dot is None or math.isfinite(phi_dot))):
-            self._reject(stamp_ns, f"non-finite state phi={phi}, phi_dot={phi_dot}")
+            self._reject("nonfinite", stamp_ns, f"non-finite state phi={phi}, phi_dot={phi_dot}")
+            return
+        if self._resync:
+            self._start_time_base(stamp_ns)
+        if stamp_ns <= self._last_answered_ns:
+            if stamp_ns == self._last_answered_ns:  # no second adaptation step: re-send
+                self.repeated_measurements += 1
+                self._command_publisher.publish(self._command_bytes)
+            else:
+                self._reject("backwards", stamp_ns, "stamp older than the last answered "
+                             f"({self._last_answered_ns} ns)")
             return
         if self._reference_window(stamp_ns) is None:
             self.uncovered_measurements += 1
@@ -291,33 +365,116 @@ class AfsmcControllerNode(Node):
         self._waiting = None
         self._answer(stamp_ns, phi, phi_dot)
 
-    def _reject(self, stamp_ns: int, why: str) -> None:
+    def _reject(self, kind: str, stamp_ns: int, why: str) -> None:
         self.rejected_measurements += 1
-        self.get_logger().warn(f"skipping the measurement at {stamp_ns} ns: {why} "
-                               f"({self.rejected_measurements} skipped)", throttle_duration_sec=2.0)
+        if kind in self.rejected:
+            self.rejected[kind] += 1
+        self.get_logger().warn(f"rejecting the measurement at {stamp_ns} ns: {why} "
+                               f"({self.rejected_measurements} rejected)", throttle_duration_sec=2.0)
+
+    def _start_time_base(self, stamp_ns: int) -> None:
+        """After a stale period: take `stamp_ns` as the start of a (possibly new) time base.
+
+        A restarted plant counts from t0 again, so the last-stamp tracking and the observer
+        restart; the adaptive vector P_hat is kept (it learnt the same rig; ~/reset_adaptation
+        clears it) and the output restarts from the delta_l = 0 the watchdog commanded.
+        """
+        self._resync = False
+        self._last_answered_ns = -1
+        self._waiting = None
+        self.controller.observer.reset()
+        self.controller.last_command = 0.0
+        self.get_logger().info(f"measurements back at t = {time_from_nanoseconds(stamp_ns)} s: "
+                               "resuming on their time base")
+
+    # watchdog and services ----------------------------------------------------------------
+    def _on_watchdog(self) -> None:
+        if not self._armed or self.stale:
+            return
+        silence = time.monotonic() - self._last_answer_wall
+        if silence >= self.watchdog_timeout:
+            self.stale = True
+            self._resync = True
+            self.watchdog_trips += 1
+            self._stale_timer.reset()
+            self.get_logger().warn(
+                f"no measurement answered for {silence * 1e3:.1f} ms (watchdog_timeout "
+                f"{self.watchdog_timeout * 1e3:.1f} ms): commanding delta_l = 0 until measurements "
+                f"return ({self.watchdog_trips} trips)", throttle_duration_sec=2.0)
+            self._on_stale_tick()
+
+    def _on_stale_tick(self) -> None:
+        """Stale: command delta_l = 0, stamped with the node's clock, once per control period."""
+        if not self.stale:
+            self._stale_timer.cancel()
+            return
+        stamp_ns = self.get_clock().now().nanoseconds
+        self.controller.last_command = 0.0
+        self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
+        nan = math.nan
+        self._publish_signals(stamp_ns, (nan,) * 10 + (nan, 0.0, nan),
+                              tuple(self.controller.adaptive_vector))
+
+    def _on_enable_output(self, request: SetBool.Request, response: SetBool.Response):
+        self.output_enabled = bool(request.data)
+        if not self.output_enabled:
+            self.controller.last_command = 0.0
+        response.success = True
+        response.message = ("output enabled: the law's command is sent" if self.output_enabled else
+                            "output disabled: delta_l = 0 is sent, the adaptation is frozen")
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_reset_adaptation(self, request: Trigger.Request, response: Trigger.Response):
+        self.controller.adaptive_vector = [0.0] * self.controller.partition.size
+        response.success = True
+        response.message = f"adaptive vector P_hat reset to 0 ({self.controller.partition.size} rules)"
+        self.get_logger().info(response.message)
+        return response
 
     def _answer(self, stamp_ns: int, phi: float, phi_dot: float | None) -> None:
-        """Run one step of the law and publish the command and the internal signals."""
+        """Run one step of the law and publish the command and the internal signals.
+
+        With the output disabled the law still runs (its observer follows the rig) but its
+        adaptation is undone, and delta_l = 0 is sent."""
         if self._pending_config is not None:
             self.controller.configure(self._pending_config)
             self._pending_config = None
             if len(self._state_layout.names) != len(SIGNALS) + self.controller.partition.size:
                 self._set_signal_names()
         phi_d, phi_dot_d, phi_ddot_d = self._window.sample(stamp_ns)
-        out = self.controller.step(time_from_nanoseconds(stamp_ns), phi, phi_dot,
-                                   phi_d, phi_dot_d, phi_ddot_d)
+        controller = self.controller
+        frozen = None if self.output_enabled else list(controller.adaptive_vector)
+        out = controller.step(time_from_nanoseconds(stamp_ns), phi, phi_dot,
+                              phi_d, phi_dot_d, phi_ddot_d)
+        delta_l = out.delta_l
+        if frozen is not None:
+            controller.adaptive_vector[:] = frozen
+            controller.last_command = delta_l = 0.0
         self._last_answered_ns = stamp_ns
+        self._last_answer_wall = time.monotonic()
+        self._armed = True
+        if self.stale:
+            self.stale = False
+            self._stale_timer.cancel()
         if not out.accepted:  # the law held its last command (e.g. an overflow on the way)
-            self._reject(stamp_ns, "the control law could not use it; holding the last command")
-        self._command_bytes = self._command_layout.encode(stamp_ns, (out.delta_l,))
+            self._reject("law", stamp_ns, "the control law could not use it; holding the last command")
+        self._command_bytes = self._command_layout.encode(stamp_ns, (delta_l,))
         self._command_publisher.publish(self._command_bytes)
         raw = getattr(out, "delta_l_raw", -out.u)
         if not math.isfinite(raw):
             raw = -out.u
-        self._state_publisher.publish(self._state_layout.encode(stamp_ns, (
+        self._publish_signals(stamp_ns, (
             phi_d, phi_dot_d, phi_ddot_d, out.error, out.error_rate, out.s, out.p_hat, out.gain,
-            out.u_hat, out.u, raw, out.delta_l, out.f_hat, float(self.rejected_measurements),
-            *out.adaptive_vector)))
+            out.u_hat, out.u, raw, delta_l, out.f_hat), controller.adaptive_vector)
+
+    def _publish_signals(self, stamp_ns: int, law: tuple[float, ...], adaptive_vector) -> None:
+        """Publish controller_state: the law's 13 signals, the counters, then P_hat."""
+        rejected = self.rejected
+        self._state_publisher.publish(self._state_layout.encode(stamp_ns, (
+            *law, float(self.rejected_measurements), *(float(rejected[k]) for k in REJECTION_KINDS),
+            float(self.stale), float(self.watchdog_trips), float(self.output_enabled),
+            *adaptive_vector)))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -46,6 +46,26 @@
       frequency: 0.0
       # phase of the sinusoidal part of p(t) [rad]
       phase: 0.0
+    sensor:
+      # encoder resolution: counts per revolution (2 pi rad) the angle is rounded to (0: not quantised), range [0, inf], read-only after start
+      counts_per_revolution: 0
+      # standard deviation of the Gaussian noise on the measured angle [rad], range [0.0, inf], read-only after start
+      angle_noise: 0.0
+      # standard deviation of the Gaussian noise on the measured rate [rad/s], range [0.0, inf], read-only after start
+      rate_noise: 0.0
+      # measurement delay in whole control periods (the sample published at t_k was taken at t_k-d and is stamped t_k-d), range [0, 10000], read-only after start
+      delay_periods: 0
+      # measure the angle only: joint_states carries an empty velocity array, read-only after start
+      angle_only: false
+      # seed of the measurement-noise generator, range [0, inf], read-only after start
+      seed: 0
+    actuator:
+      # |delta_l| the string actuator reaches (0: unlimited) [m], range [0.0, inf], read-only after start
+      range_limit: 0.0
+      # |d delta_l / dt| the string actuator reaches (0: unlimited) [m/s], range [0.0, inf], read-only after start
+      rate_limit: 0.0
+      # first-order lag of the string actuator (0: none) [s], range [0.0, inf], read-only after start
+      time_constant: 0.0
     # wall time to wait for the command of a sample before holding the last one (> 0) [s], range [0.0, inf]
     lockstep_timeout: 1.0
     # lockstep pacing: sim seconds per wall second (0: as fast as possible), range [0.0, inf]

@@ -2,8 +2,12 @@
 
 Topics (relative names land in the node's namespace, /pendulum by default):
 
-* publishes ``joint_states`` (sensor_msgs/JointState): name [joint_name], position [phi] rad,
-  velocity [phi_dot] rad/s, header.stamp = the sample time t_k = Timing.stamp_ns(k);
+* publishes ``joint_states`` (sensor_msgs/JointState): what the rig's sensor hands out
+  (`PendulumPlant.measure`, pendulum_sim.instruments): name [joint_name], position [phi] rad,
+  velocity [phi_dot] rad/s (an EMPTY array when sensor.angle_only), header.stamp = the
+  measurement's own sample time Timing.stamp_ns(step), i.e. t_k-d with a delay of d =
+  sensor.delay_periods periods. While the delay line fills (the first d periods) nothing is
+  published and the plant steps on with the held command (delta_l = 0), as the offline loop;
 * publishes ``/clock`` (rosgraph_msgs/Clock) = t_k at every sample (or every `clock_period` of
   sim time, and always at t0 and at the last sample), so that the controller and the reference
   run on the plant's time (this node itself runs on system time);
@@ -12,7 +16,8 @@ Topics (relative names land in the node's namespace, /pendulum by default):
 
 Modes:
 
-* ``lockstep``: publish /clock and joint_states at t_k, wait for the command stamped t_k,
+* ``lockstep``: publish /clock and joint_states at t_k, wait for the command stamped with the
+  stamp just published (t_k, or t_k-d with a delay),
   apply it, integrate one control period (`substeps` RK4 steps), publish t_k+1, and so on, as
   fast as the graph answers (or paced at `real_time_factor`). Commands with other stamps are
   ignored and counted. If the command for t_k has not come within `lockstep_timeout` wall
@@ -38,8 +43,12 @@ At exit (and on reaching the duration) the node logs one summary line that tools
 runs; it needs CAP_SYS_NICE), which is what keeps a 1 kHz realtime loop on time on a busy
 machine.
 
-Model and timing parameters are read-only after start; the disturbance p(t), lockstep_timeout,
-real_time_factor and duration may change live.
+The command reaches the pendulum through the actuator model (actuator.range_limit,
+rate_limit, time_constant: `Actuator.advance` once per period); sensor.* and actuator.* default
+to ideal. With these models a lockstep run equals `simulate` of the same scenario bit for bit.
+
+Model, timing, sensor and actuator parameters are read-only after start; the disturbance p(t),
+lockstep_timeout, real_time_factor, duration and clock_period may change live.
 """
 
 from __future__ import annotations
@@ -55,6 +64,7 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from .instruments import ActuatorConfig, SensorConfig
 from .joint_state_cdr import ClockLayout, JointStateLayout
 from .model import Disturbance, PendulumParameters
 from .plant import PendulumPlant, PlantConfig, Timing
@@ -108,6 +118,31 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     *(ParameterSpec(f"disturbance.{name}", "double", 0.0, unit, text,
                     minimum=0.0 if name == "frequency" else None)
       for name, unit, text in _DISTURBANCE),
+    ParameterSpec("sensor.counts_per_revolution", "int", SensorConfig.counts_per_revolution, "",
+                  "encoder resolution: counts per revolution (2 pi rad) the angle is rounded to "
+                  "(0: not quantised)", minimum=0, read_only=True),
+    ParameterSpec("sensor.angle_noise", "double", SensorConfig.angle_noise, "rad",
+                  "standard deviation of the Gaussian noise on the measured angle", minimum=0.0,
+                  read_only=True),
+    ParameterSpec("sensor.rate_noise", "double", SensorConfig.rate_noise, "rad/s",
+                  "standard deviation of the Gaussian noise on the measured rate", minimum=0.0,
+                  read_only=True),
+    ParameterSpec("sensor.delay_periods", "int", SensorConfig.delay_periods, "",
+                  "measurement delay in whole control periods (the sample published at t_k was "
+                  "taken at t_k-d and is stamped t_k-d)", minimum=0, maximum=10000, read_only=True),
+    ParameterSpec("sensor.angle_only", "bool", SensorConfig.angle_only, "",
+                  "measure the angle only: joint_states carries an empty velocity array",
+                  read_only=True),
+    ParameterSpec("sensor.seed", "int", SensorConfig.seed, "",
+                  "seed of the measurement-noise generator", minimum=0, read_only=True),
+    ParameterSpec("actuator.range_limit", "double", ActuatorConfig.range_limit, "m",
+                  "|delta_l| the string actuator reaches (0: unlimited)", minimum=0.0,
+                  read_only=True),
+    ParameterSpec("actuator.rate_limit", "double", ActuatorConfig.rate_limit, "m/s",
+                  "|d delta_l / dt| the string actuator reaches (0: unlimited)", minimum=0.0,
+                  read_only=True),
+    ParameterSpec("actuator.time_constant", "double", ActuatorConfig.time_constant, "s",
+                  "first-order lag of the string actuator (0: none)", minimum=0.0, read_only=True),
     ParameterSpec("lockstep_timeout", "double", 1.0, "s",
                   "wall time to wait for the command of a sample before holding the last one (> 0)",
                   minimum=0.0),
@@ -138,7 +173,9 @@ def plant_config_from(values: dict) -> PlantConfig:
         disturbance=Disturbance(**group(values, "disturbance")),
         initial_state=tuple(values["initial_state"]),
         timing=Timing(control_period=values["control_period"], substeps=values["substeps"],
-                      t0=values["t0"]))
+                      t0=values["t0"]),
+        sensor=SensorConfig(**group(values, "sensor")),
+        actuator=ActuatorConfig(**group(values, "actuator")))
 
 
 def _check_live(values: dict) -> None:
@@ -185,7 +222,9 @@ class PendulumSimNode(Node):
         self._pace_origin: tuple[float, int] | None = None
 
         # the hot loop's messages as CDR bytes of a fixed layout (see joint_state_cdr)
-        self._state_layout = JointStateLayout([values["joint_name"]], positions=1, velocities=1)
+        self._state_layout = JointStateLayout([values["joint_name"]], positions=1,
+                                              velocities=0 if values["sensor.angle_only"] else 1)
+        self._state_bytes = b""  # the measurement published last (re-sent before the start)
         self._command_layout = JointStateLayout([self.actuator_name], positions=1)
         self._state_publisher = self.create_publisher(JointState, "joint_states", STREAM_QOS)
         self._clock_publisher = self.create_publisher(Clock, "/clock", CLOCK_QOS)
@@ -197,7 +236,8 @@ class PendulumSimNode(Node):
         if self.mode == "realtime":  # made now (timers made in a callback may not fire), started later
             self._tick_timer = self.create_timer(self._timing.control_period, self._on_tick)
             self._tick_timer.cancel()
-        self._publish_state()
+        while not self._publish_state():  # a delayed sensor: step on (delta_l = 0) until it
+            self.plant.update()             # hands out its first sample, as the offline loop does
         self.get_logger().info(
             f"{self.mode} plant on {self.get_namespace()}: period {self._period_ns} ns, "
             f"{self._timing.substeps} RK4 substeps, t0 = {self._timing.t0} s; waiting for the "
@@ -232,22 +272,38 @@ class PendulumSimNode(Node):
         """Swap the plant for one with the new p(t), carrying its state over."""
         old = self.plant
         plant = PendulumPlant(replace(old.config, disturbance=disturbance))
-        plant.step_index, plant.phi, plant.phi_dot, plant.delta_l = (
-            old.step_index, old.phi, old.phi_dot, old.delta_l)
+        plant.step_index, plant.phi, plant.phi_dot, plant.delta_l, plant.applied = (
+            old.step_index, old.phi, old.phi_dot, old.delta_l, old.applied)
+        plant.sensor, plant.actuator = old.sensor, old.actuator  # delay line, noise, lag go on
         self.plant = plant
 
     # publishing and stepping --------------------------------------------------------------
-    def _publish_state(self) -> None:
-        """Publish /clock and joint_states at the plant's current sample."""
+    def _publish_state(self) -> bool:
+        """Publish joint_states with what the sensor hands out at the plant's current sample
+        (stamped with its own sample time) and /clock = the current sample time; return False
+        when the sensor's delay line is still filling (then no joint_states is published)."""
         plant = self.plant
-        stamp_ns = self._timing.t0_ns + plant.step_index * self._period_ns
-        self._stamp_ns = stamp_ns
+        now_ns = self._timing.t0_ns + plant.step_index * self._period_ns
+        measured = plant.measure()
+        if measured is not None:
+            stamp_ns = self._timing.t0_ns + measured.step * self._period_ns
+            self._stamp_ns = stamp_ns
+            self._published_wall = time.monotonic()
+            velocity = () if measured.phi_dot is None else (measured.phi_dot,)
+            # the measurement first: it is what the controller waits for
+            self._state_bytes = self._state_layout.encode(stamp_ns, (measured.phi,), velocity)
+            self._state_publisher.publish(self._state_bytes)
+        if now_ns >= self._next_clock_ns or self.finished or not self.started:
+            self._clock_publisher.publish(ClockLayout.encode(now_ns))
+            self._next_clock_ns = now_ns + self._clock_period_ns
+        return measured is not None
+
+    def _republish(self) -> None:
+        """Send the last measurement and /clock again (before the first command)."""
         self._published_wall = time.monotonic()
-        # the measurement first: it is what the controller waits for
-        self._state_publisher.publish(self._state_layout.encode(stamp_ns, (plant.phi,), (plant.phi_dot,)))
-        if stamp_ns >= self._next_clock_ns or self.finished or not self.started:
-            self._clock_publisher.publish(ClockLayout.encode(stamp_ns))
-            self._next_clock_ns = stamp_ns + self._clock_period_ns
+        self._state_publisher.publish(self._state_bytes)
+        self._clock_publisher.publish(ClockLayout.encode(
+            self._timing.t0_ns + self.plant.step_index * self._period_ns))
 
     def _step(self) -> None:
         """Integrate one control period with the held command, then publish the new sample."""
@@ -351,7 +407,7 @@ class PendulumSimNode(Node):
         if self.finished:
             return
         if not self.started:
-            self._publish_state()  # t0 again, until controller and reference are up
+            self._republish()  # the first sample again, until controller and reference are up
             return
         if self.mode == "lockstep" and not self._answered \
                 and time.monotonic() - self._published_wall > self._timeout:

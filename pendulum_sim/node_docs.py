@@ -28,11 +28,17 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   command stamped t_k, integrates one period, publishes t_k+1 (deterministic: the same numbers as
   `simulate`); realtime steps on a wall-clock timer with the newest command held. Before the
   first command it re-publishes t0 every 0.1 s, so the nodes can start in any order. A missing
-  lockstep command is held after `lockstep_timeout` (counted, warned): no deadlock.
+  lockstep command is held after `lockstep_timeout` (counted, warned): no deadlock. The
+  `sensor.*` and `actuator.*` parameters model the rig (encoder counts, noise, delay, angle
+  only; actuator range, rate and lag); default ideal.
 - **afsmc_controller** (`afsmc_controller/node.py`): one command per measurement, against the
   reference at the measurement's stamp (a window sample exactly, or interpolated between two);
-  nothing until a window covers the stamp; NaN or malformed measurements are skipped and counted;
-  gains change live (checked by building an AfsmcConfig; a refusal gives its reason).
+  nothing until a window covers the stamp; NaN/inf, other-joint, empty or mismatched and
+  backwards-stamped measurements are rejected and counted per kind; gains and output limits
+  change live (checked by building an AfsmcConfig; a refusal gives its reason). A watchdog
+  commands delta_l = 0 when nothing was answered for `watchdog_timeout` (steady time) and
+  resumes on the next measurement, on its time base. Services `~/enable_output`
+  (std_srvs/SetBool) and `~/reset_adaptation` (std_srvs/Trigger). See docs/rig.md.
 - **orbit_reference** (`upo_planner/reference_node.py`): windows of any OrbitReference
   (`reference_from_spec`) from the ROS clock rounded down to the sample grid, every
   `publish_period` and whenever the clock passes the middle of the last window.
@@ -48,7 +54,8 @@ _STREAM = "reliable, volatile, keep_last 100"
 #: (topic, type and content, from -> to, QoS)
 TOPICS = (
     ("joint_states", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity "
-     "[phi_dot] rad/s, stamp = sample time t_k", "pendulum_sim -> afsmc_controller", _STREAM),
+     "[phi_dot] rad/s (empty when the sensor measures the angle only), stamp = sample time t_k "
+     "(acquisition time; t_k-d with a delay of d periods)", "pendulum_sim -> afsmc_controller", _STREAM),
     ("command", "sensor_msgs/JointState: name [string_actuator], position [delta_l] m, stamp = "
      "the stamp of the measurement it answers", "afsmc_controller -> pendulum_sim", _STREAM),
     ("reference", "trajectory_msgs/JointTrajectory: joint [pendulum], stamp = window start t_s, "
@@ -56,7 +63,9 @@ TOPICS = (
      "orbit_reference -> afsmc_controller", "reliable, transient_local, depth 1"),
     ("controller_state", "sensor_msgs/JointState: stamp = the measurement's, name = signal "
      "names, position = values (phi_ref, phi_dot_ref, phi_ddot_ref, error, error_rate, s, p_hat, "
-     "gain, u_hat, u, delta_l_raw, delta_l, f_hat, rejected_measurements, P_hat_0..P_hat_{N-1})",
+     "gain, u_hat, u, delta_l_raw, delta_l, f_hat, rejected_measurements, rejected_nonfinite, "
+     "rejected_joint, rejected_layout, rejected_backwards, stale, watchdog_trips, output_enabled, "
+     "P_hat_0..P_hat_{N-1})",
      "afsmc_controller -> recorder", _STREAM),
     ("/clock", "rosgraph_msgs/Clock = t_k, at every sample (or every `clock_period`)",
      "pendulum_sim -> the nodes on sim time", "reliable, volatile, depth 10"),

@@ -50,7 +50,7 @@ JOINT_STATE_CASES = [
     (1_000_000_005, ["pendulum"], [1.0], [2.0], []),
     (2_500_000_000, ["string_actuator"], [-0.01], [], []),
     (7, ["a", "bb", "ccc"], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]),
-    (123_456_789_012, list(CONTROLLER_SIGNALS), [float(i) for i in range(14)], [], []),
+    (123_456_789_012, list(CONTROLLER_SIGNALS), [float(i) for i in range(len(CONTROLLER_SIGNALS))], [], []),
 ]
 
 

@@ -47,7 +47,9 @@ MS = 1_000_000  # ns
 TABLES = {"pendulum_sim": plant_node.PARAMETERS, "afsmc_controller": controller_node.PARAMETERS,
           "orbit_reference": reference_node.PARAMETERS}
 SIGNALS = ["phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s", "p_hat", "gain",
-           "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements"]
+           "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements",
+           "rejected_nonfinite", "rejected_joint", "rejected_layout", "rejected_backwards", "stale",
+           "watchdog_trips", "output_enabled"]
 
 
 def _measurement(stamp_ns: int, phi: float, phi_dot: float, name: str = "pendulum") -> JointState:
@@ -283,7 +285,9 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
     reference sample; nothing before a window covers the stamp; stale, NaN and malformed
     measurements cause no adaptation step; invalid gains are refused with the AfsmcConfig
     reason, valid ones act in the next step."""
-    with NodeProcess("afsmc_controller", ros_env, tmp_path) as ctl, Probe(ros_env) as probe:
+    # a watchdog that never trips at this test's pace (test_faults.py tests it)
+    with NodeProcess("afsmc_controller", ros_env, tmp_path, ["-p", "watchdog_timeout:=1000.0"]) as ctl, \
+            Probe(ros_env) as probe:
         commands = probe.listen(JointState, "/pendulum/command", STREAM_QOS)
         signals = probe.listen(JointState, "/pendulum/controller_state", STREAM_QOS)
         measurements = probe.node.create_publisher(JointState, "/pendulum/joint_states", STREAM_QOS)
@@ -328,7 +332,7 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
         for k in range(1, 6):
             measurements.publish(_measurement(k * MS, 0.1 + 0.01 * k, 0.5))
             expect(k * MS, 0.1 + 0.01 * k, 0.5)
-        # stale stamp: ignored; same stamp: the same command again, no adaptation step
+        # older stamp: rejected (backwards); same stamp: the same command again, no adaptation step
         measurements.publish(_measurement(3 * MS, 0.9, 0.9))
         measurements.publish(_measurement(5 * MS, 0.9, 0.9))
         probe.spin_until(lambda: len(commands) >= 7, 20.0, "the re-sent command")
@@ -342,7 +346,11 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
         measurements.publish(bad)
         measurements.publish(_measurement(8 * MS, 0.2, 0.4))
         state = expect(8 * MS, 0.2, 0.4)
-        assert dict(zip(state.name, state.position))["rejected_measurements"] == 2.0
+        counters = dict(zip(state.name, state.position))
+        assert counters["rejected_measurements"] == 3.0  # the old stamp, the NaN, the empty array
+        assert (counters["rejected_backwards"], counters["rejected_nonfinite"],
+                counters["rejected_layout"], counters["rejected_joint"]) == (1.0, 1.0, 1.0, 0.0)
+        assert (counters["stale"], counters["output_enabled"]) == (0.0, 1.0)
 
         # between two window samples: Hermite phi_d, linear derivatives
         stamp = 8 * MS + 400_000
