@@ -417,3 +417,20 @@ def test_idle_chunk_is_flushed_by_wall_time(tmp_path):
         time.sleep(0.3)
         writer.flush_if_older_than(0.2)
         assert len(_stream_messages(path)) == 10
+
+
+def test_anyreader_decodes_with_the_types_of_the_bag_itself(offline_run):
+    """rosbags' AnyReader builds its types from the bag's ros2msg schemas alone."""
+    from rosbags.highlevel import AnyReader
+
+    _, path, counts = offline_run
+    decoded = Counter()
+    with AnyReader([path]) as reader:
+        assert set(reader.typestore.fielddefs) == {
+            "rosgraph_msgs/msg/Clock", "sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
+            "trajectory_msgs/msg/JointTrajectoryPoint", "std_msgs/msg/Header", "builtin_interfaces/msg/Time",
+            "builtin_interfaces/msg/Duration"}
+        for connection, _, raw in reader.messages():
+            reader.deserialize(raw, connection.msgtype)
+            decoded[connection.topic] += 1
+    assert dict(decoded) == counts
