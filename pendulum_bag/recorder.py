@@ -45,11 +45,12 @@ from .run_info import RUN_RECORD, MetadataFileError, as_record, load_metadata_fi
 
 NODE_NAME = "pendulum_recorder"
 DEFAULT_NAMESPACE = "/pendulum"
-#: depth of the recorder's subscriptions: history does not affect compatibility, and a deep
-#: queue rides out a slow disk write at 1 kHz without dropping
+#: depth of the recorder's best-effort subscriptions (reliable ones keep all): history does not
+#: affect compatibility, and a deep queue rides out a slow disk write at 1 kHz
 SUBSCRIPTION_DEPTH = 1000
-#: how often the subscriptions' queues are emptied into the bag [s] (well under the 1 s that
-#: SUBSCRIPTION_DEPTH holds at 1 kHz)
+#: at most this many messages of one topic are taken in one go (so no topic starves the others)
+TAKE_LIMIT = 100_000
+#: how often the subscriptions' queues are emptied into the bag [s]
 DEFAULT_TAKE_PERIOD = 0.01
 #: a chunk is closed once it spans this much log time [s]: with the take period, the time a
 #: batch waits to be written and the idle check, a SIGKILL then loses less than 1 s of data
@@ -73,11 +74,14 @@ def offered_profile(qos: QoSProfile) -> QosProfile:
 
 
 def subscription_qos(offers: Sequence[QoSProfile]) -> QoSProfile:
-    """Return a QoS that connects to every offer: reliable / transient_local only if all are."""
+    """Return a QoS that connects to every offer: reliable / transient_local only if all are.
+
+    A reliable subscription keeps all: if the recorder falls behind, the publishers wait for it
+    (a lockstep loop slows down) instead of its queue dropping the oldest samples."""
     reliable = bool(offers) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
     latched = bool(offers) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+        history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -187,7 +191,7 @@ class RecorderNode(Node):
         """Write every message the subscriptions hold, in order of receive time; return how many."""
         batch = []
         for topic, subscription in self._recorded.items():
-            for _ in range(SUBSCRIPTION_DEPTH):
+            for _ in range(TAKE_LIMIT):
                 with subscription.handle:
                     taken = subscription.handle.take_message(subscription.msg_type, True)
                 if taken is None:
