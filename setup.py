@@ -16,6 +16,7 @@ CONSOLE_SCRIPTS = [
     "recover = pendulum_bag.recover:main",
     "player = pendulum_bag.player:main",
     "report = pendulum_bag.report:main",
+    "replay = pendulum_bag.replay:main",
     "upo_search = upo_planner.cli:search_main",
     "upo_analysis = upo_planner.cli:analysis_main",
 ]

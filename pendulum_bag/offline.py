@@ -3,8 +3,12 @@
 Topics (namespace /pendulum), one message per control sample k at t_k = Timing.stamp_ns(k):
 
 * ``/clock`` rosgraph_msgs/Clock t_k;
-* ``joint_states`` sensor_msgs/JointState name [pendulum], position [phi], velocity [phi_dot];
-* ``command`` sensor_msgs/JointState name [string_actuator], position [delta_l];
+* ``joint_states`` sensor_msgs/JointState name [pendulum], position [phi], velocity [phi_dot]:
+  what the plant node publishes, i.e. the sensor's measurement (the true state with ideal
+  sensing; with a delay of d periods the sample of t_{k-d}, stamped t_{k-d}, and nothing in the
+  first d periods; an empty velocity for an angle-only sensor);
+* ``command`` sensor_msgs/JointState name [string_actuator], position [delta_l], stamped with
+  the measurement it answers (controller_state likewise);
 * ``controller_state`` sensor_msgs/JointState, name = CONTROLLER_SIGNALS + P_hat_0.. , position =
   their values (NaN for a signal the run did not keep);
 * ``reference`` trajectory_msgs/JointTrajectory windows as the reference node streams them: every
@@ -24,7 +28,7 @@ from collections.abc import Mapping
 
 import yaml
 
-from pendulum_sim.closed_loop import RunResult
+from pendulum_sim.closed_loop import MEASURED_COLUMNS, RunResult
 
 from . import cdr
 from .mcap_writer import Ros2McapWriter
@@ -80,15 +84,19 @@ def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float
     p_hat_vector = signals.get("P_hat")
     rules = p_hat_vector.shape[1] if p_hat_vector is not None else 0
     names = [*CONTROLLER_SIGNALS, *(f"P_hat_{r}" for r in range(rules))]
-    phi = result.column("phi")
-    phi_dot = result.column("phi_dot")
-    phi_ref = result.column("phi_ref")
-    phi_dot_ref = result.column("phi_dot_ref")
+    given = result.measured
+    if given is not None:  # what the controller was given: the measurement, the reference at its stamp
+        phi, phi_dot, phi_ref, phi_dot_ref, phi_ddot_ref = (given[:, MEASURED_COLUMNS.index(name)] for name in
+                                                            MEASURED_COLUMNS[1:])
+    else:
+        phi, phi_dot, phi_ref, phi_dot_ref, phi_ddot_ref = (result.column(name) for name in
+                                                            ("phi", "phi_dot", "phi_ref", "phi_dot_ref",
+                                                             "phi_ddot_ref"))
     delta_l = result.column("delta_l")
     columns = {
         "phi_ref": phi_ref,
         "phi_dot_ref": phi_dot_ref,
-        "phi_ddot_ref": result.column("phi_ddot_ref"),
+        "phi_ddot_ref": phi_ddot_ref,
         "error": signals.get("error", phi - phi_ref),
         "error_rate": signals.get("error_rate", phi_dot - phi_dot_ref),
         "s": result.column("s"),
@@ -155,11 +163,22 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
             bag.add_metadata(name, as_record(values))
         for topic in topics:
             bag.add_topic(topic, TYPES[topic], [QOS[topic]])
+        given = result.measured
         for k in range(steps):
             stamp = timing.stamp_ns(k)
             bag.write("/clock", cdr.clock(stamp), stamp, stamp)
-            bag.write(joint_states_topic,
-                      cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]), stamp, stamp)
+            if given is None:
+                bag.write(joint_states_topic,
+                          cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]), stamp, stamp)
+                measured_stamp = stamp
+            elif given[k, 0] >= 0:  # what the plant node publishes: the sensor's measurement
+                measured_stamp = timing.stamp_ns(int(given[k, 0]))
+                rate = given[k, 2]
+                bag.write(joint_states_topic,
+                          cdr.joint_state(measured_stamp, [JOINT_NAME], [given[k, 1]],
+                                          [] if math.isnan(rate) else [rate]), stamp, measured_stamp)
+            else:
+                measured_stamp = None  # the sensor's delay line is filling: nothing to answer
             if not controlled:
                 continue
             if k % publish_every == 0:
@@ -170,8 +189,11 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
                                                       [sample.phi_ddot], j * period_ns))
                 bag.write(reference_topic, cdr.joint_trajectory(stamp, [JOINT_NAME], points),
                           stamp, stamp)
-            bag.write(command_topic, cdr.joint_state(stamp, [ACTUATOR_NAME], [delta_l[k]]),
-                      stamp, stamp)
-            bag.write(state_topic, cdr.joint_state(stamp, names, state_rows[k]), stamp, stamp)
+            if measured_stamp is None:
+                continue
+            bag.write(command_topic, cdr.joint_state(measured_stamp, [ACTUATOR_NAME], [delta_l[k]]),
+                      stamp, measured_stamp)
+            bag.write(state_topic, cdr.joint_state(measured_stamp, names, state_rows[k]), stamp,
+                      measured_stamp)
         counts = {topic: record.message_count for topic, record in bag.topics.items()}
     return counts

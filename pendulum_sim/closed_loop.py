@@ -27,6 +27,8 @@ LOG = logging.getLogger(__name__)
 
 #: the columns of trajectory.csv, in order
 COLUMNS = ("t", "phi", "phi_dot", "phi_ref", "phi_dot_ref", "phi_ddot_ref", "delta_l", "s", "p_hat")
+#: the columns of RunResult.measured: the measurement and the reference at its stamp
+MEASURED_COLUMNS = ("step", "phi", "phi_dot", "phi_ref", "phi_dot_ref", "phi_ddot_ref")
 
 
 @dataclass
@@ -40,6 +42,10 @@ class RunResult:
     #: error, error_rate, gain, u_hat, u, f_hat (and delta_l_raw, the command before the output
     #: limits, where the law has them) of shape (rows,), P_hat of shape (rows, rules)
     signals: dict[str, np.ndarray] | None = None
+    #: what the controller was given at each row (None without a controller): columns
+    #: MEASURED_COLUMNS, step = -1 where the sensor handed out nothing, phi_dot NaN where the
+    #: sensor measures no rate. With ideal sensing these equal the true state and reference.
+    measured: np.ndarray | None = None
 
     def column(self, name: str) -> np.ndarray:
         return self.data[:, COLUMNS.index(name)]
@@ -57,6 +63,7 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
     nan = math.nan
     rows = []
     outputs = []
+    given = []
     for _ in range(steps + 1):
         t, phi, phi_dot = plant.state
         ref = reference.sample(t) if reference is not None else (nan, nan, nan)
@@ -64,10 +71,13 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
             measured = plant.measure()
             if measured is None:  # the sensor's delay line is still filling
                 out = controller.hold(t)
+                given.append((-1, nan, nan, nan, nan, nan))
             else:
                 t_measured = timing.time(measured.step)
                 ref_measured = ref if measured.step == plant.step_index else reference.sample(t_measured)
                 out = controller.step(t_measured, measured.phi, measured.phi_dot, *ref_measured)
+                rate = nan if measured.phi_dot is None else measured.phi_dot
+                given.append((measured.step, measured.phi, rate, *ref_measured))
             plant.set_command(out.delta_l)
             outputs.append(out)
             rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
@@ -75,7 +85,8 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
             rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
         plant.update()
     LOG.debug("simulated %s: %d steps", scenario.name, steps)
-    return RunResult(scenario, duration, np.array(rows, dtype=float), _signals(outputs))
+    return RunResult(scenario, duration, np.array(rows, dtype=float), _signals(outputs),
+                     np.array(given, dtype=float) if given else None)
 
 
 def _signals(outputs: list) -> dict[str, np.ndarray] | None:

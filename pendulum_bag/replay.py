@@ -1,0 +1,171 @@
+"""`replay`: re-run a fresh controller on a bag's measurements and compare with its commands.
+
+    replay BAG [--tolerance 1e-9] [--json OUT]
+
+The regression check for recorded runs: a new `AfsmcController` (fresh adaptive state, the
+bag's recorded settings and nominal model) is fed, in stamp order, every joint_states message
+of the bag with the reference the controller node would have used for its stamp (the newest
+recorded window received before it that covers the stamp, sampled exactly as the node samples
+it). Its commands must reproduce the recorded ones. The settings come from the bag's metadata:
+the `scenario` record (bags of `simulate`) or the `parameters <namespace>/afsmc_controller`
+record (bags of the recorder, which asks the running node for its parameters).
+
+Exit status: 0 when every replayed command is within the tolerance of the recorded one, 1 when
+not, 2 for a bag that cannot be replayed (missing, corrupt, no commands, no settings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from bisect import bisect_right
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from afsmc_controller.law import AfsmcConfig, AfsmcController
+from pendulum_sim.model import PendulumParameters
+from pendulum_sim.plant import time_from_nanoseconds
+from upo_planner.trajectory_cdr import ReferenceWindow, WindowError, decode_window
+
+from .bag_reader import BagError, check_file
+
+NAMESPACE = "/pendulum"
+
+
+@dataclass
+class ReplayResult:
+    """Recorded and replayed commands delta_l [m] at the answered stamps [ns]."""
+
+    stamps_ns: np.ndarray
+    recorded: np.ndarray
+    replayed: np.ndarray
+    unanswered: int  # measurements the replay could not answer (no window covered them)
+
+    @property
+    def max_difference(self) -> float:
+        return float(np.max(np.abs(self.replayed - self.recorded))) if self.recorded.size else math.nan
+
+
+def controller_from_metadata(metadata: dict[str, dict[str, str]],
+                             namespace: str = NAMESPACE) -> tuple[AfsmcConfig, PendulumParameters]:
+    """Return the controller settings and nominal model a bag says its controller ran with."""
+    node_record = metadata.get(f"parameters {namespace}/afsmc_controller")
+    if node_record is not None:
+        values = {name: json.loads(text) for name, text in node_record.items()}
+        config = AfsmcConfig.from_mapping({f.name: values[f.name] for f in fields(AfsmcConfig)
+                                           if f.name in values})
+        nominal = PendulumParameters.from_mapping(
+            {name[len("nominal."):]: value for name, value in values.items() if name.startswith("nominal.")})
+        return config, nominal
+    scenario_record = metadata.get("scenario", {}).get("yaml")
+    if scenario_record:
+        from pendulum_sim.scenario import scenario_from_mapping
+
+        scenario = scenario_from_mapping(yaml.safe_load(scenario_record))
+        return scenario.controller, scenario.nominal
+    raise BagError("the bag records neither the controller's parameters nor its scenario")
+
+
+def _stamp_of(message) -> int:
+    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+
+
+def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
+    """Replay the bag at `path` through a fresh controller (see the module docstring)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    path = check_file(path)
+    topics = [f"{namespace}/{name}" for name in ("joint_states", "command", "reference")]
+    measurements: list[tuple[int, float, float | None]] = []
+    commands: dict[int, float] = {}
+    windows: list[tuple[int, ReferenceWindow]] = []  # (log time, window), in log-time order
+    arrivals: list[int] = []  # log time of each measurement
+    try:
+        with path.open("rb") as stream:
+            reader = make_reader(stream)
+            metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+            for _, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+                if channel.topic == topics[2]:
+                    windows.append((message.log_time, decode_window(message.data)))
+                    continue
+                decoded = deserialize_message(message.data, JointState)
+                if channel.topic == topics[1]:
+                    commands[_stamp_of(decoded)] = float(decoded.position[0])
+                else:
+                    rate = float(decoded.velocity[0]) if len(decoded.velocity) else None
+                    measurements.append((_stamp_of(decoded), float(decoded.position[0]), rate))
+                    arrivals.append(message.log_time)
+    except (McapError, WindowError, ValueError, IndexError, OSError) as error:
+        raise BagError(f"{path}: cannot read it for a replay: {error}") from None
+    if not commands:
+        raise BagError(f"{path}: no commands recorded on {topics[1]}")
+    config, nominal = controller_from_metadata(metadata, namespace)
+    controller = AfsmcController(config, nominal)
+    window_times = [log_time for log_time, _ in windows]
+    stamps, recorded, replayed = [], [], []
+    unanswered = 0
+    last_stamp = None
+    for (stamp, phi, phi_dot), arrival in zip(measurements, arrivals):
+        if last_stamp is not None and stamp <= last_stamp:
+            continue  # the node answers each stamp once
+        window = _covering_window(windows, window_times, arrival, stamp)
+        if window is None:
+            unanswered += 1
+            continue
+        out = controller.step(time_from_nanoseconds(stamp), phi, phi_dot, *window.sample(stamp))
+        last_stamp = stamp
+        if stamp in commands:
+            stamps.append(stamp)
+            recorded.append(commands[stamp])
+            replayed.append(out.delta_l)
+    return ReplayResult(np.array(stamps, dtype=np.int64), np.array(recorded), np.array(replayed),
+                        unanswered)
+
+
+def _covering_window(windows, window_times, arrival: int, stamp: int) -> ReferenceWindow | None:
+    """The newest window received at or before `arrival` that covers `stamp` (else any later
+    one that does: the node waits for a window when none covers a measurement yet)."""
+    newest = bisect_right(window_times, arrival)
+    for index in range(newest - 1, -1, -1):
+        if windows[index][1].covers(stamp):
+            return windows[index][1]
+    for _, window in windows[newest:]:
+        if window.covers(stamp):
+            return window
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="replay", description=__doc__.splitlines()[0])
+    parser.add_argument("bag", type=Path)
+    parser.add_argument("--tolerance", type=float, default=1e-9, help="[m] (default 1e-9)")
+    parser.add_argument("--namespace", default=NAMESPACE)
+    parser.add_argument("--json", type=Path, default=None, help="write the figures to this file")
+    args = parser.parse_args(argv)
+    try:
+        result = replay(args.bag, args.namespace)
+    except (BagError, ValueError) as error:
+        print(f"replay: {error}", file=sys.stderr)
+        return 2
+    difference = result.max_difference
+    ok = bool(result.recorded.size) and difference <= args.tolerance
+    figures = {"commands_compared": int(result.recorded.size), "unanswered": result.unanswered,
+               "max_abs_difference_m": difference, "tolerance_m": args.tolerance, "ok": ok}
+    print(f"replay {args.bag}: {figures['commands_compared']} commands compared, "
+          f"max |replayed - recorded| = {difference:.3g} m (tolerance {args.tolerance:g} m): "
+          f"{'reproduced' if ok else 'NOT reproduced'}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
