@@ -36,6 +36,7 @@ import logging
 import math
 import os
 import re
+import shutil
 import signal
 import struct
 import subprocess
@@ -272,7 +273,9 @@ def child_environment(base: dict[str, str] | None = None) -> dict[str, str]:
 
 @dataclass
 class NodeProcess:
-    """One node as its own process group, its output in `log_path`."""
+    """One node as its own process group (so a terminal's Ctrl-C reaches bringup alone, and
+    bringup stops the node), its output in `log_path`. Where util-linux `setpriv` exists the node
+    also gets SIGTERM from the kernel if bringup itself dies without stopping it (SIGKILL)."""
 
     name: str
     command: list[str]
@@ -280,6 +283,9 @@ class NodeProcess:
     process: subprocess.Popen | None = field(default=None, repr=False)
 
     def start(self, env: dict[str, str]) -> None:
+        setpriv = shutil.which("setpriv")
+        if setpriv is not None:  # it sets the parent-death signal, then execs the node (same pid)
+            self.command = [setpriv, "--pdeathsig", "TERM", "--", *self.command]
         with open(self.log_path, "wb") as log:
             self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=log,
                                             stderr=subprocess.STDOUT, env=env, start_new_session=True)
@@ -748,12 +754,16 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             if not record:
                 _wait_for_plant_finish(processes[PLANT], steps, options, guard, check_alive,
                                        lambda: spin_for(executor, 0.1))
+            watch = (LockstepWatch(rec, stamps, processes)
+                     if options.mode == "lockstep" and need_controller else None)
             try:
                 while record:
                     spin_for(executor, 0.1)
                     guard.check("during the run")
                     check_alive("during the run")
                     now = time.monotonic()
+                    if watch is not None:
+                        watch.check(now)
                     if rec.latest_stamp_ns != last_stamp:
                         last_stamp, last_change = rec.latest_stamp_ns, now
                         rate = _rate(rec, stamps)
@@ -878,6 +888,40 @@ def plant_latency(report: dict | None, control_period: float) -> dict:
             "median": report["median_ms"] * 1e-3, "p99": report["p99_ms"] * 1e-3,
             "late_periods": report["late_periods"], "periods": steps,
             "late_share": report["late_periods"] / steps, "control_period": control_period}
+
+
+class LockstepWatch:
+    """Ends a lockstep run as soon as it can no longer be the deterministic one.
+
+    In lockstep the plant publishes t_k+1 only after it applied the command for t_k, or after
+    its lockstep timeout with the last command held. So once joint_states(t_k+1) is in, the
+    controller_state(t_k) published with that command must come too; if it is still missing
+    `grace` wall seconds later, the plant stepped without the controller (a timeout) or the
+    recorder lost it, and the run stops with the nodes' own words for it.
+    """
+
+    def __init__(self, recording: Recording, stamps: Sequence[int], processes: dict[str, NodeProcess],
+                 grace: float = 1.0) -> None:
+        self.recording, self.stamps, self.processes, self.grace = recording, stamps, processes, grace
+        self.index = 0
+        self.noticed: float | None = None
+
+    def check(self, now: float) -> None:
+        rec, stamps = self.recording, self.stamps
+        while self.index + 1 < len(stamps) and stamps[self.index + 1] in rec.joint_states:
+            if stamps[self.index] in rec.controller_state:
+                self.index += 1
+                self.noticed = None
+                continue
+            if self.noticed is None:
+                self.noticed = now
+            elif now - self.noticed > self.grace:
+                words = "; ".join(f"{name}: {self.processes[name].last_log_line()}"
+                                  for name in (PLANT, CONTROLLER) if name in self.processes)
+                raise BringupError(
+                    f"the plant stepped past t = {time_from_nanoseconds(stamps[self.index]):g} s without "
+                    f"the controller_state of that sample: the run is no longer deterministic ({words})")
+            return
 
 
 def spin_for(executor, seconds: float) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -136,11 +137,17 @@ def test_lockstep_graph_equals_simulate_and_tracks_the_orbit(ros_env, tmp_path):
     duration = 5.0
     package_prefix(ros_env)
     assert (package_prefix(ros_env) / "lib" / "afsmc_pendulum" / "bringup").is_file()
-    with Bringup(ros_env, tmp_path / "run", "--scenario", "generic_orbit", "--duration", str(duration),
-                 "--mode", "lockstep") as run:
-        code = run.wait()
-        assert code == 0, f"bringup failed ({code}): {run.stderr[-2000:]}"
-        assert_no_process_left(run)
+    # The nodes' writers keep the last 100 samples (the contract's QoS): a recorder descheduled
+    # for longer than that (~60 ms at the lockstep rate) on a loaded machine loses samples, and
+    # bringup says so ("lacks ..."). One such run is retried; the run that counts must be whole.
+    for attempt in (1, 2):
+        with Bringup(ros_env, tmp_path / f"run{attempt}", "--scenario", "generic_orbit",
+                     "--duration", str(duration), "--mode", "lockstep") as run:
+            code = run.wait()
+            assert_no_process_left(run)
+        if code == 0 or "the recording lacks" not in run.stderr or attempt == 2:
+            break
+    assert code == 0, f"bringup failed ({code}): {run.stderr[-2000:]}"
     offline = simulate(load_scenario("generic_orbit"), duration)
     ros = read_trajectory(run.out / "trajectory.csv")
     assert list(ros) == list(COLUMNS)
@@ -183,22 +190,43 @@ def test_realtime_run_reports_the_plant_latency(ros_env, tmp_path):
     assert "command latency" in run.stdout
 
 
+def start_running(env: dict[str, str], out: Path) -> Bringup:
+    """A long lockstep bringup, returned once its loop runs (all three nodes up)."""
+    run = Bringup(env, out, "--duration", "600", "--mode", "lockstep")
+    deadline = time.monotonic() + RUN_TIMEOUT
+    while time.monotonic() < deadline and run.process.poll() is None \
+            and not (len(run.node_pids()) == 3 and _reference_streaming(run.out)):
+        time.sleep(0.2)
+    assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+    time.sleep(1.5)
+    return run
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_bringup_stops_every_node(ros_env, tmp_path, signum):
     package_prefix(ros_env)
-    with Bringup(ros_env, tmp_path / "run", "--duration", "600", "--mode", "lockstep") as run:
-        deadline = time.monotonic() + RUN_TIMEOUT
-        while time.monotonic() < deadline and run.process.poll() is None \
-                and not (len(run.node_pids()) == 3 and _reference_streaming(run.out)):
-            time.sleep(0.2)
-        assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
-        time.sleep(1.5)
+    with start_running(ros_env, tmp_path / "run") as run:
         run.process.send_signal(signum)
         code = run.wait(timeout=60)
         assert code == 128 + signum, run.stderr[-2000:]
         assert "interrupted" in run.stderr.splitlines()[-1]
         assert_no_process_left(run)
         assert not (run.out / "trajectory.csv").exists()
+
+
+def test_nodes_die_with_a_killed_bringup(ros_env, tmp_path):
+    """SIGKILL gives bringup no chance to stop the nodes: the kernel's parent-death signal does."""
+    package_prefix(ros_env)
+    if shutil.which("setpriv") is None:
+        pytest.skip("util-linux setpriv is not installed")
+    with start_running(ros_env, tmp_path / "run") as run:
+        pids = run.node_pids()
+        run.process.kill()
+        run.wait(timeout=30)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and any(alive(pid) for pid in pids.values()):
+            time.sleep(0.2)
+        assert_no_process_left(run)
 
 
 def _reference_streaming(out: Path) -> bool:
