@@ -1,20 +1,23 @@
 """Loop rate of the ROS 2 graph in lockstep beside a bare rclpy ping-pong, and realtime latency.
 
     python bench/graph.py [--repeats 3] [--steps-duration 5] [--pingpong-duration 3]
-                          [--duration 10] [--skip-realtime]
+                          [--duration 10] [--realtime-priority 0] [--skip-realtime] [--skip-lockstep]
 
 Measured in one run, interleaved, medians over `repeats`:
   - ping-pong: two processes, one sends a sensor_msgs/JointState (one joint, position and
     velocity), the other answers with a JointState echoing its stamp; the next ping goes when
-    the answer arrives. Same QoS as the graph's streams (reliable, volatile, keep_last 100), with
-    the EventsExecutor (the nodes' executor) and with the SingleThreadedExecutor.
+    the answer arrives. Same QoS as the graph's streams (reliable, volatile, keep_last 100), spun
+    the way the nodes spin (spin_once in a loop), with the EventsExecutor (the nodes' executor)
+    and with the SingleThreadedExecutor.
   - lockstep graph: `bringup`'s graph (plant, controller and reference nodes, each its own
-    process, plus the recorder) on generic_orbit, as fast as possible; control steps per wall
-    second between the second and the last sample.
-  - the ratio lockstep / ping-pong with the nodes' executor (target >= 0.8): one control step is
-    one round trip plant -> controller -> plant, plus /clock, controller_state and the recorder.
-Then a realtime run at the scenario's control rate (1 kHz) for `--duration` s: the command
-latency and the share of late periods, as bringup reports them.
+    process) on generic_orbit, as fast as possible: alone (the plant's own steps/s, nobody else
+    listening), the same with SingleThreadedExecutor nodes, and with bringup recording every
+    sample (steps per wall second between the second and the last sample).
+  - the core step without ROS (reference + AFSMC + one plant period in one process) and the
+    ceiling it leaves the graph: one round trip plus one core step per control step.
+  - the ratio lockstep / ping-pong with the nodes' executor (target >= 0.8).
+Then a realtime run at the scenario's control rate (1 kHz) for `--duration` s (the closing
+figures use 60 s): the plant's command latency (median, p99) and share of late periods.
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
 environment (default: one of 101..230 picked from the pid).
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -35,7 +39,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pendulum_sim.bringup import RunOptions, child_environment, format_latency, run_graph  # noqa: E402
+from pendulum_sim.bringup import (  # noqa: E402
+    BringupError,
+    RunOptions,
+    child_environment,
+    format_latency,
+    run_graph,
+)
 from pendulum_sim.scenario import load_scenario  # noqa: E402
 
 NAMESPACE = "/bench_pingpong"
@@ -172,12 +182,24 @@ def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> fl
             answerer.wait()
 
 
-def run_lockstep(duration: float, work: Path, record: bool) -> float:
+def run_lockstep(duration: float, work: Path, record: bool, executor: str = "events") -> float:
     """Steps/s of one lockstep run of generic_orbit: the plant's own figure with record=False (the
-    graph alone), the recorder's with record=True (what bringup achieves while it records)."""
+    graph alone), the recorder's with record=True (what bringup achieves while it records).
+    `executor` is the nodes' executor (AFSMC_PENDULUM_EXECUTOR)."""
     scenario = load_scenario("generic_orbit")
-    record_ = run_graph(scenario, duration, work, RunOptions(mode="lockstep"), progress=False,
-                        write=False, record=record)
+    previous = os.environ.get("AFSMC_PENDULUM_EXECUTOR")
+    os.environ["AFSMC_PENDULUM_EXECUTOR"] = executor
+    try:
+        record_ = run_graph(scenario, duration, work, RunOptions(mode="lockstep"), progress=False,
+                            write=False, record=record)
+    except BringupError as error:  # e.g. the recorder lost samples: the run does not count
+        print(f"  lockstep run failed: {error}", flush=True)
+        return math.nan
+    finally:
+        if previous is None:
+            os.environ.pop("AFSMC_PENDULUM_EXECUTOR", None)
+        else:
+            os.environ["AFSMC_PENDULUM_EXECUTOR"] = previous
     return record_.steps_per_second
 
 
@@ -199,25 +221,34 @@ def core_rate(steps: int = 3000) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def report_lockstep(pingpong: dict[str, list[float]], alone: list[float], recorded: list[float],
-                    core: list[float]) -> None:
+def report_lockstep(pingpong: dict[str, list[float]], alone: list[float], alone_single: list[float],
+                    recorded: list[float], core: list[float]) -> None:
     print("ping-pong, two processes, JointState, reliable volatile keep_last 100 (round trips):")
     for kind in EXECUTORS:
         print(f"  {EXECUTOR_NAMES[kind]:34s} {show(pingpong[kind])}")
     print("lockstep graph, generic_orbit, EventsExecutor nodes (control steps):")
     print(f"  {'plant + controller + reference':34s} {show(alone)}")
     print(f"  {'  + bringup recording every sample':34s} {show(recorded)}")
+    print(f"  {'same, SingleThreadedExecutor nodes':34s} {show(alone_single)}")
     print(f"  {'core step without ROS (1 process)':34s} {show(core)}")
-    events = statistics.median(pingpong["events"])
-    ceiling = 1.0 / (1.0 / events + 1.0 / statistics.median(core))
+    events = median(pingpong["events"])
+    ceiling = 1.0 / (1.0 / events + 1.0 / median(core))
     print(f"  {'one round trip + one core step':34s} median {ceiling:8.0f} /s (the graph's ceiling)")
     for label, values in (("graph alone", alone), ("graph + recorder", recorded)):
-        ratio = statistics.median(values) / events
+        ratio = median(values) / events
         print(f"ratio lockstep ({label}) / ping-pong (EventsExecutor): {ratio:.2f} (target >= 0.8)")
+    ratio = median(alone_single) / median(pingpong["single"])
+    print(f"ratio lockstep (graph alone) / ping-pong, both SingleThreadedExecutor: {ratio:.2f}")
+
+
+def median(values: list[float]) -> float:
+    """Median of the runs that succeeded (NaN marks a failed run)."""
+    good = [v for v in values if not math.isnan(v)]
+    return statistics.median(good) if good else math.nan
 
 
 def show(values: list[float]) -> str:
-    return f"median {statistics.median(values):8.0f} /s   runs [{', '.join(f'{v:.0f}' for v in values)}]"
+    return f"median {median(values):8.0f} /s   runs [{', '.join(f'{v:.0f}' for v in values)}]"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -247,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{os.cpu_count()} cores")
     pingpong = {kind: [] for kind in EXECUTORS}
     alone: list[float] = []
+    alone_single: list[float] = []
     recorded: list[float] = []
     core: list[float] = []
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
@@ -254,13 +286,16 @@ def main(argv: list[str] | None = None) -> int:
             for kind in EXECUTORS:
                 pingpong[kind].append(run_pingpong(kind, args.pingpong_duration, env))
             alone.append(run_lockstep(args.steps_duration, Path(tmp) / f"alone_{repeat}", record=False))
+            alone_single.append(run_lockstep(args.steps_duration, Path(tmp) / f"single_{repeat}",
+                                             record=False, executor="single"))
             recorded.append(run_lockstep(args.steps_duration, Path(tmp) / f"recorded_{repeat}", record=True))
             core.append(core_rate())
             print(f"  repeat {repeat + 1}/{args.repeats}: ping-pong events {pingpong['events'][-1]:.0f}/s, "
-                  f"single {pingpong['single'][-1]:.0f}/s; lockstep {alone[-1]:.0f} steps/s alone, "
-                  f"{recorded[-1]:.0f} recorded; core {core[-1]:.0f} steps/s", flush=True)
+                  f"single {pingpong['single'][-1]:.0f}/s; lockstep {alone[-1]:.0f} steps/s alone "
+                  f"({alone_single[-1]:.0f} single), {recorded[-1]:.0f} recorded; "
+                  f"core {core[-1]:.0f} steps/s", flush=True)
         if alone:
-            report_lockstep(pingpong, alone, recorded, core)
+            report_lockstep(pingpong, alone, alone_single, recorded, core)
         if not args.skip_realtime:
             scenario = load_scenario("generic_orbit")
             record = run_graph(scenario, args.duration, Path(tmp) / "realtime",
