@@ -58,10 +58,14 @@ Watchdog: when no measurement has been answered for `watchdog_timeout` seconds o
 stale: it warns, commands delta_l = 0 once per control_period stamped with its own clock, and
 publishes controller_state with stale = 1 beside them. Steady time, not ROS time: with sim
 time a dead plant also stops /clock, and a rig's driver that hangs must still be caught. The
-first valid measurement after a stale period starts a new time base (a restarted plant counts
-from t0 again): the last-stamp tracking and the rate observer restart, the output restarts
-from 0 (under output_rate_limit), the adaptive vector P_hat is kept. A missing reference trips
-the watchdog too (nothing is answered).
+first valid measurement after a stale period ends it. Its stamp decides what resumes, by sample
+time: newer than the last answered by at most watchdog_timeout, the samples never stopped
+(only their delivery stalled, e.g. a lockstep graph starved of CPU) and the law goes on as if
+nothing happened, so lockstep stays deterministic; otherwise (older: a restarted plant counting
+from t0 again; or a longer gap: a rig that came back) it starts a new time base: the last-stamp
+tracking and the rate observer restart, the output restarts from 0 (under output_rate_limit).
+The adaptive vector P_hat is kept either way (it learnt the same rig; ~/reset_adaptation
+clears it). A missing reference trips the watchdog too (nothing is answered).
 
 Services: ``~/enable_output`` (std_srvs/SetBool): false sends delta_l = 0 for every
 measurement with the adaptation frozen (the law and its observer still run, delta_l_raw shows
@@ -197,6 +201,7 @@ class AfsmcControllerNode(Node):
         if not (math.isfinite(values["watchdog_timeout"]) and values["watchdog_timeout"] > 0.0):
             raise ValueError(f"watchdog_timeout must be > 0 s, got {values['watchdog_timeout']}")
         self.watchdog_timeout = values["watchdog_timeout"]
+        self._watchdog_ns = round(self.watchdog_timeout * 1e9)
         self._pending_config: AfsmcConfig | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
@@ -345,8 +350,11 @@ class AfsmcControllerNode(Node):
         if not (math.isfinite(phi) and (phi_dot is None or math.isfinite(phi_dot))):
             self._reject("nonfinite", stamp_ns, f"non-finite state phi={phi}, phi_dot={phi_dot}")
             return
-        if self._resync:
-            self._start_time_base(stamp_ns)
+        if self._resync:  # the first valid sample after a stale period
+            self._resync = False
+            last = self._last_answered_ns
+            if not last < stamp_ns <= last + self._watchdog_ns:
+                self._start_time_base(stamp_ns)
         if stamp_ns <= self._last_answered_ns:
             if stamp_ns == self._last_answered_ns:  # no second adaptation step: re-send
                 self.repeated_measurements += 1
@@ -373,11 +381,12 @@ class AfsmcControllerNode(Node):
                                f"({self.rejected_measurements} rejected)", throttle_duration_sec=2.0)
 
     def _start_time_base(self, stamp_ns: int) -> None:
-        """After a stale period: take `stamp_ns` as the start of a (possibly new) time base.
+        """After a stale period whose samples stopped: take `stamp_ns` as the start of a new
+        time base (a restarted plant counts from t0 again; a rig that came back has a gap).
 
-        A restarted plant counts from t0 again, so the last-stamp tracking and the observer
-        restart; the adaptive vector P_hat is kept (it learnt the same rig; ~/reset_adaptation
-        clears it) and the output restarts from the delta_l = 0 the watchdog commanded.
+        The last-stamp tracking and the observer restart; the adaptive vector P_hat is kept
+        (it learnt the same rig; ~/reset_adaptation clears it) and the output restarts from the
+        delta_l = 0 the watchdog commanded.
         """
         self._resync = False
         self._last_answered_ns = -1
@@ -409,7 +418,6 @@ class AfsmcControllerNode(Node):
             self._stale_timer.cancel()
             return
         stamp_ns = self.get_clock().now().nanoseconds
-        self.controller.last_command = 0.0
         self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
         nan = math.nan
         self._publish_signals(stamp_ns, (nan,) * 10 + (nan, 0.0, nan),

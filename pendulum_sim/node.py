@@ -10,7 +10,9 @@ Topics (relative names land in the node's namespace, /pendulum by default):
   published and the plant steps on with the held command (delta_l = 0), as the offline loop;
 * publishes ``/clock`` (rosgraph_msgs/Clock) = t_k at every sample (or every `clock_period` of
   sim time, and always at t0 and at the last sample), so that the controller and the reference
-  run on the plant's time (this node itself runs on system time);
+  run on the plant's time (this node itself runs on system time); before the first command it
+  holds /clock at the first measurement's stamp (t0), so that the first reference window covers
+  it also when a delayed sensor made the plant step on already;
 * subscribes ``command`` (sensor_msgs/JointState): name [actuator_name], position [delta_l] m,
   header.stamp = the stamp of the measurement it answers.
 
@@ -293,17 +295,19 @@ class PendulumSimNode(Node):
             # the measurement first: it is what the controller waits for
             self._state_bytes = self._state_layout.encode(stamp_ns, (measured.phi,), velocity)
             self._state_publisher.publish(self._state_bytes)
-        if now_ns >= self._next_clock_ns or self.finished or not self.started:
+        if not self.started:
+            if measured is not None:  # the run's time starts with its first sample
+                self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
+        elif now_ns >= self._next_clock_ns or self.finished:
             self._clock_publisher.publish(ClockLayout.encode(now_ns))
             self._next_clock_ns = now_ns + self._clock_period_ns
         return measured is not None
 
     def _republish(self) -> None:
-        """Send the last measurement and /clock again (before the first command)."""
+        """Send the first measurement and /clock = its stamp again (before the first command)."""
         self._published_wall = time.monotonic()
         self._state_publisher.publish(self._state_bytes)
-        self._clock_publisher.publish(ClockLayout.encode(
-            self._timing.t0_ns + self.plant.step_index * self._period_ns))
+        self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
 
     def _step(self) -> None:
         """Integrate one control period with the held command, then publish the new sample."""

@@ -1,0 +1,450 @@
+"""Faults a rig meets, injected: bad measurements, a dead plant, a restarted one, bad parameters.
+
+In-process tests drive the controller node's handlers directly (no spin: the publishers are
+replaced by lists); the graph tests run plant, controller, reference and the recorder as
+processes in the test's own ROS domain, inject faults and read the bag afterwards. The lockstep
+test checks that the plant node with the rig_rehearsal sensor and actuator models gives the
+offline loop's numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from node_harness import ROOT, NodeProcess, Probe
+
+MS = 1_000_000
+JOINT, ACTUATOR = "pendulum", "string_actuator"
+FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+# ---------------------------------------------------------------------------------------------
+# the controller node in-process: handlers called directly
+
+
+class Published:
+    """Stands in for a publisher: keeps the CDR bytes it is given."""
+
+    def __init__(self) -> None:
+        self.messages: list[bytes] = []
+
+    def publish(self, data) -> None:
+        from rclpy.serialization import serialize_message
+        self.messages.append(data if isinstance(data, bytes) else serialize_message(data))
+
+
+@pytest.fixture(scope="module")
+def controller_factory():
+    """Make AfsmcControllerNode instances on a private context; all destroyed at the end."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from afsmc_controller.node import AfsmcControllerNode
+
+    context = Context()
+    rclpy.init(context=context, domain_id=232)  # no traffic: nothing is spun or matched
+    made = []
+
+    def make(**overrides):
+        parameters = [Parameter("use_sim_time", Parameter.Type.BOOL, False)]
+        for name, value in overrides.items():
+            kind = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
+                    float: Parameter.Type.DOUBLE}[type(value)]
+            parameters.append(Parameter(name, kind, value))
+        node = AfsmcControllerNode(context=context, parameter_overrides=parameters)
+        made.append(node)
+        node._command_publisher = Published()
+        node._state_publisher = Published()
+        node._watchdog_timer.cancel()  # the watchdog is driven by hand here
+        return node
+
+    yield make
+    for node in made:
+        node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def _window_bytes(start_ns: int = 0, points: int = 2001) -> bytes:
+    from upo_planner.reference import GenericOrbit
+    from upo_planner.trajectory_cdr import encode_window
+    orbit = GenericOrbit()
+    samples = [orbit.sample((start_ns + j * MS) / 1e9) for j in range(points)]
+    return encode_window(start_ns, JOINT, [j * MS for j in range(points)], [s.phi for s in samples],
+                         [s.phi_dot for s in samples], [s.phi_ddot for s in samples])
+
+
+def _commands(node) -> list[tuple[int, float]]:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from pendulum_sim.ros_interface import stamp_to_ns
+    out = []
+    for data in node._command_publisher.messages:
+        msg = deserialize_message(data, JointState)
+        assert list(msg.name) == [ACTUATOR] and len(msg.position) == 1
+        out.append((stamp_to_ns(msg.header.stamp), msg.position[0]))
+    return out
+
+
+def _last_signals(node) -> dict[str, float]:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    msg = deserialize_message(node._state_publisher.messages[-1], JointState)
+    return dict(zip(msg.name, msg.position))
+
+
+def _joint_state(stamp_ns: int, names, position, velocity):
+    from sensor_msgs.msg import JointState
+
+    from pendulum_sim.ros_interface import set_stamp
+    msg = JointState(name=list(names), position=list(position), velocity=list(velocity))
+    set_stamp(msg.header.stamp, stamp_ns)
+    return msg
+
+
+measurements = st.tuples(
+    st.integers(min_value=0, max_value=2000 * MS),
+    st.lists(st.sampled_from([JOINT, "motor", ""]), max_size=3),
+    st.lists(FLOATS, max_size=3),
+    st.lists(FLOATS, max_size=3),
+    st.booleans(),
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(measurements, min_size=1, max_size=30))
+def test_arbitrary_messages_never_escape_and_commands_stay_within_limits(controller_factory, sequence):
+    """Any stamps, names, floats (NaN, inf, huge) and array lengths through both handlers (the
+    rclpy message and the raw bytes): no exception, every command finite, |delta_l| within
+    output_limit and each step within output_rate_limit * control_period of the one before."""
+    from rclpy.serialization import serialize_message
+    node = controller_factory(output_limit=0.03, output_rate_limit=0.5, watchdog_timeout=1000.0)
+    node._on_reference(_window_bytes())
+    for stamp_ns, names, position, velocity, as_bytes in sequence:
+        msg = _joint_state(stamp_ns, names, position, velocity)
+        if as_bytes:
+            node._on_measurement_bytes(serialize_message(msg))
+        else:
+            node._on_measurement(msg)
+    node._on_stale_tick()
+    values = [value for _, value in _commands(node)]
+    assert all(math.isfinite(v) and abs(v) <= 0.03 for v in values)
+    step = 0.5 * node.controller.config.control_period
+    assert all(abs(b - a) <= step + 1e-15 for a, b in zip([0.0, *values], values))
+    assert all(math.isfinite(p) for p in node.controller.adaptive_vector)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(FLOATS, FLOATS, st.one_of(st.none(), FLOATS), FLOATS, FLOATS, FLOATS))
+def test_arbitrary_floats_into_the_law_give_a_bounded_command(args):
+    from afsmc_controller.law import AfsmcConfig, AfsmcController
+    controller = AfsmcController(AfsmcConfig(output_limit=0.03, output_rate_limit=0.5))
+    for _ in range(2):
+        out = controller.step(*args)
+        assert math.isfinite(out.delta_l) and abs(out.delta_l) <= 0.03
+        assert abs(out.delta_l) <= 0.5 * 1e-3 * 2 + 1e-15  # two rate-limited steps from 0
+
+
+def test_each_bad_measurement_is_rejected_and_counted_by_kind(controller_factory):
+    node = controller_factory(watchdog_timeout=1000.0)
+    node._on_reference(_window_bytes())
+    node._on_measurement(_joint_state(5 * MS, [JOINT], [0.1], [0.0]))
+    bad = [
+        ("nonfinite", _joint_state(6 * MS, [JOINT], [math.nan], [0.0])),
+        ("nonfinite", _joint_state(6 * MS, [JOINT], [0.1], [math.inf])),
+        ("joint", _joint_state(6 * MS, ["motor"], [0.1], [0.0])),
+        ("layout", _joint_state(6 * MS, [JOINT], [], [])),
+        ("layout", _joint_state(6 * MS, [JOINT], [0.1], [0.0, 1.0])),
+        ("layout", _joint_state(6 * MS, [JOINT, "motor"], [0.1], [])),
+        ("backwards", _joint_state(4 * MS, [JOINT], [0.1], [0.0])),
+    ]
+    for _, msg in bad:
+        node._on_measurement(msg)
+    node._on_measurement_bytes(b"\x00\x01\x00\x00garbage")  # undecodable: a layout fault
+    node._on_measurement(_joint_state(6 * MS, [JOINT], [0.11], [0.1]))
+    counters = _last_signals(node)
+    assert counters["rejected_nonfinite"] == 2 and counters["rejected_joint"] == 1
+    assert counters["rejected_layout"] == 4 and counters["rejected_backwards"] == 1
+    assert counters["rejected_measurements"] == 8
+    assert [stamp for stamp, _ in _commands(node)] == [5 * MS, 6 * MS]  # only the good ones
+
+
+def test_angle_only_measurements_use_the_observer(controller_factory):
+    from pendulum_sim.joint_state_cdr import JointStateLayout
+    node = controller_factory(watchdog_timeout=1000.0)
+    node._on_reference(_window_bytes())
+    layout = JointStateLayout([JOINT], positions=1)  # what an angle-only plant publishes
+    for k in range(50):
+        node._on_measurement_bytes(layout.encode(k * MS, (0.01 * k,)))
+    assert len(_commands(node)) == 50
+    assert abs(node.controller.observer.phi_dot - 10.0) < 1.0  # d(0.01 k)/dt = 10 rad/s
+
+
+def test_output_limits_act_live_and_services_disable_and_reset(controller_factory):
+    from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - the callback's answer type
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import SetBool, Trigger
+    node = controller_factory(watchdog_timeout=1000.0)
+    node._on_reference(_window_bytes())
+    results = node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, -1.0)])
+    assert not results[0].successful and "output_limit" in results[0].reason
+    assert node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, 1e-3)])[0].successful
+    for k in range(20):
+        node._on_measurement(_joint_state(k * MS, [JOINT], [0.5], [0.0]))  # far off the orbit
+    values = [v for _, v in _commands(node)]
+    assert max(abs(v) for v in values) == pytest.approx(1e-3)
+    signals = _last_signals(node)
+    assert abs(signals["delta_l_raw"]) > 1e-3 and signals["delta_l"] == pytest.approx(
+        math.copysign(1e-3, signals["delta_l_raw"]))
+    # limited all along: anti-windup kept P_hat at 0
+    assert node.controller.adaptive_vector == [0.0] * node.controller.partition.size
+
+    node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, 10.0)])
+    for k in range(20, 40):
+        node._on_measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
+    learnt = list(node.controller.adaptive_vector)
+    assert any(learnt), "not limited: the adaptation runs"
+    answer = node._on_enable_output(SetBool.Request(data=False), SetBool.Response())
+    assert answer.success and "disabled" in answer.message
+    for k in range(40, 60):
+        node._on_measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
+    assert [v for _, v in _commands(node)[-20:]] == [0.0] * 20
+    assert node.controller.adaptive_vector == learnt, "adaptation frozen while disabled"
+    assert _last_signals(node)["output_enabled"] == 0.0 and _last_signals(node)["delta_l_raw"] != 0.0
+    node._on_enable_output(SetBool.Request(data=True), SetBool.Response())
+    node._on_measurement(_joint_state(60 * MS, [JOINT], [0.3], [0.0]))
+    assert _commands(node)[-1][1] != 0.0 and _last_signals(node)["output_enabled"] == 1.0
+    answer = node._on_reset_adaptation(Trigger.Request(), Trigger.Response())
+    assert answer.success
+    assert node.controller.adaptive_vector == [0.0] * node.controller.partition.size
+
+
+def test_watchdog_goes_stale_then_takes_the_new_time_base(controller_factory):
+    node = controller_factory(watchdog_timeout=0.05)
+    node._on_reference(_window_bytes())
+    node._on_watchdog()
+    assert not node.stale, "not armed before a first answer"
+    for k in range(5):
+        node._on_measurement(_joint_state((1000 + k) * MS, [JOINT], [0.1], [0.0]))
+    node._last_answer_wall -= 0.06  # 60 ms of silence
+    node._on_watchdog()
+    assert node.stale and node.watchdog_trips == 1
+    node._on_stale_tick()
+    assert [v for _, v in _commands(node)[-2:]] == [0.0, 0.0]
+    signals = _last_signals(node)
+    assert signals["stale"] == 1.0 and signals["delta_l"] == 0.0 and math.isnan(signals["s"])
+    # the samples went on (a stalled graph): the law's state is kept, nothing restarts
+    observer = (node.controller.observer.phi, node.controller.observer.initialised)
+    node._on_measurement(_joint_state(1005 * MS, [JOINT], [0.1], [0.0]))
+    assert not node.stale and _commands(node)[-1][0] == 1005 * MS
+    assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
+    node._last_answer_wall -= 0.06
+    node._on_watchdog()
+    assert node.stale and node.watchdog_trips == 2
+    # a restarted plant: stamps from t0 again are taken, not rejected as backwards
+    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
+    assert not node.stale and _commands(node)[-1][0] == 0
+    signals = _last_signals(node)
+    assert signals["stale"] == 0.0 and signals["rejected_backwards"] == 0.0
+    assert signals["watchdog_trips"] == 2.0 and node.controller.last_command == _commands(node)[-1][1]
+    node._on_measurement(_joint_state(1004 * MS, [JOINT], [0.1], [0.0]))
+    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))  # not stale: an old stamp
+    assert node.rejected["backwards"] == 1
+
+
+@pytest.mark.parametrize("overrides, reason", [
+    ({"watchdog_timeout": 0.0}, "watchdog_timeout"),
+    ({"output_limit": 0.0}, "output_limit"),
+    ({"output_rate_limit": -1.0}, "output_rate_limit"),
+    ({"observer_bandwidth": 2000.0}, "observer_bandwidth"),
+])
+def test_invalid_controller_parameters_are_refused_with_a_reason(controller_factory, overrides, reason):
+    with pytest.raises(ValueError, match=reason):
+        controller_factory(**overrides)
+
+
+@pytest.mark.parametrize("overrides, reason", [
+    ({"sensor.counts_per_revolution": -1}, "sensor.counts_per_revolution"),
+    ({"sensor.angle_noise": -0.1}, "sensor.angle_noise"),
+    ({"sensor.delay_periods": 20000}, "sensor.delay_periods"),
+    ({"actuator.range_limit": -0.01}, "actuator.range_limit"),
+    ({"actuator.time_constant": math.nan}, "actuator.time_constant"),
+])
+def test_invalid_plant_parameters_are_refused_with_a_reason(overrides, reason):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from pendulum_sim.node import PendulumSimNode
+    context = Context()
+    rclpy.init(context=context, domain_id=232)
+    try:
+        parameters = [Parameter(name, Parameter.Type.INTEGER if isinstance(value, int)
+                                else Parameter.Type.DOUBLE, value) for name, value in overrides.items()]
+        with pytest.raises(ValueError, match=reason.split(".")[1]):
+            PendulumSimNode(context=context, parameter_overrides=parameters)
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+# ---------------------------------------------------------------------------------------------
+# the graph: plant, controller, reference and recorder as processes
+
+
+def _params_files(tmp_path: Path, scenario: str, mode: str, duration: float,
+                  real_time_factor: float = 0.0) -> dict[str, Path]:
+    """Params files of the three nodes for a scenario, as bringup writes them."""
+    from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
+    from pendulum_sim.scenario import load_scenario
+    options = RunOptions(mode=mode, real_time_factor=real_time_factor)
+    params = node_parameters(load_scenario(scenario), duration, options)
+    return {name: write_params_file(tmp_path / f"{name}.params.yaml", name, "/pendulum", values)
+            for name, values in params.items()}
+
+
+def _node(name: str, env: dict[str, str], tmp_path: Path, files: dict[str, Path]) -> NodeProcess:
+    return NodeProcess(name, env, tmp_path, ["--params-file", str(files[name])])
+
+
+class Recorder:
+    """pendulum_bag.recorder as a child process; SIGINT finishes the bag, exit kills it."""
+
+    def __init__(self, env: dict[str, str], bag: Path, log_dir: Path) -> None:
+        env = {**env, "PYTHONPATH": str(ROOT)}
+        self.log = open(log_dir / "recorder.log", "w")
+        self.process = subprocess.Popen([sys.executable, "-m", "pendulum_bag.recorder", "--out", str(bag)],
+                                        env=env, cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT,
+                                        start_new_session=True)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait(timeout=10)
+        self.log.close()
+
+    def finish(self) -> int:
+        self.process.send_signal(signal.SIGINT)
+        return self.process.wait(timeout=60)
+
+
+def _keep_all():
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def _decode(data: bytes):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    return deserialize_message(data, JointState)
+
+
+def _stamp(data: bytes) -> int:
+    sec, nanosec = struct.unpack_from("<iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def stamp_of(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _read_bag(path: Path) -> dict[str, list[tuple[int, object]]]:
+    """Return {topic: [(log_time ns, JointState)]} of the bag's JointState topics."""
+    from mcap.reader import make_reader
+    topics: dict[str, list] = {}
+    with open(path, "rb") as handle:
+        for _schema, channel, message in make_reader(handle).iter_messages(log_time_order=True):
+            if channel.topic.startswith("/pendulum/") and channel.topic != "/pendulum/reference":
+                topics.setdefault(channel.topic, []).append((message.log_time, _decode(message.data)))
+    return topics
+
+
+def _start_graph(env, tmp_path, files, probe, stack, bag: Path) -> Recorder:
+    """The recorder, plant and controller first; the reference (which lets the loop start) once
+    the recorder subscribes to their topics, as bringup does."""
+    recorder = stack.enter_context(Recorder(env, bag, tmp_path))
+    recorder.plant = stack.enter_context(_node("pendulum_sim", env, tmp_path, files))
+    recorder.controller = stack.enter_context(_node("afsmc_controller", env, tmp_path, files))
+    wanted = {"joint_states": 2, "command": 2, "controller_state": 1}  # + the recorder's
+    probe.spin_until(lambda: all(probe.node.count_subscribers(f"/pendulum/{t}") >= n
+                                 for t, n in wanted.items()), 60.0, "the recorder's subscriptions")
+    probe.spin_for(1.0)  # let the matches settle
+    stack.enter_context(_node("orbit_reference", env, tmp_path, files))
+    return recorder
+
+
+def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
+    """The plant node with the rig's sensor (1440 counts, angle only, noise, 1 ms delay) and
+    actuator (range, rate, lag) in lockstep gives `simulate`'s numbers: every published angle is
+    the offline sensor's output (|d phi| <= 1e-9), every command and s the offline loop's."""
+    from contextlib import ExitStack
+
+    from sensor_msgs.msg import JointState
+
+    from pendulum_sim.closed_loop import simulate
+    from pendulum_sim.instruments import Sensor
+    from pendulum_sim.scenario import load_scenario
+
+    duration = 3.0
+    scenario = load_scenario("rig_rehearsal")
+    result = simulate(scenario, duration)
+    steps = scenario.timing.steps_for(duration)
+    sensor = Sensor(scenario.plant.sensor)
+    phi, phi_dot = result.column("phi"), result.column("phi_dot")
+    offline = {}
+    for k in range(steps + 1):
+        measured = sensor.sample(k, phi[k], phi_dot[k])
+        if measured is not None:
+            offline[measured.step * MS] = (measured.phi, k)  # handed out at step k
+    # paced at real time: a recorder starved of CPU on a small machine loses no sample
+    files = _params_files(tmp_path, "rig_rehearsal", "lockstep", duration, real_time_factor=1.0)
+    bag = tmp_path / "lockstep.mcap"
+    with ExitStack() as stack, Probe(ros_env) as probe:
+        answered = probe.listen(JointState, "/pendulum/command", _keep_all(), raw=True)
+        recorder = _start_graph(ros_env, tmp_path, files, probe, stack, bag)
+        last = (steps - 1) * MS
+        probe.spin_until(lambda: last in {_stamp(d) for d in answered[-50:]}, 180.0,
+                         "the controller's answer to the last sample")
+        probe.spin_for(0.5)
+        assert recorder.finish() == 0
+        recorder.plant.stop()
+        plant_log = recorder.plant.output()
+    topics = _read_bag(bag)
+    published = {stamp_of(m): m for _, m in topics["/pendulum/joint_states"]}
+    commands = [m for _, m in topics["/pendulum/command"]]
+    signals = [m for _, m in topics["/pendulum/controller_state"]]
+    # a recorder starved of CPU on a small machine may miss a burst (the publishers keep 100
+    # samples): every sample it has is compared; a chaotic loop that parted anywhere would
+    # differ in all that follow, and the plant's own summary says it never held a command
+    assert set(published) <= set(offline) and len(published) >= 0.9 * len(offline)
+    assert " 0 lockstep timeouts" in plant_log
+    worst = max(abs(m.position[0] - offline[s][0]) for s, m in published.items())
+    first = min((s for s, m in published.items() if abs(m.position[0] - offline[s][0]) > 1e-9),
+                default=None)
+    assert worst <= 1e-9, f"the angles part from t = {first} ns on"
+    assert all(len(m.velocity) == 0 for m in published.values()), "angle only: empty velocity"
+    answers = {stamp_of(m): m.position[0] for m in commands}
+    state = {stamp_of(m): dict(zip(m.name, m.position)) for m in signals}
+    delta_l, s = result.column("delta_l"), result.column("s")
+    assert delta_l[0] == 0.0  # the delay line filling: the held zero
+    compared = 0
+    for stamp, (_, k) in offline.items():
+        if stamp in answers:
+            assert answers[stamp] == delta_l[k], (stamp, answers[stamp], delta_l[k])
+            compared += 1
+        if stamp in state:
+            assert state[stamp]["s"] == s[k]
+    assert compared >= 0.9 * len(offline)
+    assert max(abs(v) for v in answers.values()) <= 0.03 + 1e-15
