@@ -64,8 +64,11 @@ JOINT_NAME, ACTUATOR_NAME = "pendulum", "string_actuator"
 #: the controller_state signals a trajectory row takes, by trajectory column
 STATE_SIGNALS = {"phi_ref": "phi_ref", "phi_dot_ref": "phi_dot_ref", "phi_ddot_ref": "phi_ddot_ref",
                  "delta_l": "delta_l", "s": "s", "p_hat": "p_hat"}
-#: reference window streamed ahead of the current time [s] and its publish period [s]
-REFERENCE_WINDOW, REFERENCE_PUBLISH_PERIOD = 1.0, 0.1
+#: reference window streamed ahead of the current time [s] and its publish period [s]: the
+#: reference node may fall up to window - period = 1.75 s of plant time behind (0.6 s of wall time
+#: at 3000 lockstep steps/s) before the controller runs out of reference, for 8000 points per
+#: second of plant time (its default 1 s / 0.1 s: 0.9 s for 10000)
+REFERENCE_WINDOW, REFERENCE_PUBLISH_PERIOD = 2.0, 0.25
 
 EXIT_ERROR, EXIT_USAGE = 1, 2
 
