@@ -81,6 +81,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import fields
 
 from rcl_interfaces.msg import SetParametersResult
@@ -124,6 +125,8 @@ SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s",
            "output_enabled")
 #: a trip is checked this many times per watchdog_timeout
 WATCHDOG_CHECKS = 10
+#: at most one warning per rejection kind in this many seconds [s]
+WARN_PERIOD = 2.0
 
 _DEFAULTS = AfsmcConfig()
 #: AfsmcConfig field -> (unit, description); every field is declared as a parameter
@@ -208,6 +211,7 @@ class AfsmcControllerNode(Node):
 
         self.rejected_measurements = 0  # every rejection, including the law's own
         self.rejected = dict.fromkeys(REJECTION_KINDS, 0)
+        self._warned: dict[str, float] = {}  # kind -> steady time of its last warning
         self.uncovered_measurements = 0
         self.repeated_measurements = 0  # the stamp answered last again: its command re-sent
         self.stale = False
@@ -334,13 +338,14 @@ class AfsmcControllerNode(Node):
         index = 0
         if len(names):
             if self.joint_name not in names:
-                self._reject("joint", stamp_ns, f"no joint {self.joint_name!r} (names {list(names)})")
+                self._reject("joint", stamp_ns, lambda: f"no joint {self.joint_name!r} (names {list(names)})")
                 return
             index = list(names).index(self.joint_name)
         if (len(position) == 0 or (len(names) and len(position) != len(names))
                 or (len(velocity) and len(velocity) != len(position)) or len(position) <= index):
-            self._reject("layout", stamp_ns, f"empty or mismatched arrays ({len(names)} names, "
-                                             f"{len(position)} positions, {len(velocity)} velocities)")
+            self._reject("layout", stamp_ns, lambda: (
+                f"empty or mismatched arrays ({len(names)} names, {len(position)} positions, "
+                f"{len(velocity)} velocities)"))
             return
         # no velocity at all: an angle-only sensor, the law's observer estimates the rate
         self._on_state(stamp_ns, position[index], velocity[index] if len(velocity) else None)
@@ -348,7 +353,7 @@ class AfsmcControllerNode(Node):
     def _on_state(self, stamp_ns: int, phi: float, phi_dot: float | None) -> None:
         """Validate one sample (finite, newer than the last answered) and answer it."""
         if not (math.isfinite(phi) and (phi_dot is None or math.isfinite(phi_dot))):
-            self._reject("nonfinite", stamp_ns, f"non-finite state phi={phi}, phi_dot={phi_dot}")
+            self._reject("nonfinite", stamp_ns, lambda: f"non-finite state phi={phi}, phi_dot={phi_dot}")
             return
         if self._resync:  # the first valid sample after a stale period
             self._resync = False
@@ -360,7 +365,7 @@ class AfsmcControllerNode(Node):
                 self.repeated_measurements += 1
                 self._command_publisher.publish(self._command_bytes)
             else:
-                self._reject("backwards", stamp_ns, "stamp older than the last answered "
+                self._reject("backwards", stamp_ns, lambda: "stamp older than the last answered "
                              f"({self._last_answered_ns} ns)")
             return
         if self._reference_window(stamp_ns) is None:
@@ -373,12 +378,19 @@ class AfsmcControllerNode(Node):
         self._waiting = None
         self._answer(stamp_ns, phi, phi_dot)
 
-    def _reject(self, kind: str, stamp_ns: int, why: str) -> None:
+    def _reject(self, kind: str, stamp_ns: int, why: str | Callable[[], str]) -> None:
+        """Count a rejected measurement; warn at most every WARN_PERIOD per kind (the text,
+        maybe a callable, is only built then: a flood of bad messages costs little)."""
         self.rejected_measurements += 1
         if kind in self.rejected:
             self.rejected[kind] += 1
-        self.get_logger().warn(f"rejecting the measurement at {stamp_ns} ns: {why} "
-                               f"({self.rejected_measurements} rejected)", throttle_duration_sec=2.0)
+        now = time.monotonic()
+        if now - self._warned.get(kind, -math.inf) >= WARN_PERIOD:
+            self._warned[kind] = now
+            text = why() if callable(why) else why
+            self.get_logger().warn(f"rejecting the measurement at {stamp_ns} ns: {text} "
+                                   f"({self.rejected_measurements} rejected, "
+                                   f"{self.rejected.get(kind, 0)} of this kind)")
 
     def _start_time_base(self, stamp_ns: int) -> None:
         """After a stale period whose samples stopped: take `stamp_ns` as the start of a new

@@ -14,6 +14,7 @@ import signal
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +23,8 @@ from hypothesis import strategies as st
 from node_harness import ROOT, NodeProcess, Probe
 
 MS = 1_000_000
+#: the stamp of the injected measurements: off the sample grid, older than the loop's samples
+BAD_STAMP = 10 * MS + 1
 JOINT, ACTUATOR = "pendulum", "string_actuator"
 FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
@@ -448,3 +451,135 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
             assert state[stamp]["s"] == s[k]
     assert compared >= 0.9 * len(offline)
     assert max(abs(v) for v in answers.values()) <= 0.03 + 1e-15
+
+
+def _signal_series(topics, name: str) -> list[tuple[int, float]]:
+    """(log time ns, value) of one controller_state signal, in log-time order."""
+    return [(t, dict(zip(m.name, m.position))[name]) for t, m in topics["/pendulum/controller_state"]]
+
+
+def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tmp_path):
+    """A realtime rig_rehearsal loop while NaN, wrong-joint, empty and backwards-stamped
+    measurements come at 1 kHz for a second (250 of each): the loop keeps running (no watchdog
+    trip, no gap in the plant's samples, each answered), every bad one is rejected and counted
+    by kind, and the bag shows the counters rising during the injection."""
+    from contextlib import ExitStack
+
+    from sensor_msgs.msg import JointState
+
+    from pendulum_sim.ros_interface import STREAM_QOS
+
+    files = _params_files(tmp_path, "rig_rehearsal", "realtime", 600.0)
+    bag = tmp_path / "faults.mcap"
+    per_kind = 250
+    with ExitStack() as stack, Probe(ros_env) as probe:
+        answered = probe.listen(JointState, "/pendulum/command", _keep_all(), raw=True)
+        injector = probe.node.create_publisher(JointState, "/pendulum/joint_states", STREAM_QOS)
+        recorder = _start_graph(ros_env, tmp_path, files, probe, stack, bag)
+        probe.spin_until(lambda: len(answered) > 1000, 90.0, "a second of control")
+        kinds = {
+            "nonfinite": lambda: _joint_state(BAD_STAMP, [JOINT], [math.nan], []),
+            "joint": lambda: _joint_state(BAD_STAMP, ["motor"], [0.1], []),
+            "layout": lambda: _joint_state(BAD_STAMP, [JOINT], [], []),
+            "backwards": lambda: _joint_state(BAD_STAMP, [JOINT], [0.1], []),
+        }
+        injection_start = time.time_ns()
+        start = time.monotonic()
+        for i in range(4 * per_kind):  # 1 kHz, the kinds interleaved
+            injector.publish(list(kinds.values())[i % 4]())
+            delay = start + (i + 1) * 1e-3 - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        injection_end = time.time_ns()
+        probe.spin_for(1.0)
+        assert recorder.controller.process.poll() is None and recorder.plant.process.poll() is None
+        assert recorder.finish() == 0
+    topics = _read_bag(bag)
+    final = dict(zip(topics["/pendulum/controller_state"][-1][1].name,
+                     topics["/pendulum/controller_state"][-1][1].position))
+    injected = [m for _, m in topics["/pendulum/joint_states"] if stamp_of(m) == BAD_STAMP]
+    assert len(injected) == 4 * per_kind, "the recorder has every injected message"
+    # each kind is counted; the contract's keep-last-100 queues may drop a few of the 2 kHz a
+    # busy 2-core machine cannot take in time, but none is ever answered
+    counted = {kind: final[f"rejected_{kind}"] for kind in kinds}
+    print(f"rejected per kind {counted} of {per_kind} each; total {final['rejected_measurements']}")
+    assert all(0.8 * per_kind <= n <= per_kind for n in counted.values()), counted
+    assert final["rejected_measurements"] == sum(counted.values())
+    assert not any(stamp_of(m) == BAD_STAMP for _, m in topics["/pendulum/command"])
+    assert final["watchdog_trips"] == 0 and final["stale"] == 0
+    # the bag holds the injected messages themselves and the counters rising while they came
+    samples = [(t, m) for t, m in topics["/pendulum/joint_states"]]
+    assert sum(1 for _, m in samples if list(m.name) == ["motor"]) == per_kind
+    rising = _signal_series(topics, "rejected_measurements")
+    assert all(a[1] <= b[1] for a, b in zip(rising, rising[1:]))
+    before = [v for t, v in rising if t < injection_start]
+    assert before and before[-1] == 0
+    assert any(0 < v < 4 * per_kind for t, v in rising if injection_start <= t <= injection_end + 10**8)
+    # the loop kept running: the plant's own samples have no gap, and nearly all are answered
+    plant_stamps = sorted(stamp_of(m) for _, m in samples if list(m.name) == [JOINT]
+                          and len(m.position) == 1 and stamp_of(m) != BAD_STAMP)
+    during = [s for s in plant_stamps if s > plant_stamps[0] + 1000 * MS]
+    assert len(during) > 1500
+    assert max(b - a for a, b in zip(plant_stamps, plant_stamps[1:])) == MS
+    commands = {stamp_of(m) for _, m in topics["/pendulum/command"]}
+    assert len(commands & set(plant_stamps)) >= 0.95 * len(plant_stamps)
+
+
+def test_plant_killed_then_restarted(ros_env, tmp_path):
+    """SIGKILL the realtime plant mid-run: within the watchdog time the controller commands
+    delta_l = 0 (at the control rate, stale = 1); a new plant process (its time from t0 again)
+    is answered and controlled; the recorder, running through it all, shows each phase."""
+    from contextlib import ExitStack
+
+    from sensor_msgs.msg import JointState
+
+    from pendulum_sim.joint_state_cdr import JointStateLayout
+
+    files = _params_files(tmp_path, "rig_rehearsal", "realtime", 600.0)
+    bag = tmp_path / "kill.mcap"
+    watchdog = 0.05  # the default watchdog_timeout
+    with ExitStack() as stack, Probe(ros_env) as probe:
+        answered = probe.listen(JointState, "/pendulum/command", _keep_all(), raw=True)
+        recorder = _start_graph(ros_env, tmp_path, files, probe, stack, bag)
+        probe.spin_until(lambda: len(answered) > 1500, 90.0, "1.5 s of control")
+        recorder.plant.process.kill()  # SIGKILL: no goodbye
+        recorder.plant.process.wait(timeout=10)
+        killed = time.time_ns()
+        probe.spin_for(1.5)
+        restarted = time.time_ns()
+        stack.enter_context(_node("pendulum_sim", ros_env, tmp_path, files))
+        layout = JointStateLayout([ACTUATOR], positions=1)
+
+        def resumed() -> bool:  # the law's (non-zero) answers to the new plant's first 0.4 s
+            decoded = [layout.decode(d) for d in answered[-600:]]
+            return sum(1 for c in decoded if c and c[0] < 400 * MS and c[1][0] != 0.0) > 200
+        probe.spin_until(resumed, 60.0, "the new plant's first 0.4 s answered")
+        probe.spin_for(0.5)
+        assert recorder.controller.process.poll() is None
+        assert recorder.finish() == 0
+    topics = _read_bag(bag)
+    states = topics["/pendulum/joint_states"]
+    commands = topics["/pendulum/command"]
+    last_sample = max(t for t, _ in states if t < killed)
+    after = [(t, m.position[0]) for t, m in commands if last_sample < t < restarted]
+    # answers in flight when the plant died, then only zeros, the first within the watchdog time
+    zeros = [t for t, v in after if v == 0.0]
+    first_zero = zeros[0]
+    assert all(v == 0.0 for t, v in after if t >= first_zero)
+    delay = (first_zero - last_sample) / 1e9
+    rate = (len(zeros) - 1) / ((zeros[-1] - zeros[0]) / 1e9)
+    print(f"last sample -> first delta_l = 0: {delay * 1e3:.1f} ms (watchdog_timeout "
+          f"{watchdog * 1e3:.0f} ms, checked every {watchdog * 100:.0f} ms); zeros at {rate:.0f} Hz")
+    assert watchdog <= delay <= 1.1 * watchdog + 0.05  # + scheduling slack of a loaded machine
+    assert rate > 500
+    stale = _signal_series(topics, "stale")
+    assert any(v == 1.0 for t, v in stale if last_sample < t < restarted)
+    # the new plant: time from t0 again, answered with the law's commands, stale cleared
+    new = [(t, m) for t, m in commands if t > restarted and stamp_of(m) < 400 * MS]
+    assert len(new) > 300 and any(m.position[0] != 0.0 for _, m in new)
+    final = dict(zip(topics["/pendulum/controller_state"][-1][1].name,
+                     topics["/pendulum/controller_state"][-1][1].position))
+    # one trip for the kill; a 2-core machine running the whole graph may add short ones
+    print(f"watchdog trips {final['watchdog_trips']:.0f}")
+    assert final["stale"] == 0.0 and final["watchdog_trips"] >= 1.0
+    assert final["rejected_backwards"] == 0.0, "the restarted time base is taken, not rejected"

@@ -15,7 +15,9 @@ publishes its first window as soon as the clock is valid: with sim time, when th
 message arrives (t = 0 is a valid sim time; a one-shot subscription tells, besides the time
 source's); then every publish_period of ROS time (a timer on the node's clock), and, when
 publish_period is longer than half a window, also as soon as the clock passes the middle of
-the last window (checked every quarter window).
+the last window (checked every quarter window). When the ROS time jumps back (a restarted
+plant's /clock starts at t0 again) it publishes the window of the new time at once and
+restarts its timers on it.
 
 The reference is built by `reference_from_spec({type: reference_type, ...})`, so any type in
 REFERENCE_TYPES streams the same way: REFERENCE_OPTIONS names the parameters each type takes
@@ -30,6 +32,8 @@ from __future__ import annotations
 import math
 
 import yaml
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
@@ -158,6 +162,10 @@ class OrbitReferenceNode(Node):
                 self._on_middle_timer, clock=clock)
         if not self._sim_time:
             self.publish_window(self.get_clock().now().nanoseconds)
+        # a restarted plant counts from t0 again: the clock jumps back
+        self._jump_handle = clock.create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=False), post_callback=self._on_time_jump)
         self.get_logger().info(
             f"streaming {self.reference!r} on {self._publisher.topic_name}: windows of "
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
@@ -169,6 +177,19 @@ class OrbitReferenceNode(Node):
             return
         self.destroy_subscription(self._clock_subscription)
         self._clock_subscription = None
+        self.publish_window(now_ns)
+
+    def _on_time_jump(self, _jump) -> None:
+        """The ROS time went backwards: stream from the new time at once and restart the timers
+        on it (rcl timers would otherwise wait for the old time to come again)."""
+        if self._last_start_ns is None:
+            return
+        self._timer.reset()
+        if self._middle_timer is not None:
+            self._middle_timer.reset()
+        now_ns = self.get_clock().now().nanoseconds
+        self.get_logger().info(f"the clock went back to t = {time_from_nanoseconds(now_ns)} s: "
+                               "streaming from there")
         self.publish_window(now_ns)
 
     def _on_timer(self) -> None:
