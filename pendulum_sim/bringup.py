@@ -156,6 +156,13 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
     wanted[PLANT]["realtime_priority"] = (options.realtime_priority, 0)
     sensor = getattr(plant, "sensor", SensorConfig())
     ideal_sensor = SensorConfig(seed=sensor.seed)
+    if sensor != ideal_sensor:
+        # simulate's rows hold the true state at t_k; with a sensor model joint_states carries the
+        # measurement (quantised, noisy, delayed, maybe without rate) and no topic the true state
+        raise UnsupportedScenario(
+            f"scenario {scenario.name} has a sensor model: joint_states then carries the measurement, "
+            "and the plant publishes no true state, so the rows of simulate (the true phi, phi_dot "
+            "at t_k) cannot be recorded from the graph (simulate runs it offline)")
     wanted[PLANT].update({f"sensor.{k}": (v, getattr(ideal_sensor, k)) for k, v in sensor.as_dict().items()})
     actuator = getattr(plant, "actuator", ActuatorConfig())
     wanted[PLANT].update({f"actuator.{k}": (v, getattr(ActuatorConfig(), k))

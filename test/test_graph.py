@@ -282,3 +282,13 @@ def test_a_missing_executable_is_named(ros_env, tmp_path):
     assert code == 1
     assert "no executable orbit_reference" in run.stderr.strip().splitlines()[-1]
     assert not run.node_pids()  # it looked every executable up before starting any node
+
+
+def test_scenarios_the_graph_cannot_record_are_refused_by_name(tmp_path):
+    """A sensor model hides the true state that simulate's rows hold: bringup says so, exit 2."""
+    from pendulum_sim.bringup import RunOptions, UnsupportedScenario, main, node_parameters
+
+    with pytest.raises(UnsupportedScenario, match="sensor model"):
+        node_parameters(load_scenario("rig_rehearsal"), 5.0, RunOptions())
+    assert main(["--scenario", "rig_rehearsal", "--duration", "1", "--quiet", "--out", str(tmp_path)]) == 2
+    assert not any(tmp_path.iterdir())  # refused before anything was started or written
