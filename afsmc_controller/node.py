@@ -67,6 +67,8 @@ tracking and the rate observer restart, the output restarts from 0 (under output
 The adaptive vector P_hat is kept either way (it learnt the same rig; ~/reset_adaptation
 clears it). A missing reference trips the watchdog too (nothing is answered).
 
+At shutdown (SIGINT / SIGTERM) the node sends one last delta_l = 0, stamped with its clock.
+
 Services: ``~/enable_output`` (std_srvs/SetBool): false sends delta_l = 0 for every
 measurement with the adaptation frozen (the law and its observer still run, delta_l_raw shows
 what it would send), true resumes from 0 under the rate limit; ``~/reset_adaptation``
@@ -495,6 +497,16 @@ class AfsmcControllerNode(Node):
             *law, float(self.rejected_measurements), *(float(rejected[k]) for k in REJECTION_KINDS),
             float(self.stale), float(self.watchdog_trips), float(self.output_enabled),
             *adaptive_vector)))
+
+
+    def close(self) -> None:
+        """At shutdown (SIGINT / SIGTERM): the last command this node sends is delta_l = 0."""
+        if self._armed:
+            stamp_ns = self.get_clock().now().nanoseconds
+            self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
+        self.get_logger().info(
+            f"{self.rejected_measurements} measurements rejected ({self.rejected}), "
+            f"{self.watchdog_trips} watchdog trips; sent delta_l = 0 last")
 
 
 def main(args: list[str] | None = None) -> int:
