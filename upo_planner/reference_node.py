@@ -10,14 +10,13 @@ Topic (relative, in the node's namespace, /pendulum by default):
   [phi_ddot_d] rad/s^2 = reference.sample(time_from_nanoseconds(t_s + j * sample_period)),
   exactly the values the offline loop samples.
 
-Timing: the node runs on the ROS clock (use_sim_time is true unless given otherwise). It
-publishes its first window as soon as the clock is valid: with sim time, when the first /clock
-message arrives (t = 0 is a valid sim time; a one-shot subscription tells, besides the time
-source's); then every publish_period of ROS time (a timer on the node's clock), and, when
-publish_period is longer than half a window, also as soon as the clock passes the middle of
-the last window (checked every quarter window). When the ROS time jumps back (a restarted
-plant's /clock starts at t0 again) it publishes the window of the new time at once and
-restarts its timers on it.
+Timing: the node runs on the ROS clock (use_sim_time is true unless given otherwise). With sim
+time it is driven by /clock itself: on every /clock message (t = 0 is a valid sim time) it
+publishes a window when one is due: the first one, one publish_period of ROS time after the
+last, as soon as the clock passes the middle of the last window, or at once when the clock went
+back (a restarted plant's /clock starts at t0 again). No rcl timer runs on sim time, so the
+stream keeps up however fast the lockstep clock runs. With system time a wall timer checks the
+same rule every publish_period (every quarter window when publish_period > window / 2).
 
 The reference is built by `reference_from_spec({type: reference_type, ...})`, so any type in
 REFERENCE_TYPES streams the same way: REFERENCE_OPTIONS names the parameters each type takes
@@ -32,13 +31,11 @@ from __future__ import annotations
 import math
 
 import yaml
-from rclpy.clock import JumpThreshold
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from pendulum_sim.joint_state_cdr import ClockLayout
+from pendulum_sim.cdr import ClockLayout, encode_window
 from pendulum_sim.plant import time_from_nanoseconds
 from pendulum_sim.ros_interface import (
     CLOCK_QOS,
@@ -53,7 +50,6 @@ from pendulum_sim.ros_interface import (
 )
 
 from .reference import REFERENCE_TYPES, reference_from_spec
-from .trajectory_cdr import encode_window
 
 NODE_NAME = "orbit_reference"
 
@@ -144,62 +140,51 @@ class OrbitReferenceNode(Node):
         self.windows_published = 0
         self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
         self._sim_time = self.get_parameter("use_sim_time").value
-        self._clock_subscription = None
+        self._timer = None
         if self._sim_time:
-            # the time source's own /clock subscription sets the clock; this one only tells
-            # when the first message has come (t = 0 is a valid sim time), then goes away
-            self._clock_subscription = self.create_subscription(
-                Clock, "/clock", self._on_first_clock, CLOCK_QOS, raw=True)
-        clock = self.get_clock()
-        self._timer = self.create_timer(time_from_nanoseconds(self.timing.publish_ns),
-                                        self._on_timer, clock=clock)
-        # the middle of a window comes before the next periodic window only when
-        # publish_period > window / 2: then a check at a quarter window catches it
-        self._middle_timer = None
-        if 2 * self.timing.publish_ns > self.timing.window_ns:
-            self._middle_timer = self.create_timer(
-                time_from_nanoseconds(max(self.timing.window_ns // 4, self.timing.sample_ns)),
-                self._on_middle_timer, clock=clock)
-        if not self._sim_time:
+            # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
+            # which can stall when the clock runs many times faster than the wall)
+            self.create_subscription(
+                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
+        else:
+            self._timer = self.create_timer(time_from_nanoseconds(self._check_period_ns()),
+                                            self._on_timer)
             self.publish_window(self.get_clock().now().nanoseconds)
-        # a restarted plant counts from t0 again: the clock jumps back
-        self._jump_handle = clock.create_jump_callback(
-            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
-                          on_clock_change=False), post_callback=self._on_time_jump)
         self.get_logger().info(
             f"streaming {self.reference!r} on {self._publisher.topic_name}: windows of "
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
             f"{'sim' if self._sim_time else 'system'} time")
 
-    def _on_first_clock(self, data: bytes) -> None:
-        now_ns = ClockLayout.decode(data)
-        if now_ns is None or self._clock_subscription is None:
-            return
-        self.destroy_subscription(self._clock_subscription)
-        self._clock_subscription = None
-        self.publish_window(now_ns)
+    def _check_period_ns(self) -> int:
+        """How often system time is checked: the publish period, or a quarter window when the
+        middle of a window comes before the next periodic one (publish_period > window / 2)."""
+        timing = self.timing
+        if 2 * timing.publish_ns > timing.window_ns:
+            return max(min(timing.publish_ns, timing.window_ns // 4), timing.sample_ns)
+        return timing.publish_ns
 
-    def _on_time_jump(self, _jump) -> None:
-        """The ROS time went backwards: stream from the new time at once and restart the timers
-        on it (rcl timers would otherwise wait for the old time to come again)."""
-        if self._last_start_ns is None:
+    def due(self, now_ns: int) -> bool:
+        """True when a new window is due at `now_ns`: none yet, the time went back (a restarted
+        plant counts from t0 again), a publish period has passed, or the middle of the last
+        window is reached."""
+        last = self._last_start_ns
+        if last is None or now_ns < last:
+            return True
+        return now_ns - last >= self.timing.publish_ns or now_ns >= self._middle_ns
+
+    def _on_clock(self, data: bytes) -> None:
+        now_ns = ClockLayout.decode(data)
+        if now_ns is None:
             return
-        self._timer.reset()
-        if self._middle_timer is not None:
-            self._middle_timer.reset()
-        now_ns = self.get_clock().now().nanoseconds
-        self.get_logger().info(f"the clock went back to t = {time_from_nanoseconds(now_ns)} s: "
-                               "streaming from there")
-        self.publish_window(now_ns)
+        if self._last_start_ns is not None and now_ns < self._last_start_ns:
+            self.get_logger().info(f"the clock went back to t = {time_from_nanoseconds(now_ns)} s: "
+                                   "streaming from there")
+        if self.due(now_ns):
+            self.publish_window(now_ns)
 
     def _on_timer(self) -> None:
-        if self._sim_time and self._last_start_ns is None:
-            return  # no /clock yet: the clock is not valid
-        self.publish_window(self.get_clock().now().nanoseconds)
-
-    def _on_middle_timer(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        if self._last_start_ns is not None and now_ns >= self._middle_ns:
+        if self.due(now_ns):
             self.publish_window(now_ns)
 
     def window_start(self, now_ns: int) -> int:
