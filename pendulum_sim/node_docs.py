@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .ros_interface import ParameterSpec, params_file_text
+from .ros_interface import STREAM_DEPTH, ParameterSpec, params_file_text
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -50,7 +50,7 @@ The defaults below are the `config/<node>.yaml` params files (`--ros-args --para
 """
 
 
-_STREAM = "reliable, volatile, keep_last 100"
+_STREAM = f"reliable, volatile, keep_last {STREAM_DEPTH}"
 #: (topic, type and content, from -> to, QoS)
 TOPICS = (
     ("joint_states", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity "

@@ -32,8 +32,13 @@ NANOSECONDS_PER_SECOND = 1_000_000_000
 #: every node runs in this namespace unless remapped with --ros-args -r __ns:=/other
 DEFAULT_NAMESPACE = "pendulum"
 
+#: history of joint_states, command, controller_state: 5 s at 1 kHz. A reliable keep-last
+#: writer drops what a reader has not acknowledged once its history is full, so the depth is
+#: what a passive reader (a recorder on a loaded machine) may fall behind without losing a
+#: sample; with 100 a reader stalled for 1 s lost 813 of 8000 samples, with 3000 none.
+STREAM_DEPTH = 5000
 #: joint_states, command, controller_state: reliable and deep enough that lockstep loses nothing
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 #: reference windows: the latest one is kept for a late-joining controller
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
