@@ -556,15 +556,26 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
         recorder.plant.process.kill()  # SIGKILL: no goodbye
         recorder.plant.process.wait(timeout=10)
         killed = time.time_ns()
-        probe.spin_for(1.5)
+        layout = JointStateLayout([ACTUATOR], positions=1)
+        zeros = {"next": len(answered), "count": 0}
+
+        def stale_zeros() -> bool:  # past the answers in flight: the watchdog's zeros
+            for data in answered[zeros["next"]:]:
+                decoded = layout.decode(data)
+                zeros["count"] += bool(decoded and decoded[1][0] == 0.0)
+            zeros["next"] = len(answered)
+            return zeros["count"] > 1000
+        probe.spin_until(stale_zeros, 30.0, "a second of delta_l = 0 from the watchdog")
         restarted = time.time_ns()
         stack.enter_context(_node("pendulum_sim", ros_env, tmp_path, files))
-        layout = JointStateLayout([ACTUATOR], positions=1)
-        first_new = len(answered)
+        seen = {"next": len(answered), "nonzero": 0}
 
-        def resumed() -> bool:  # the law's (non-zero) answers to the new plant
-            decoded = [layout.decode(d) for d in answered[max(first_new, len(answered) - 600):]]
-            return sum(1 for c in decoded if c and c[1][0] != 0.0) > 300
+        def resumed() -> bool:  # the law's (non-zero) answers to the new plant, counted as they come
+            for data in answered[seen["next"]:]:
+                decoded = layout.decode(data)
+                seen["nonzero"] += bool(decoded and decoded[1][0] != 0.0)
+            seen["next"] = len(answered)
+            return seen["nonzero"] > 300
         # the new plant must be discovered by controller and reference (a second or more on
         # a busy machine); it may start on the watchdog's zeros before the reference has it
         probe.spin_until(resumed, 60.0, "the new plant controlled")
