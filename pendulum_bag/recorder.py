@@ -5,9 +5,11 @@
 
 Topics: by default every topic under the namespace (/pendulum) plus /clock, discovered from the
 ROS graph every `--discovery-period` s, so that topics appearing later are picked up; with
-`--topics`, exactly those. Each topic is subscribed with raw=True and a QoS compatible with all
-the publishers it has when discovered (reliable if they all are, transient_local if they all
-are: rosbag2's adapt_request_to_offers), and its channel carries their offered profiles.
+`--topics`, exactly those; with `--contract` the stack's own topics are subscribed at once, with
+their contract types and QoS, before anything publishes them. Each topic is subscribed with
+raw=True and a QoS compatible with all the publishers it has when discovered (reliable if they
+all are, transient_local if they all are: rosbag2's adapt_request_to_offers), and its channel
+carries their offered profiles.
 
 The subscriptions' queues are emptied every 10 ms, each batch written in order of receive time:
 log_time = the message's receive time (the rmw's reception timestamp, system clock),
@@ -92,6 +94,24 @@ def message_class(type_name: str) -> type:
     return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
+#: the log line that says a subscription has met its publisher (see RecorderNode._report_matches)
+MATCHED = "matched"
+MATCH_CHECK_PERIOD = 0.02
+
+
+def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
+    """The stack's topics (DESIGN.md section 3): (topic, type, the QoS its publisher offers)."""
+    from pendulum_sim.ros_interface import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+
+    prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    joint_state = "sensor_msgs/msg/JointState"
+    return [(f"{prefix}/joint_states", joint_state, STREAM_QOS),
+            (f"{prefix}/command", joint_state, STREAM_QOS),
+            (f"{prefix}/controller_state", joint_state, STREAM_QOS),
+            (f"{prefix}/reference", "trajectory_msgs/msg/JointTrajectory", REFERENCE_QOS),
+            ("/clock", "rosgraph_msgs/msg/Clock", CLOCK_QOS)]
+
+
 def in_namespace(topic: str, namespace: str) -> bool:
     namespace = "/" + namespace.strip("/")
     return namespace == "/" or topic == namespace or topic.startswith(namespace + "/")
@@ -103,7 +123,7 @@ class RecorderNode(Node):
     def __init__(self, writer: Ros2McapWriter, *, namespace: str = DEFAULT_NAMESPACE,
                  topics: Sequence[str] | None = None, discovery_period: float = 0.2,
                  chunk_interval: float = DEFAULT_CHUNK_INTERVAL,
-                 take_period: float = DEFAULT_TAKE_PERIOD) -> None:
+                 take_period: float = DEFAULT_TAKE_PERIOD, contract: bool = False) -> None:
         super().__init__(NODE_NAME)
         self.writer = writer
         self.namespace = namespace
@@ -117,8 +137,14 @@ class RecorderNode(Node):
         self.received: dict[str, int] = {}
         self._parameter_queries: dict[str, tuple] = {}  # node -> (list client, get client)
         self.parameters_recorded: list[str] = []
+        self._matched: set[str] = set()
+        if contract:
+            for topic, type_name, qos in contract_topics(namespace):
+                if self.wants(topic):
+                    self._subscribe(topic, type_name, [qos])
         self._discover()
         self.create_timer(discovery_period, self._discover)
+        self.create_timer(MATCH_CHECK_PERIOD, self._report_matches)
         self.create_timer(take_period, self.take_all)
         self.create_timer(min(IDLE_CHECK_PERIOD, chunk_interval / 4.0), self._flush_idle_chunk)
 
@@ -127,7 +153,16 @@ class RecorderNode(Node):
             return topic in self.explicit_topics
         return topic == "/clock" or in_namespace(topic, self.namespace)
 
+    def _report_matches(self) -> None:
+        """Log `matched <topic>` once a subscription is matched to a publisher: a launcher that
+        starts the recorder first (bringup) waits for these lines before letting a run begin."""
+        for topic, subscription in self._recorded.items():
+            if topic not in self._matched and subscription.get_publisher_count() > 0:
+                self._matched.add(topic)
+                self.get_logger().info(f"{MATCHED} {topic}")
+
     def _discover(self) -> None:
+        self._report_matches()
         self._query_parameters()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or topic in self._skipped or not self.wants(topic):
@@ -228,6 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
                              f"default {DEFAULT_CHUNK_INTERVAL})")
     parser.add_argument("--discovery-period", type=float, default=0.2,
                         help="how often to look for new topics [s]")
+    parser.add_argument("--contract", action="store_true",
+                        help="subscribe at once to the stack's topics (joint_states, command, "
+                             "controller_state, reference under the namespace, and /clock) with "
+                             "their contract types and QoS, before any publisher exists, so that "
+                             "a run started after the recorder loses not even its first messages")
     return parser
 
 
@@ -256,7 +296,7 @@ def main(args: list[str] | None = None) -> int:
         rclpy.init(args=argv)
         node = RecorderNode(writer, namespace=options.namespace, topics=options.topics,
                             discovery_period=options.discovery_period,
-                            chunk_interval=options.chunk_interval)
+                            chunk_interval=options.chunk_interval, contract=options.contract)
         try:
             rclpy.spin(node)
         except (KeyboardInterrupt, ExternalShutdownException):

@@ -12,7 +12,12 @@ the columns and keys of `simulate`: one row per sample t_k = joint_states(t_k) (
 receives the scenario, the parameters files, the nodes' logs, nodes.json (executables, command
 lines, pids), graph.json (loop rate, the plant's counters) and, in realtime, latency.json.
 
-Start order: the plant and the controller first; the reference last, once the recorder's
+Recording: unless --no-bag, the `recorder` executable starts before the nodes, subscribed to every
+topic of the contract (`recorder --contract`), and writes DIR/run.mcap (rosbag2-compatible MCAP
+with the scenario, bringup's settings and every node's parameters as metadata); it is stopped
+last, once the nodes are quiet, so the bag holds the whole run. `report DIR/run.mcap` draws it.
+
+Start order: the recorder; then the plant and the controller; the reference last, once the recorder's
 subscriptions are matched to them. The controller sends nothing until it has a reference and the
 plant does not step before the first command, so no sample is published before the recorder
 listens. A scenario without a controller starts no controller node: bringup then answers each
@@ -58,8 +63,12 @@ from .simulate_cli import default_run_dir, format_summary
 LOG = logging.getLogger(__name__)
 
 PLANT, CONTROLLER, REFERENCE = "pendulum_sim", "afsmc_controller", "orbit_reference"
-#: executable (console script) of each node, as `ros2 run afsmc_pendulum <exe>` names it
-EXECUTABLES = {PLANT: "pendulum_sim", CONTROLLER: "afsmc_controller", REFERENCE: "orbit_reference"}
+BAG_RECORDER = "recorder"
+#: the node of `recorder` that holds its subscriptions (pendulum_bag.recorder)
+BAG_RECORDER_SUBSCRIBER = "pendulum_recorder_subscriptions"
+#: executable (console script) of each process, as `ros2 run afsmc_pendulum <exe>` names it
+EXECUTABLES = {PLANT: "pendulum_sim", CONTROLLER: "afsmc_controller", REFERENCE: "orbit_reference",
+               BAG_RECORDER: "recorder"}
 JOINT_NAME, ACTUATOR_NAME = "pendulum", "string_actuator"
 #: the controller_state signals a trajectory row takes, by trajectory column
 STATE_SIGNALS = {"phi_ref": "phi_ref", "phi_dot_ref": "phi_dot_ref", "phi_ddot_ref": "phi_ddot_ref",
@@ -103,6 +112,7 @@ class RunOptions:
     stall_timeout: float = 20.0
     stop_timeout: float = 5.0
     realtime_priority: int = 0
+    bag: bool = True  # record every topic to DIR/run.mcap with the `recorder` executable
 
 
 REQUIRED = object()  # marks a parameter every node of the contract must declare
@@ -502,6 +512,9 @@ class GraphRecorder:
             REFERENCE: ({t["reference"]}, {t["clock"]}),
         }
         missing = []
+        if BAG_RECORDER in nodes:
+            missing += self._bag_recorder_missing()
+            nodes = [name for name in nodes if name != BAG_RECORDER]
         for name in nodes:
             topics = self._topics_of(name)
             if topics is None:
@@ -520,6 +533,16 @@ class GraphRecorder:
                 and self.command_publisher.get_subscription_count() < 1:
             missing.append(f"plant not yet matched to the recorder's {t['command']}")
         return missing
+
+    def _bag_recorder_missing(self) -> list[str]:
+        """What the `recorder --contract` process has not subscribed to yet."""
+        try:
+            subs = self.node.get_subscriber_names_and_types_by_node(BAG_RECORDER_SUBSCRIBER, "/")
+        except Exception:  # rclpy raises NodeNameNonExistentError until the node is discovered
+            return ["the recorder not discovered"]
+        t = self.topic
+        wanted = {t["joint_states"], t["command"], t["controller_state"], t["reference"], t["clock"]}
+        return [f"the recorder does not subscribe to {x}" for x in sorted(wanted - {n for n, _ in subs})]
 
     def destroy(self) -> None:
         self.node.destroy_node()
@@ -715,6 +738,19 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
                 raise BringupError(f"node {p.name} exited with status {code} {what}"
                                    f" (log {p.log_path}{': ' + last if last else ''})")
 
+    bag_process = None
+    if options.bag and record:
+        run_info = out / "run_info.yaml"
+        run_info.write_text(yaml.safe_dump({
+            "scenario": {"name": scenario.name, "yaml": yaml.safe_dump(scenario.spec, sort_keys=False)},
+            "bringup": {"mode": options.mode, "duration": duration, "namespace": options.namespace}},
+            sort_keys=False))
+        bag_process = NodeProcess(BAG_RECORDER, [
+            str(find_executable(EXECUTABLES[BAG_RECORDER])), "--out", str(out / "run.mcap"),
+            "--namespace", options.namespace, "--contract", "--metadata", str(run_info)],
+            out / "logs" / "recorder.log")
+        processes[BAG_RECORDER] = bag_process
+
     first_nodes = [n for n in (PLANT, CONTROLLER) if n in processes]
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     recorder = None
@@ -730,6 +766,21 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             executor = EventsExecutor()
             executor.add_node(recorder.node)
 
+            def wait_for_log(process: NodeProcess, lines: Sequence[str], what: str) -> None:
+                deadline = started + options.graph_timeout
+                while True:
+                    guard.check(f"while {what}")
+                    check_alive(f"while {what}")
+                    text = process.log_path.read_text(errors="replace")
+                    missing = [line for line in lines if not re.search(re.escape(line) + r"$", text,
+                                                                        re.MULTILINE)]
+                    if not missing:
+                        return
+                    if time.monotonic() > deadline:
+                        raise BringupError(f"the graph did not come up within {options.graph_timeout:g} s: "
+                                           f"{process.name} has not logged " + "; ".join(missing))
+                    executor.spin_once(timeout_sec=0.05)
+
             def wait_for(nodes: Sequence[str], what: str) -> None:
                 deadline = started + options.graph_timeout
                 while True:
@@ -743,11 +794,22 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
                                            + "; ".join(missing))
                     executor.spin_once(timeout_sec=0.05)
 
+            if bag_process is not None:  # first, so that it hears the run from its first message
+                bag_process.start(env)
+                log(f"started {BAG_RECORDER} (pid {bag_process.pid}) writing {out / 'run.mcap'}")
+                write_manifest()
+                wait_for([BAG_RECORDER], "waiting for the recorder")
             for name in first_nodes:
                 processes[name].start(env)
                 log(f"started {name} (pid {processes[name].pid})")
             write_manifest()
             wait_for(first_nodes, "waiting for the plant and the controller")
+            if bag_process is not None:  # the streams must reach the bag from their first sample
+                streams = [recorder.topic["joint_states"], recorder.topic["clock"]]
+                if CONTROLLER in processes:
+                    streams += [recorder.topic["command"], recorder.topic["controller_state"]]
+                wait_for_log(bag_process, [f"matched {topic}" for topic in streams],
+                             "waiting for the recorder to meet the nodes")
             if REFERENCE in processes:
                 processes[REFERENCE].start(env)
                 log(f"started {REFERENCE} (pid {processes[REFERENCE].pid})")
@@ -791,7 +853,10 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             # the last messages of the run may still be in flight on the other topics
             spin_for(executor, 0.2)
         finally:
-            statuses = stop_processes(list(processes.values()), options.stop_timeout)
+            statuses = stop_processes([p for p in processes.values() if p is not bag_process],
+                                      options.stop_timeout)
+            if bag_process is not None:  # last: it finishes the bag once the nodes are quiet
+                statuses.update(stop_processes([bag_process], options.stop_timeout))
             if executor is not None:
                 executor.shutdown()
             if recorder is not None:
@@ -991,6 +1056,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--realtime-priority", type=int, default=RunOptions.realtime_priority,
                         help="SCHED_FIFO priority (1..99) of the plant and controller processes; 0: normal "
                              "scheduling (needs CAP_SYS_NICE)")
+    parser.add_argument("--no-bag", dest="bag", action="store_false",
+                        help="do not record the run to DIR/run.mcap (the recorder is not started)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return parser
 
@@ -1021,7 +1088,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
                          real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
-                         stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority)
+                         stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority,
+                         bag=args.bag)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     try:
         record = run_graph(scenario, duration, out, options, log=log, progress=not quiet)
@@ -1037,7 +1105,8 @@ def main(argv: list[str] | None = None) -> int:
     if not quiet:
         summary = format_summary(scenario.name, duration, record.metrics, record.wall, out).splitlines()
         written = ["trajectory.csv", "metrics.json", "graph.json"] + (
-            ["latency.json"] if record.latency is not None else [])
+            ["latency.json"] if record.latency is not None else []) + (
+            ["run.mcap"] if options.bag else [])
         print("\n".join(summary[:-1]))  # simulate's lines, but for what bringup writes
         print(f"  graph                {options.mode}, {record.steps_per_second:.0f} steps/s, "
               f"up after {record.graph_up:.1f} s")
