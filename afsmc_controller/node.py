@@ -95,7 +95,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from pendulum_sim.joint_state_cdr import JointStateLayout
+from pendulum_sim.cdr import JointStateLayout, ReferenceWindow, WindowError, decode_window
 from pendulum_sim.model import PendulumParameters
 from pendulum_sim.plant import time_from_nanoseconds
 from pendulum_sim.ros_interface import (
@@ -113,7 +113,6 @@ from pendulum_sim.ros_interface import (
     stamp_to_ns,
     use_sim_time_by_default,
 )
-from upo_planner.trajectory_cdr import ReferenceWindow, WindowError, decode_window
 
 from .law import AfsmcConfig, AfsmcController
 

@@ -28,9 +28,9 @@ from collections.abc import Mapping
 
 import yaml
 
+from pendulum_sim import cdr
 from pendulum_sim.closed_loop import MEASURED_COLUMNS, RunResult
 
-from . import cdr
 from .mcap_writer import Ros2McapWriter
 from .ros2_format import DURATION_INFINITE_NS, QosProfile
 from .run_info import RUN_RECORD, as_record, run_record

@@ -30,9 +30,9 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from afsmc_controller.law import AfsmcConfig, AfsmcController
+from pendulum_sim.cdr import ReferenceWindow, WindowError, decode_window
 from pendulum_sim.model import PendulumParameters
 from pendulum_sim.plant import time_from_nanoseconds
-from upo_planner.trajectory_cdr import ReferenceWindow, WindowError, decode_window
 
 from .bag_reader import BagError, check_file
 

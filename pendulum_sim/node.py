@@ -66,8 +66,8 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from .cdr import ClockLayout, JointStateLayout
 from .instruments import ActuatorConfig, SensorConfig
-from .joint_state_cdr import ClockLayout, JointStateLayout
 from .model import Disturbance, PendulumParameters
 from .plant import PendulumPlant, PlantConfig, Timing
 from .ros_interface import (

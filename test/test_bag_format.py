@@ -1,4 +1,4 @@
-"""The bag format, without a ROS graph: CDR bytes, schemas, QoS and rosbag2 metadata, the offline
+"""The bag format, without a ROS graph: schemas, QoS and rosbag2 metadata, the offline
 run's bag, truncation and `recover` (all checked with independent readers: rosbags, mcap)."""
 
 from __future__ import annotations
@@ -20,12 +20,13 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from pendulum_bag import cdr, ros2_format
+from pendulum_bag import ros2_format
 from pendulum_bag.bag_reader import BagError
 from pendulum_bag.mcap_writer import Ros2McapWriter
 from pendulum_bag.offline import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
 from pendulum_bag.recover import recover
 from pendulum_bag.ros2_format import QosProfile
+from pendulum_sim import cdr
 from pendulum_sim.closed_loop import simulate
 from pendulum_sim.scenario import load_scenario
 
@@ -41,77 +42,6 @@ def offline_run(tmp_path_factory):
     path = tmp_path_factory.mktemp("offline") / "run.mcap"
     counts = write_offline_run(result, path, {"bench": {"host": "ci", "runs": 3}})
     return result, path, counts
-
-
-# --- CDR -------------------------------------------------------------------------------------
-
-JOINT_STATE_CASES = [
-    (0, [], [], [], []),
-    (1_000_000_005, ["pendulum"], [1.0], [2.0], []),
-    (2_500_000_000, ["string_actuator"], [-0.01], [], []),
-    (7, ["a", "bb", "ccc"], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]),
-    (123_456_789_012, list(CONTROLLER_SIGNALS), [float(i) for i in range(len(CONTROLLER_SIGNALS))], [], []),
-]
-
-
-@pytest.mark.parametrize("stamp, names, position, velocity, effort", JOINT_STATE_CASES)
-def test_joint_state_cdr_is_what_an_independent_encoder_writes(stamp, names, position, velocity, effort):
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
-    data = cdr.joint_state(stamp, names, position, velocity, effort)
-    assert data == cdr.joint_state_generic(stamp, names, position, velocity, effort)
-    decoded = TYPESTORE.deserialize_cdr(data, "sensor_msgs/msg/JointState")  # strict about length
-    assert TYPESTORE.serialize_cdr(decoded, "sensor_msgs/msg/JointState") == data
-    message = deserialize_message(data, JointState)
-    assert (message.header.stamp.sec, message.header.stamp.nanosec) == divmod(stamp, 10**9)
-    assert list(message.name) == names
-    assert list(message.position) == position
-    assert list(message.velocity) == velocity
-    assert list(message.effort) == effort
-
-
-def test_serialize_message_pads_empty_float64_sequences():
-    """The reason for `cdr`: rclpy's buffer counts an 8-byte alignment after the length of an
-    empty float64[] even though nothing is written there, and leaves the extra tail
-    uninitialised; the stream itself is the exact CDR."""
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
-
-    one_joint = JointState(name=["pendulum"], position=[1.0], velocity=[2.0])
-    ours = cdr.joint_state(0, ["pendulum"], [1.0], [2.0])
-    theirs = bytes(serialize_message(one_joint))
-    assert (len(ours), len(theirs)) == (72, 76)
-    assert len(bytes(serialize_message(JointState()))) - len(cdr.joint_state(0, [], [])) == 8
-    full = JointState(name=["a"], position=[1.0], velocity=[2.0], effort=[3.0])
-    # with no empty float64[] the lengths agree (the padding bytes inside are not zeroed by rclpy)
-    assert len(bytes(serialize_message(full))) == len(cdr.joint_state(0, ["a"], [1.0], [2.0], [3.0]))
-    with pytest.raises(Exception, match="size mismatch"):
-        TYPESTORE.deserialize_cdr(theirs, "sensor_msgs/msg/JointState")
-
-
-def test_trajectory_and_clock_cdr():
-    from rclpy.serialization import deserialize_message
-    from rosgraph_msgs.msg import Clock
-    from trajectory_msgs.msg import JointTrajectory
-
-    points = [cdr.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
-    data = cdr.joint_trajectory(3_000_000_001, ["pendulum"], points)
-    assert data == cdr.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
-    decoded = TYPESTORE.deserialize_cdr(data, "trajectory_msgs/msg/JointTrajectory")
-    assert TYPESTORE.serialize_cdr(decoded, "trajectory_msgs/msg/JointTrajectory") == data
-    message = deserialize_message(data, JointTrajectory)
-    assert list(message.joint_names) == ["pendulum"]
-    assert [p.positions[0] for p in message.points] == [0.1 * j for j in range(5)]
-    assert message.points[4].time_from_start.nanosec == 4_000_000
-    mixed = [cdr.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), cdr.TrajectoryPoint([], [1.0], [], 6)]
-    data = cdr.joint_trajectory(9, ["a", "b"], mixed, "frame")
-    decoded = TYPESTORE.deserialize_cdr(data, "trajectory_msgs/msg/JointTrajectory")
-    assert TYPESTORE.serialize_cdr(decoded, "trajectory_msgs/msg/JointTrajectory") == data
-    clock = cdr.clock(5_000_000_007)
-    assert TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(clock, "rosgraph_msgs/msg/Clock"),
-                                   "rosgraph_msgs/msg/Clock") == clock
-    assert deserialize_message(clock, Clock).clock.nanosec == 7
 
 
 # --- schemas, hashes, QoS, rosbag2 metadata --------------------------------------------------

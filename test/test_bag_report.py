@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pendulum_bag import cdr
 from pendulum_bag.bag_data import load_run
 from pendulum_bag.mcap_writer import Ros2McapWriter
 from pendulum_bag.offline import STREAM_QOS
 from pendulum_bag.report import main as report_main
+from pendulum_sim import cdr
 from pendulum_sim.simulate_cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent

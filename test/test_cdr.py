@@ -1,4 +1,6 @@
-"""The CDR packers of the hot loop and of reference windows, against rclpy's own serialiser."""
+"""`pendulum_sim.cdr` against two independent codecs, both ways: rosbags (strict about length and
+padding) and rclpy's own serialiser (what the nodes exchange). The generic encoders of the bag,
+the fixed layouts of the hot loop and the reference windows write the same bytes."""
 
 from __future__ import annotations
 
@@ -10,16 +12,103 @@ pytest.importorskip("rclpy")
 
 from builtin_interfaces.msg import Duration  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from pendulum_sim.joint_state_cdr import ClockLayout, JointStateLayout  # noqa: E402
+from pendulum_bag.offline import CONTROLLER_SIGNALS  # noqa: E402
+from pendulum_sim import cdr  # noqa: E402
+from pendulum_sim.cdr import (  # noqa: E402
+    ClockLayout,
+    JointStateLayout,
+    WindowError,
+    decode_window,
+    encode_window,
+)
 from upo_planner.reference import GenericOrbit  # noqa: E402
-from upo_planner.trajectory_cdr import WindowError, decode_window, encode_window  # noqa: E402
 
 MS = 1_000_000
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+JOINT_STATE = "sensor_msgs/msg/JointState"
+TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 
+
+def rosbags_round_trip(data: bytes, type_name: str) -> bytes:
+    """rosbags' bytes of the message rosbags reads from `data` (which must have exact length)."""
+    return TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(data, type_name), type_name)
+
+
+# --- generic encoders (the bag's) -------------------------------------------------------------
+
+JOINT_STATE_CASES = [
+    (0, [], [], [], []),
+    (1_000_000_005, ["pendulum"], [1.0], [2.0], []),
+    (2_500_000_000, ["string_actuator"], [-0.01], [], []),
+    (7, ["a", "bb", "ccc"], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]),
+    (123_456_789_012, list(CONTROLLER_SIGNALS), [float(i) for i in range(len(CONTROLLER_SIGNALS))], [], []),
+]
+
+
+@pytest.mark.parametrize("stamp, names, position, velocity, effort", JOINT_STATE_CASES)
+def test_joint_state_cdr_is_what_an_independent_encoder_writes(stamp, names, position, velocity, effort):
+    data = cdr.joint_state(stamp, names, position, velocity, effort)
+    assert data == cdr.joint_state_generic(stamp, names, position, velocity, effort)
+    assert rosbags_round_trip(data, JOINT_STATE) == data  # strict about length
+    message = deserialize_message(data, JointState)
+    assert (message.header.stamp.sec, message.header.stamp.nanosec) == divmod(stamp, 10**9)
+    assert list(message.name) == names
+    assert list(message.position) == position
+    assert list(message.velocity) == velocity
+    assert list(message.effort) == effort
+    # the fixed layout of that shape writes the same bytes and reads them back
+    layout = JointStateLayout(names, len(position), len(velocity), len(effort))
+    assert layout.encode(stamp, position, velocity, effort) == data
+    assert layout.decode(data) == (stamp, tuple(position), tuple(velocity))
+
+
+def test_serialize_message_pads_empty_float64_sequences():
+    """The reason for `cdr`: rclpy's buffer counts an 8-byte alignment after the length of an
+    empty float64[] even though nothing is written there, and leaves the extra tail
+    uninitialised; the stream itself is the exact CDR."""
+    one_joint = JointState(name=["pendulum"], position=[1.0], velocity=[2.0])
+    ours = cdr.joint_state(0, ["pendulum"], [1.0], [2.0])
+    theirs = bytes(serialize_message(one_joint))
+    assert (len(ours), len(theirs)) == (72, 76)
+    assert len(bytes(serialize_message(JointState()))) - len(cdr.joint_state(0, [], [])) == 8
+    full = JointState(name=["a"], position=[1.0], velocity=[2.0], effort=[3.0])
+    # with no empty float64[] the lengths agree (the padding bytes inside are not zeroed by rclpy)
+    assert len(bytes(serialize_message(full))) == len(cdr.joint_state(0, ["a"], [1.0], [2.0], [3.0]))
+    with pytest.raises(Exception, match="size mismatch"):
+        TYPESTORE.deserialize_cdr(theirs, JOINT_STATE)
+    # the decoders take rclpy's longer buffer
+    assert JointStateLayout(["pendulum"], 1, 1).decode(theirs) == (0, (1.0,), (2.0,))
+
+
+def test_trajectory_and_clock_cdr():
+    points = [cdr.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
+    data = cdr.joint_trajectory(3_000_000_001, ["pendulum"], points)
+    assert data == cdr.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
+    assert rosbags_round_trip(data, TRAJECTORY) == data
+    message = deserialize_message(data, JointTrajectory)
+    assert list(message.joint_names) == ["pendulum"]
+    assert [p.positions[0] for p in message.points] == [0.1 * j for j in range(5)]
+    assert message.points[4].time_from_start.nanosec == 4_000_000
+    mixed = [cdr.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), cdr.TrajectoryPoint([], [1.0], [], 6)]
+    data = cdr.joint_trajectory(9, ["a", "b"], mixed, "frame")
+    assert rosbags_round_trip(data, TRAJECTORY) == data
+    message = deserialize_message(data, JointTrajectory)
+    assert message.header.frame_id == "frame" and list(message.joint_names) == ["a", "b"]
+    assert [(list(p.positions), list(p.velocities), list(p.accelerations), list(p.effort))
+            for p in message.points] == [([1.0, 2.0], [], [3.0], [4.0]), ([], [1.0], [], [])]
+    assert [p.time_from_start.nanosec for p in message.points] == [5, 6]
+    clock = cdr.clock(5_000_000_007)
+    assert rosbags_round_trip(clock, "rosgraph_msgs/msg/Clock") == clock
+    assert deserialize_message(clock, Clock).clock.nanosec == 7
+    assert clock == ClockLayout.encode(5_000_000_007)
+
+
+# --- fixed layouts of the hot loop -----------------------------------------------------------
 
 @pytest.mark.parametrize("names,positions,velocities", [
     (["pendulum"], 1, 1), (["string_actuator"], 1, 0), ([f"P_hat_{r}" for r in range(21)], 21, 0)])
@@ -34,6 +123,10 @@ def test_joint_state_layout_matches_rclpy(names, positions, velocities):
     assert list(msg.position) == values and list(msg.velocity) == rates and list(msg.effort) == []
     # rclpy's bytes (longer, padding uninitialised) decode at the same offsets
     assert layout.decode(serialize_message(msg)) == (12_345_678_901, tuple(values), tuple(rates))
+    # and rosbags' bytes of the message
+    rosbags_bytes = TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(data, JOINT_STATE), JOINT_STATE)
+    assert rosbags_bytes == data
+    assert layout.decode(rosbags_bytes) == (12_345_678_901, tuple(values), tuple(rates))
 
 
 def test_joint_state_layout_refuses_other_shapes():
@@ -46,11 +139,36 @@ def test_joint_state_layout_refuses_other_shapes():
     assert layout.decode(b"\x00\x01\x00\x00") is None
 
 
-def test_clock_layout_matches_rclpy():
+@pytest.mark.parametrize("names, frame_id", [(["pendulum"], ""), (["ab", "c"], "base_link")])
+def test_joint_state_layout_decode_ignores_exactly_the_padding(names, frame_id):
+    """A changed byte that rosbags reads as the same message (padding) is ignored; any other
+    changes the result (other values) or is refused (another shape)."""
+    layout = JointStateLayout(names, len(names), len(names), frame_id=frame_id)
+    data = layout.encode(5 * MS, [1.0] * len(names), [2.0] * len(names))
+    original = layout.decode(data)
+    ignored = 0
+    for index in range(4, len(data)):
+        damaged = bytearray(data)
+        damaged[index] ^= 0x5A
+        try:
+            same = rosbags_round_trip(bytes(damaged), JOINT_STATE) == data
+        except Exception:  # a length rosbags cannot follow: another shape
+            same = False
+        decoded = layout.decode(bytes(damaged))
+        assert (decoded == original) == same, index
+        ignored += same
+    assert ignored > 0  # the layout has padding (after the frame_id, the names, the counts)
+
+
+def test_clock_layout_matches_rclpy_and_rosbags():
     msg = deserialize_message(ClockLayout.encode(7_000_000_001), Clock)
     assert (msg.clock.sec, msg.clock.nanosec) == (7, 1)
     assert ClockLayout.decode(serialize_message(msg)) == 7_000_000_001
+    rosbags_bytes = rosbags_round_trip(ClockLayout.encode(7_000_000_001), "rosgraph_msgs/msg/Clock")
+    assert ClockLayout.decode(rosbags_bytes) == 7_000_000_001
 
+
+# --- reference windows -----------------------------------------------------------------------
 
 def _window(start_ns: int, count: int) -> tuple[list[int], list[float], list[float], list[float]]:
     orbit = GenericOrbit()
@@ -73,6 +191,10 @@ def test_window_bytes_are_a_joint_trajectory():
     window = decode_window(serialize_message(msg), "pendulum")
     assert window.times_ns == tuple(1_500 * MS + o for o in offsets)
     assert (window.phi, window.phi_dot, window.phi_ddot) == (tuple(phi), tuple(phi_dot), tuple(phi_ddot))
+    # exactly the bag's encoding of those points, and what rosbags writes
+    points = [cdr.TrajectoryPoint([p], [v], [a], o) for p, v, a, o in zip(phi, phi_dot, phi_ddot, offsets)]
+    assert data == cdr.joint_trajectory(1_500 * MS, ["pendulum"], points)
+    assert rosbags_round_trip(data, TRAJECTORY) == data
 
 
 def test_window_of_several_joints_and_other_layouts_decodes():
@@ -86,6 +208,9 @@ def test_window_of_several_joints_and_other_layouts_decodes():
     assert window.times_ns == tuple(j * 10 * MS for j in range(5))
     with pytest.raises(WindowError, match="no joint"):
         decode_window(serialize_message(msg), "elbow")
+    # the same trajectory from rosbags' encoder
+    rosbags_bytes = rosbags_round_trip(bytes(serialize_message(msg)), TRAJECTORY)
+    assert decode_window(rosbags_bytes, "pendulum") == window
 
 
 @pytest.mark.parametrize("damage", ["truncated", "nan", "decreasing", "one point", "missing value"])

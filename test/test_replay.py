@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from pendulum_bag import cdr
 from pendulum_bag.replay import replay
+from pendulum_sim import cdr
 from pendulum_sim.simulate_cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -124,7 +124,7 @@ def test_run_metrics_of_the_default_window():
 CORE_MODULES = [
     "pendulum_sim.model", "pendulum_sim.integrator", "pendulum_sim.plant", "pendulum_sim.scenario",
     "pendulum_sim.closed_loop", "pendulum_sim.simulate_cli", "afsmc_controller.fuzzy",
-    "afsmc_controller.law", "upo_planner.reference",
+    "afsmc_controller.law", "upo_planner.reference", "pendulum_sim.cdr",
 ]
 
 

@@ -1,0 +1,573 @@
+"""CDR bytes of the project's ROS 2 messages: JointState, JointTrajectory, Clock (no ROS import).
+
+The one implementation of the wire format, for the offline bag (`joint_state`,
+`joint_trajectory`, `clock`) and for the nodes' hot loop (`JointStateLayout`, `ClockLayout`,
+`encode_window` / `decode_window` of reference windows).
+
+Format: classic CDR (XCDR1, little endian), as Fast DDS writes ROS 2 messages. A 4-byte
+encapsulation header 0x00 0x01 0x00 0x00, then every primitive aligned to its size counted from
+the end of that header, with zeroed padding and nothing after the last field. A string is a
+uint32 length including its NUL, the UTF-8 bytes and the NUL; a sequence is a uint32 count, then
+its elements (a float64[] is 8-aligned only if it has any). Field layouts, from the .msg files:
+
+    builtin_interfaces/Time, Duration: int32 sec, uint32 nanosec
+    std_msgs/Header: Time stamp, string frame_id
+    sensor_msgs/JointState: Header header, string[] name, float64[] position, velocity, effort
+    trajectory_msgs/JointTrajectory: Header header, string[] joint_names,
+                                     JointTrajectoryPoint[] points
+    trajectory_msgs/JointTrajectoryPoint: float64[] positions, velocities, accelerations, effort,
+                                          Duration time_from_start
+    rosgraph_msgs/Clock: Time clock
+
+Why not `rclpy.serialization.serialize_message`: its buffer is sized by the Fast-DDS type
+support's `get_serialized_size`, which adds the alignment of a sequence's element type after the
+sequence length even when the sequence is empty. The stream it then writes is correct, but the
+buffer is longer than the stream and the extra tail is uninitialised memory. For a JointState
+with one joint and an empty `effort` (float64[] starting at an offset of 4 mod 8) that is 4 bytes:
+76 instead of 72; an empty JointState is 44 instead of 36. Strict readers (rosbags) reject such
+a buffer ("CDR message size mismatch"), and the padding inside it is not zeroed either, so two
+runs of the same scenario would not give the same bag bytes. The decoders here therefore accept
+a longer buffer and never compare padding bytes.
+
+Messages of a known shape are packed and unpacked with one precomputed `struct.Struct` (a
+`_Layout`, the same alignment rules as `CdrWriter`); `CdrWriter` writes any message field by
+field and is the reference the packed layouts are tested against.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from bisect import bisect_right
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
+
+from upo_planner.reference import ReferenceSample
+
+#: CDR little-endian encapsulation header
+ENCAPSULATION = b"\x00\x01\x00\x00"
+NANOSECONDS_PER_SECOND = 1_000_000_000
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time or Duration
+_UINT32 = struct.Struct("<I")
+_CLOCK = struct.Struct("<4siI")
+
+
+def split_nanoseconds(nanoseconds: int) -> tuple[int, int]:
+    """Return (sec, nanosec) of a time in integer nanoseconds, 0 <= nanosec < 1e9."""
+    return divmod(int(nanoseconds), NANOSECONDS_PER_SECOND)
+
+
+def _padding(offset: int, size: int) -> int:
+    """Bytes that align body offset `offset` to a primitive of `size` bytes."""
+    return -offset % size
+
+
+# --- the primitives --------------------------------------------------------------------------
+
+class CdrWriter:
+    """An append-only CDR body; `bytes()` gives the encapsulated message.
+
+    Offsets are counted in the body (after the encapsulation header); `padding` lists the
+    (start, end) body offsets of the alignment bytes written.
+    """
+
+    def __init__(self) -> None:
+        self._body = bytearray()
+        self.padding: list[tuple[int, int]] = []
+
+    def __len__(self) -> int:
+        return len(self._body)
+
+    def align(self, size: int) -> None:
+        padding = _padding(len(self._body), size)
+        if padding:
+            self.padding.append((len(self._body), len(self._body) + padding))
+            self._body += bytes(padding)
+
+    def int32(self, value: int) -> None:
+        self.align(4)
+        self._body += struct.pack("<i", value)
+
+    def uint32(self, value: int) -> None:
+        self.align(4)
+        self._body += _UINT32.pack(value)
+
+    def string(self, value: str) -> None:
+        """A string: uint32 length including the terminating NUL, the UTF-8 bytes, NUL."""
+        data = value.encode()
+        self.uint32(len(data) + 1)
+        self._body += data
+        self._body += b"\x00"
+
+    def string_sequence(self, values: Sequence[str]) -> None:
+        self.uint32(len(values))
+        for value in values:
+            self.string(value)
+
+    def float64_sequence(self, values: Sequence[float]) -> int:
+        """A float64[]: uint32 count, then (8-aligned, only if there are any) the values.
+
+        Returns the body offset of the first value (the end of the count if there is none)."""
+        count = len(values)
+        self.uint32(count)
+        if count:
+            self.align(8)
+        offset = len(self._body)
+        if count:
+            self._body += struct.pack(f"<{count}d", *values)
+        return offset
+
+    def time(self, nanoseconds: int) -> None:
+        """builtin_interfaces/Time or Duration: int32 sec, uint32 nanosec."""
+        sec, nanosec = split_nanoseconds(nanoseconds)
+        self.int32(sec)
+        self.uint32(nanosec)
+
+    def header(self, stamp_ns: int, frame_id: str = "") -> None:
+        """std_msgs/Header: builtin_interfaces/Time stamp, string frame_id."""
+        self.time(stamp_ns)
+        self.string(frame_id)
+
+    def body(self) -> bytes:
+        return bytes(self._body)
+
+    def __bytes__(self) -> bytes:
+        return ENCAPSULATION + bytes(self._body)
+
+
+class _Layout:
+    """The struct format of a CDR body part whose sequence lengths are known: the alignment
+    rules of CdrWriter, so that it packs or unpacks in one `struct` call. `offset` is the body
+    offset reached; constant bytes (strings, say) are `s` fields."""
+
+    def __init__(self, offset: int = 0) -> None:
+        self.offset = offset
+        self.fmt: list[str] = []
+
+    def align(self, size: int) -> None:
+        padding = _padding(self.offset, size)
+        if padding:
+            self.fmt.append(f"{padding}x")
+            self.offset += padding
+
+    def primitive(self, code: str, size: int, count: int = 1) -> None:
+        self.align(size)
+        self.fmt.append(f"{count}{code}" if count != 1 else code)
+        self.offset += size * count
+
+    def constant(self, data: bytes) -> None:
+        self.fmt.append(f"{len(data)}s")
+        self.offset += len(data)
+
+    def float64_sequence(self, count: int) -> int:
+        """A float64[] of `count` values (the count packed too); return their body offset."""
+        self.primitive("I", 4)
+        if count:
+            self.align(8)
+        offset = self.offset
+        if count:
+            self.primitive("d", 8, count)
+        return offset
+
+    def time(self) -> None:
+        self.primitive("i", 4)
+        self.primitive("I", 4)
+
+    def body_struct(self) -> struct.Struct:
+        """The format of this body part alone."""
+        return struct.Struct("<" + "".join(self.fmt))
+
+    def message_struct(self) -> struct.Struct:
+        """The format of a whole message (its first field ENCAPSULATION) from body offset 0."""
+        return struct.Struct("<4s" + "".join(self.fmt))
+
+
+def _header_layout(frame_id: str, names: Sequence[str]) -> tuple[_Layout, bytes]:
+    """Layout of Header (stamp packed, frame_id constant) then a constant string[]; and the
+    constant's bytes."""
+    writer = CdrWriter()
+    writer.time(0)
+    writer.string(frame_id)
+    writer.string_sequence(names)
+    constant = writer.body()[8:]
+    layout = _Layout()
+    layout.time()
+    layout.constant(constant)
+    return layout, constant
+
+
+# --- sensor_msgs/JointState ------------------------------------------------------------------
+
+class JointStateLayout:
+    """A sensor_msgs/JointState of fixed names and array sizes, as CDR bytes.
+
+    `encode(stamp_ns, position, velocity, effort)` returns the serialized message (what
+    Publisher.publish accepts as bytes); `decode(data)` returns (stamp_ns, position, velocity)
+    of bytes with exactly this layout, else None. Padding bytes are not compared on decoding
+    (other writers may leave them uninitialised), every other byte but the stamp and the
+    values is.
+    """
+
+    def __init__(self, names: Sequence[str], positions: int, velocities: int = 0,
+                 efforts: int = 0, frame_id: str = "") -> None:
+        self.names = tuple(names)
+        self.sizes = (positions, velocities, efforts)
+        layout, self._constant = _header_layout(frame_id, self.names)
+        for count in self.sizes:
+            layout.float64_sequence(count)
+        self._packer = layout.message_struct()
+        self.size = 4 + layout.offset
+        # the same message field by field, all values 0: the offsets of the values and the
+        # bytes a decoded message must repeat (all but the stamp, the padding and the values)
+        writer = CdrWriter()
+        writer.header(0, frame_id)
+        writer.string_sequence(self.names)
+        self.position_offset, self.velocity_offset, self.effort_offset = (
+            4 + writer.float64_sequence([0.0] * count) for count in self.sizes)
+        self.template = bytes(writer)
+        skipped = sorted([(start + 4, end + 4) for start, end in writer.padding]
+                         + [(offset, offset + 8 * count) for offset, count in zip(
+                             (self.position_offset, self.velocity_offset, self.effort_offset),
+                             self.sizes)])
+        checked, start = [], 12
+        for skip_start, skip_end in skipped:
+            if skip_start > start:
+                checked.append((start, skip_start))
+            start = max(start, skip_end)
+        if self.size > start:
+            checked.append((start, self.size))
+        self._checked = [(start, end, self.template[start:end]) for start, end in checked]
+        self._position = struct.Struct(f"<{positions}d")
+        self._velocity = struct.Struct(f"<{velocities}d")
+
+    def encode(self, stamp_ns: int, position: Sequence[float], velocity: Sequence[float] = (),
+               effort: Sequence[float] = ()) -> bytes:
+        """Return the message stamped `stamp_ns` [ns] with these values (sizes as declared)."""
+        sec, nanosec = divmod(stamp_ns, NANOSECONDS_PER_SECOND)
+        sizes = self.sizes
+        return self._packer.pack(ENCAPSULATION, sec, nanosec, self._constant,
+                                 sizes[0], *position, sizes[1], *velocity, sizes[2], *effort)
+
+    def decode(self, data: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]] | None:
+        """Return (stamp_ns, position, velocity) if `data` has this layout, else None."""
+        if len(data) < self.size or data[:2] != b"\x00\x01":
+            return None
+        for start, end, expected in self._checked:
+            if data[start:end] != expected:
+                return None
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        return (sec * NANOSECONDS_PER_SECOND + nanosec,
+                self._position.unpack_from(data, self.position_offset),
+                self._velocity.unpack_from(data, self.velocity_offset))
+
+
+@lru_cache(maxsize=256)
+def _joint_state_layout(frame_id: str, names: tuple[str, ...], sizes: tuple[int, int, int]
+                        ) -> JointStateLayout:
+    return JointStateLayout(names, *sizes, frame_id=frame_id)
+
+
+def joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float],
+                velocity: Sequence[float] = (), effort: Sequence[float] = (),
+                frame_id: str = "") -> bytes:
+    """Return the CDR of a sensor_msgs/msg/JointState stamped `stamp_ns` [ns] (any shape)."""
+    layout = _joint_state_layout(frame_id, tuple(names), (len(position), len(velocity), len(effort)))
+    return layout.encode(int(stamp_ns), position, velocity, effort)
+
+
+def joint_state_generic(stamp_ns: int, names: Sequence[str], position: Sequence[float],
+                        velocity: Sequence[float] = (), effort: Sequence[float] = (),
+                        frame_id: str = "") -> bytes:
+    """`joint_state` field by field with CdrWriter (the reference the packed layout must match)."""
+    writer = CdrWriter()
+    writer.header(stamp_ns, frame_id)
+    writer.string_sequence(names)
+    writer.float64_sequence(position)
+    writer.float64_sequence(velocity)
+    writer.float64_sequence(effort)
+    return bytes(writer)
+
+
+# --- rosgraph_msgs/Clock ---------------------------------------------------------------------
+
+def clock(time_ns: int) -> bytes:
+    """Return the CDR of a rosgraph_msgs/msg/Clock at `time_ns` [ns]."""
+    sec, nanosec = divmod(time_ns, NANOSECONDS_PER_SECOND)
+    return _CLOCK.pack(ENCAPSULATION, sec, nanosec)
+
+
+class ClockLayout:
+    """rosgraph_msgs/Clock {builtin_interfaces/Time clock} as CDR bytes."""
+
+    size = 12
+    encode = staticmethod(clock)
+
+    @staticmethod
+    def decode(data: bytes) -> int | None:
+        """Return the clock [ns], or None if `data` is not a little-endian Clock."""
+        if len(data) < 12 or data[:2] != b"\x00\x01":
+            return None
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        return sec * NANOSECONDS_PER_SECOND + nanosec
+
+
+# --- trajectory_msgs/JointTrajectory ---------------------------------------------------------
+
+class TrajectoryPoint(NamedTuple):
+    """One trajectory_msgs/JointTrajectoryPoint; time_from_start in integer nanoseconds."""
+
+    positions: Sequence[float]
+    velocities: Sequence[float]
+    accelerations: Sequence[float]
+    time_from_start_ns: int
+    effort: Sequence[float] = ()
+
+
+def _points(layout: _Layout, count: int, dims: tuple[int, ...]) -> None:
+    """Append `count` JointTrajectoryPoints whose arrays have `dims` values to `layout`."""
+    for _ in range(count):
+        for size in dims:
+            layout.float64_sequence(size)
+        layout.time()
+
+
+@lru_cache(maxsize=64)
+def _trajectory_layout(frame_id: str, names: tuple[str, ...], count: int, dims: tuple[int, ...]
+                       ) -> tuple[struct.Struct, bytes]:
+    layout, constant = _header_layout(frame_id, names)
+    layout.primitive("I", 4)
+    _points(layout, count, dims)
+    return layout.message_struct(), constant
+
+
+def joint_trajectory(stamp_ns: int, joint_names: Sequence[str],
+                     points: Sequence[TrajectoryPoint], frame_id: str = "") -> bytes:
+    """Return the CDR of a trajectory_msgs/msg/JointTrajectory stamped `stamp_ns` [ns]."""
+    dims = {(len(p.positions), len(p.velocities), len(p.accelerations), len(p.effort))
+            for p in points}
+    if len(dims) != 1:
+        return joint_trajectory_generic(stamp_ns, joint_names, points, frame_id)
+    packer, constant = _trajectory_layout(frame_id, tuple(joint_names), len(points), dims.pop())
+    sec, nanosec = split_nanoseconds(stamp_ns)
+    values: list = [ENCAPSULATION, sec, nanosec, constant, len(points)]
+    for point in points:
+        for sequence in (point.positions, point.velocities, point.accelerations, point.effort):
+            values.append(len(sequence))
+            values.extend(sequence)
+        values.extend(split_nanoseconds(point.time_from_start_ns))
+    return packer.pack(*values)
+
+
+def joint_trajectory_generic(stamp_ns: int, joint_names: Sequence[str],
+                             points: Sequence[TrajectoryPoint], frame_id: str = "") -> bytes:
+    """`joint_trajectory` field by field with CdrWriter."""
+    writer = CdrWriter()
+    writer.header(stamp_ns, frame_id)
+    writer.string_sequence(joint_names)
+    writer.uint32(len(points))
+    for point in points:
+        writer.float64_sequence(point.positions)
+        writer.float64_sequence(point.velocities)
+        writer.float64_sequence(point.accelerations)
+        writer.float64_sequence(point.effort)
+        writer.time(point.time_from_start_ns)
+    return bytes(writer)
+
+
+# --- one-joint reference windows -------------------------------------------------------------
+# A reference window is a JointTrajectory of M + 1 points of one joint, each with one position,
+# velocity and acceleration and no effort. Building and (de)serialising that many point objects
+# through rclpy costs tens of milliseconds per window, so the reference node publishes the bytes
+# `encode_window` packs in one `struct` call and the controller unpacks them the same way.
+
+_WINDOW_DIMS = (1, 1, 1, 0)
+#: values per window point in the packed layout: 1, phi, 1, phi_dot, 1, phi_ddot, 0, sec, nanosec
+_WINDOW_STRIDE = 9
+
+
+class WindowError(ValueError):
+    """Bytes that are not a usable reference window; the message says why."""
+
+
+@dataclass(frozen=True)
+class ReferenceWindow:
+    """Samples of phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2] at absolute times [ns].
+
+    `times_ns` is strictly increasing; `start_ns` is the header stamp (the window's t_s).
+    """
+
+    start_ns: int
+    joint_names: tuple[str, ...]
+    times_ns: tuple[int, ...]
+    phi: tuple[float, ...]
+    phi_dot: tuple[float, ...]
+    phi_ddot: tuple[float, ...]
+
+    @property
+    def end_ns(self) -> int:
+        return self.times_ns[-1]
+
+    def covers(self, stamp_ns: int) -> bool:
+        return self.times_ns[0] <= stamp_ns <= self.times_ns[-1]
+
+    def sample(self, stamp_ns: int) -> ReferenceSample:
+        """Return the reference at `stamp_ns` (which the window must cover).
+
+        On a sample time (exact ns) the sample's values are returned unchanged. Between samples
+        t_j < t < t_j+1 (h = t_j+1 - t_j [s], x = (t - t_j) / h): phi_d is the cubic Hermite
+        interpolant of (phi_d, phi_dot_d) at both ends, phi_dot_d and phi_ddot_d are linear.
+        """
+        times = self.times_ns
+        j = bisect_right(times, stamp_ns) - 1
+        if times[j] == stamp_ns:
+            return ReferenceSample(self.phi[j], self.phi_dot[j], self.phi_ddot[j])
+        span_ns = times[j + 1] - times[j]
+        h = span_ns / 1e9
+        x = (stamp_ns - times[j]) / span_ns
+        x2, x3 = x * x, x * x * x
+        phi = ((2.0 * x3 - 3.0 * x2 + 1.0) * self.phi[j] + (x3 - 2.0 * x2 + x) * h * self.phi_dot[j]
+               + (-2.0 * x3 + 3.0 * x2) * self.phi[j + 1] + (x3 - x2) * h * self.phi_dot[j + 1])
+        phi_dot = (1.0 - x) * self.phi_dot[j] + x * self.phi_dot[j + 1]
+        phi_ddot = (1.0 - x) * self.phi_ddot[j] + x * self.phi_ddot[j + 1]
+        return ReferenceSample(phi, phi_dot, phi_ddot)
+
+
+@lru_cache(maxsize=16)
+def _window_values(count: int) -> tuple[float, ...]:
+    """The packed values of `count` window points with every sample and time 0 (the lengths)."""
+    return (1, 0.0, 1, 0.0, 1, 0.0, 0, 0, 0) * count
+
+
+def encode_window(stamp_ns: int, joint_name: str, offsets_ns: Sequence[int],
+                  phi: Sequence[float], phi_dot: Sequence[float], phi_ddot: Sequence[float],
+                  frame_id: str = "") -> bytes:
+    """Return the CDR bytes of a JointTrajectory: header.stamp = stamp_ns, joint_names
+    [joint_name], point j with time_from_start = offsets_ns[j] and the three samples
+    (the bytes of `joint_trajectory` for these points)."""
+    count = len(offsets_ns)
+    if not (len(phi) == len(phi_dot) == len(phi_ddot) == count):
+        raise ValueError("a window needs as many samples of each signal as time offsets")
+    packer, constant = _trajectory_layout(frame_id, (joint_name,), count, _WINDOW_DIMS)
+    values = list(_window_values(count))
+    values[1::9] = phi
+    values[3::9] = phi_dot
+    values[5::9] = phi_ddot
+    values[7::9] = [offset // NANOSECONDS_PER_SECOND for offset in offsets_ns]
+    values[8::9] = [offset % NANOSECONDS_PER_SECOND for offset in offsets_ns]
+    sec, nanosec = divmod(stamp_ns, NANOSECONDS_PER_SECOND)
+    return packer.pack(ENCAPSULATION, sec, nanosec, constant, count, *values)
+
+
+class _Reader:
+    """Walks a CDR message; `offset` is a message offset (the body starts at 4)."""
+
+    def __init__(self, data: bytes | memoryview) -> None:
+        self.data = data
+        self.offset = 4
+
+    def take(self, fmt: str, size: int, align: int) -> tuple:
+        start = self.offset + _padding(self.offset - 4, align)
+        values = struct.unpack_from("<" + fmt, self.data, start)
+        self.offset = start + size
+        return values
+
+    def string(self) -> str:
+        (length,) = self.take("I", 4, 4)
+        if length < 1 or self.offset + length > len(self.data):
+            raise WindowError(f"bad string length {length}")
+        text = bytes(self.data[self.offset:self.offset + length - 1]).decode()
+        self.offset += length
+        return text
+
+    def doubles(self) -> tuple[float, ...]:
+        (count,) = self.take("I", 4, 4)
+        if count == 0:
+            return ()
+        if count > len(self.data):
+            raise WindowError(f"bad array length {count}")
+        return self.take(f"{count}d", 8 * count, 8)
+
+
+def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> ReferenceWindow:
+    """Return the samples of `joint_name` (default: the first joint) of a CDR JointTrajectory.
+
+    Point times are header.stamp + time_from_start. Any JointTrajectory is read (a general
+    walk when the one-joint layout does not fit). Raises WindowError when the bytes are not
+    a JointTrajectory, the joint is missing, a point lacks a value, a value is not finite, or
+    the times do not increase.
+    """
+    try:
+        if bytes(data[:2]) != ENCAPSULATION[:2]:
+            raise WindowError("not little-endian CDR")
+        reader = _Reader(data)
+        sec, nanosec = reader.take("iI", 8, 4)
+        start_ns = sec * NANOSECONDS_PER_SECOND + nanosec
+        reader.string()  # frame_id
+        (name_count,) = reader.take("I", 4, 4)
+        if name_count > len(data):
+            raise WindowError(f"bad joint count {name_count}")
+        names = tuple(reader.string() for _ in range(name_count))
+        if not names:
+            raise WindowError("the window names no joint")
+        if joint_name is None:
+            index = 0
+        elif joint_name in names:
+            index = names.index(joint_name)
+        else:
+            raise WindowError(f"the window has no joint {joint_name!r} (joints {list(names)})")
+        (count,) = reader.take("I", 4, 4)
+        if count < 2 or count > len(data):
+            raise WindowError(f"a window needs at least 2 points, got {count}")
+        columns = _fast_points(reader, count) if (name_count == 1) else None
+        if columns is None:
+            columns = _walk_points(reader, count, index)
+    except struct.error as error:
+        raise WindowError(f"truncated window: {error}") from None
+    offsets, phi, phi_dot, phi_ddot = columns
+    times = tuple(start_ns + offset for offset in offsets)
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise WindowError("window times must increase strictly")
+    if not all(math.isfinite(v) for column in (phi, phi_dot, phi_ddot) for v in column):
+        raise WindowError("window values must be finite")
+    return ReferenceWindow(start_ns, names, times, tuple(phi), tuple(phi_dot), tuple(phi_ddot))
+
+
+@lru_cache(maxsize=16)
+def _window_points_layout(start: int, count: int) -> tuple[struct.Struct, int]:
+    """The format of `count` one-joint window points from body offset `start`, and the body
+    offset after them."""
+    layout = _Layout(start)
+    _points(layout, count, _WINDOW_DIMS)
+    return layout.body_struct(), layout.offset
+
+
+def _fast_points(reader: _Reader, count: int) -> tuple | None:
+    """Unpack `count` one-joint points in one call when the bytes have that layout."""
+    unpacker, end = _window_points_layout(reader.offset - 4, count)
+    if 4 + end > len(reader.data):
+        return None
+    values = unpacker.unpack_from(reader.data, reader.offset)
+    lengths = values[0::9], values[2::9], values[4::9], values[6::9]
+    if any(n != 1 for n in lengths[0]) or any(n != 1 for n in lengths[1]) \
+            or any(n != 1 for n in lengths[2]) or any(n != 0 for n in lengths[3]):
+        return None
+    offsets = [s * NANOSECONDS_PER_SECOND + ns for s, ns in zip(values[7::9], values[8::9])]
+    return offsets, values[1::9], values[3::9], values[5::9]
+
+
+def _walk_points(reader: _Reader, count: int, index: int) -> tuple:
+    """Read `count` points of any layout; take column `index` of each array."""
+    offsets, phi, phi_dot, phi_ddot = [], [], [], []
+    for j in range(count):
+        arrays = [reader.doubles() for _ in range(4)]
+        sec, nanosec = reader.take("iI", 8, 4)
+        for name, array in zip(("positions", "velocities", "accelerations"), arrays[:3]):
+            if len(array) <= index:
+                raise WindowError(f"point {j} has no {name} for joint {index}")
+        offsets.append(sec * NANOSECONDS_PER_SECOND + nanosec)
+        phi.append(arrays[0][index])
+        phi_dot.append(arrays[1][index])
+        phi_ddot.append(arrays[2][index])
+    return offsets, phi, phi_dot, phi_ddot
