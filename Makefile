@@ -28,14 +28,23 @@ build: $(STAMP)
 		--packages-select afsmc_pendulum --event-handlers console_cohesion- > build/colcon.out 2>&1 \
 		|| { cat build/colcon.out; exit 1; }
 
+# The whole graph (plant, controller, reference as separate processes) in lockstep on the
+# default scenario, recorded to runs/demo/run.mcap, then the report drawn from that bag alone.
+DEMO_OUT := runs/demo
 demo: setup
-	$(VPY) -m pendulum_sim.simulate_cli --scenario generic_orbit --out runs/demo
+	rm -rf $(DEMO_OUT)
+	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( 101 + $$$$ % 130 ))} \
+		install/afsmc_pendulum/lib/afsmc_pendulum/bringup --scenario generic_orbit --mode lockstep \
+		--out $(DEMO_OUT)
+	install/afsmc_pendulum/lib/afsmc_pendulum/report $(DEMO_OUT)/run.mcap --out $(DEMO_OUT)/report
+	install/afsmc_pendulum/lib/afsmc_pendulum/replay $(DEMO_OUT)/run.mcap
 
 test: setup
 	$(VPY) -m pytest -q test
 
 bench: setup
 	$(VPY) bench/core.py
+	$(VPY) bench/graph.py
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -6,7 +6,8 @@ The regression check for recorded runs: a new `AfsmcController` (fresh adaptive 
 bag's recorded settings and nominal model) is fed, in stamp order, every joint_states message
 of the bag with the reference the controller node would have used for its stamp (the newest
 recorded window received before it that covers the stamp, sampled exactly as the node samples
-it). Its commands must reproduce the recorded ones. The settings come from the bag's metadata:
+it; for a stamp no recorded window covers, the reference the controller recorded for it in
+controller_state). Its commands must reproduce the recorded ones. The settings come from the bag's metadata:
 the `scenario` record (bags of `simulate`) or the `parameters <namespace>/afsmc_controller`
 record (bags of the recorder, which asks the running node for its parameters).
 
@@ -46,7 +47,8 @@ class ReplayResult:
     stamps_ns: np.ndarray
     recorded: np.ndarray
     replayed: np.ndarray
-    unanswered: int  # measurements the replay could not answer (no window covered them)
+    unanswered: int  # measurements the replay could not answer (no reference for their stamp)
+    reference_from_controller_state: int = 0  # stamps no recorded window covered
 
     @property
     def max_difference(self) -> float:
@@ -58,7 +60,7 @@ def controller_from_metadata(metadata: dict[str, dict[str, str]],
     """Return the controller settings and nominal model a bag says its controller ran with."""
     node_record = metadata.get(f"parameters {namespace}/afsmc_controller")
     if node_record is not None:
-        values = {name: json.loads(text) for name, text in node_record.items()}
+        values = {name: _parameter_value(text) for name, text in node_record.items()}
         config = AfsmcConfig.from_mapping({f.name: values[f.name] for f in fields(AfsmcConfig)
                                            if f.name in values})
         nominal = PendulumParameters.from_mapping(
@@ -73,6 +75,14 @@ def controller_from_metadata(metadata: dict[str, dict[str, str]],
     raise BagError("the bag records neither the controller's parameters nor its scenario")
 
 
+def _parameter_value(text: str):
+    """A value of a `parameters <node>` record: JSON for non-strings, the string itself else."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
 def _stamp_of(message) -> int:
     return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
 
@@ -83,7 +93,9 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
     from sensor_msgs.msg import JointState
 
     path = check_file(path)
-    topics = [f"{namespace}/{name}" for name in ("joint_states", "command", "reference")]
+    topics = [f"{namespace}/{name}" for name in ("joint_states", "command", "reference",
+                                                  "controller_state")]
+    recorded_reference: dict[int, tuple[float, float, float]] = {}
     measurements: list[tuple[int, float, float | None]] = []
     commands: dict[int, float] = {}
     windows: list[tuple[int, ReferenceWindow]] = []  # (log time, window), in log-time order
@@ -97,8 +109,14 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
                     windows.append((message.log_time, decode_window(message.data)))
                     continue
                 decoded = deserialize_message(message.data, JointState)
-                if channel.topic == topics[1]:
-                    commands[_stamp_of(decoded)] = float(decoded.position[0])
+                if channel.topic == topics[3]:
+                    signals = dict(zip(decoded.name, decoded.position))
+                    recorded_reference.setdefault(_stamp_of(decoded), tuple(
+                        signals.get(name, math.nan) for name in ("phi_ref", "phi_dot_ref", "phi_ddot_ref")))
+                elif channel.topic == topics[1]:
+                    # the first command of a stamp answers it (a stale controller's zero
+                    # commands may reuse the stamp of the last sample later)
+                    commands.setdefault(_stamp_of(decoded), float(decoded.position[0]))
                 else:
                     rate = float(decoded.velocity[0]) if len(decoded.velocity) else None
                     measurements.append((_stamp_of(decoded), float(decoded.position[0]), rate))
@@ -111,23 +129,30 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
     controller = AfsmcController(config, nominal)
     window_times = [log_time for log_time, _ in windows]
     stamps, recorded, replayed = [], [], []
-    unanswered = 0
+    unanswered = from_controller_state = 0
     last_stamp = None
     for (stamp, phi, phi_dot), arrival in zip(measurements, arrivals):
         if last_stamp is not None and stamp <= last_stamp:
             continue  # the node answers each stamp once
         window = _covering_window(windows, window_times, arrival, stamp)
-        if window is None:
+        if window is not None:
+            reference = window.sample(stamp)
+        elif all(math.isfinite(x) for x in recorded_reference.get(stamp, (math.nan,))):
+            # the bag lacks the window (a recorder that met the reference node late): the
+            # reference as the controller recorded it for this stamp
+            reference = recorded_reference[stamp]
+            from_controller_state += 1
+        else:
             unanswered += 1
             continue
-        out = controller.step(time_from_nanoseconds(stamp), phi, phi_dot, *window.sample(stamp))
+        out = controller.step(time_from_nanoseconds(stamp), phi, phi_dot, *reference)
         last_stamp = stamp
         if stamp in commands:
             stamps.append(stamp)
             recorded.append(commands[stamp])
             replayed.append(out.delta_l)
     return ReplayResult(np.array(stamps, dtype=np.int64), np.array(recorded), np.array(replayed),
-                        unanswered)
+                        unanswered, from_controller_state)
 
 
 def _covering_window(windows, window_times, arrival: int, stamp: int) -> ReferenceWindow | None:
@@ -158,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     difference = result.max_difference
     ok = bool(result.recorded.size) and difference <= args.tolerance
     figures = {"commands_compared": int(result.recorded.size), "unanswered": result.unanswered,
+               "reference_from_controller_state": result.reference_from_controller_state,
                "max_abs_difference_m": difference, "tolerance_m": args.tolerance, "ok": ok}
     print(f"replay {args.bag}: {figures['commands_compared']} commands compared, "
           f"max |replayed - recorded| = {difference:.3g} m (tolerance {args.tolerance:g} m): "
