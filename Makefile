@@ -31,13 +31,13 @@ build: $(STAMP)
 # The whole graph (plant, controller, reference as separate processes) in lockstep on the
 # default scenario, recorded to runs/demo/run.mcap, then the report drawn from that bag alone.
 DEMO_OUT := runs/demo
+EXE := install/afsmc_pendulum/lib/afsmc_pendulum
 demo: setup
 	rm -rf $(DEMO_OUT)
-	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( 101 + $$$$ % 130 ))} \
-		install/afsmc_pendulum/lib/afsmc_pendulum/bringup --scenario generic_orbit --mode lockstep \
-		--out $(DEMO_OUT)
-	install/afsmc_pendulum/lib/afsmc_pendulum/report $(DEMO_OUT)/run.mcap --out $(DEMO_OUT)/report
-	install/afsmc_pendulum/lib/afsmc_pendulum/replay $(DEMO_OUT)/run.mcap
+	source install/setup.bash && export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( 101 + $$$$ % 130 ))} && \
+		$(EXE)/bringup --scenario generic_orbit --mode lockstep --out $(DEMO_OUT) && \
+		$(EXE)/report $(DEMO_OUT)/run.mcap --out $(DEMO_OUT)/report && \
+		$(EXE)/replay $(DEMO_OUT)/run.mcap
 
 test: setup
 	$(VPY) -m pytest -q test

@@ -31,6 +31,7 @@ from pendulum_sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 NODES = ("pendulum_sim", "afsmc_controller", "orbit_reference")
+PROCESSES = (*NODES, "recorder")  # bringup also starts the recorder (DIR/run.mcap)
 RUN_TIMEOUT = 150.0  # wall s for one bringup run on a loaded 2-core machine
 
 
@@ -90,7 +91,7 @@ class Bringup:
         if not path.is_file():
             return {}
         manifest = json.loads(path.read_text())
-        return {name: manifest[name]["pid"] for name in NODES if manifest.get(name, {}).get("pid")}
+        return {name: manifest[name]["pid"] for name in PROCESSES if manifest.get(name, {}).get("pid")}
 
     def __exit__(self, *exc: object) -> None:
         if self.process.poll() is None:
@@ -195,7 +196,7 @@ def start_running(env: dict[str, str], out: Path) -> Bringup:
     run = Bringup(env, out, "--duration", "600", "--mode", "lockstep")
     deadline = time.monotonic() + RUN_TIMEOUT
     while time.monotonic() < deadline and run.process.poll() is None \
-            and not (len(run.node_pids()) == 3 and _reference_streaming(run.out)):
+            and not (set(NODES) <= set(run.node_pids()) and _reference_streaming(run.out)):
         time.sleep(0.2)
     assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
     time.sleep(1.5)
@@ -247,7 +248,7 @@ def fake_prefix(tmp_path: Path, real: Path, replace: dict[str, str | None]) -> P
     version = f"python{sys.version_info.major}.{sys.version_info.minor}"
     (prefix / "lib" / version).mkdir()
     (prefix / "lib" / version / "site-packages").symlink_to(real / "lib" / version / "site-packages")
-    for name in NODES:
+    for name in PROCESSES:
         if name in replace:
             if replace[name] is not None:
                 (lib / name).write_text(replace[name])
