@@ -54,7 +54,8 @@ no second adaptation step: its cached command is re-sent, so a plant that missed
 warns (throttled); it answers the newest waiting measurement as soon as such a window arrives.
 
 Watchdog: when no measurement has been answered for `watchdog_timeout` seconds of steady
-(wall) time (checked every watchdog_timeout / 10, armed by the first answer), the node goes
+(wall) time (checked every watchdog_timeout / 10; armed once two samples of a time base have
+been answered, so not while a plant re-sends its first sample until it is heard), the node goes
 stale: it warns, commands delta_l = 0 once per control_period stamped with its own clock, and
 publishes controller_state with stale = 1 beside them. Steady time, not ROS time: with sim
 time a dead plant also stops /clock, and a rig's driver that hangs must still be caught. The
@@ -219,7 +220,7 @@ class AfsmcControllerNode(Node):
         self.watchdog_trips = 0
         self.output_enabled = True
         self._resync = False  # stale: the next valid measurement may start a new time base
-        self._armed = False   # the watchdog runs once a first measurement has been answered
+        self._armed = False   # the watchdog runs once two samples in a row have been answered
         self._last_answer_wall = 0.0
         self._last_answered_ns = -1
         self._waiting: tuple[int, float, float] | None = None
@@ -403,6 +404,7 @@ class AfsmcControllerNode(Node):
         """
         self._resync = False
         self._last_answered_ns = -1
+        self._armed = False
         self._waiting = None
         self.controller.observer.reset()
         self.controller.last_command = 0.0
@@ -472,9 +474,10 @@ class AfsmcControllerNode(Node):
         if frozen is not None:
             controller.adaptive_vector[:] = frozen
             controller.last_command = delta_l = 0.0
+        # armed once the samples progress: not while a plant re-sends its first one to start
+        self._armed = self._armed or self._last_answered_ns >= 0
         self._last_answered_ns = stamp_ns
         self._last_answer_wall = time.monotonic()
-        self._armed = True
         if self.stale:
             self.stale = False
             self._stale_timer.cancel()
