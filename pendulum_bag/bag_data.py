@@ -107,16 +107,18 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
                 raise BagError(f"{path}: not a ROS 2 bag (MCAP profile is not 'ros2')")
             for record in reader.iter_metadata():
                 metadata[record.name] = dict(record.metadata)
-            for _, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=False):
+            for _, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=True):
                 decoded = deserialize_message(message.data, JointState)
                 stamp = _stamp(decoded)
                 if channel.topic.endswith("/joint_states"):
                     velocity = decoded.velocity[0] if len(decoded.velocity) else math.nan
                     states[stamp] = (decoded.position[0], velocity)
+                # the first command / controller_state of a stamp is its answer (a stale
+                # controller's zero commands may reuse the last sample's stamp later)
                 elif channel.topic.endswith("/command"):
-                    commands[stamp] = decoded.position[0]
+                    commands.setdefault(stamp, decoded.position[0])
                 else:
-                    controller[stamp] = dict(zip(decoded.name, decoded.position))
+                    controller.setdefault(stamp, dict(zip(decoded.name, decoded.position)))
     except BagError:
         raise
     except Exception as error:  # noqa: BLE001 - the mcap library raises many kinds

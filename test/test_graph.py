@@ -138,16 +138,10 @@ def test_lockstep_graph_equals_simulate_and_tracks_the_orbit(ros_env, tmp_path):
     duration = 5.0
     package_prefix(ros_env)
     assert (package_prefix(ros_env) / "lib" / "afsmc_pendulum" / "bringup").is_file()
-    # The nodes' writers keep the last 100 samples (the contract's QoS): a recorder descheduled
-    # for longer than that (~60 ms at the lockstep rate) on a loaded machine loses samples, and
-    # bringup says so ("lacks ..."). One such run is retried; the run that counts must be whole.
-    for attempt in (1, 2):
-        with Bringup(ros_env, tmp_path / f"run{attempt}", "--scenario", "generic_orbit",
-                     "--duration", str(duration), "--mode", "lockstep") as run:
-            code = run.wait()
-            assert_no_process_left(run)
-        if code == 0 or "the recording lacks" not in run.stderr or attempt == 2:
-            break
+    with Bringup(ros_env, tmp_path / "run", "--scenario", "generic_orbit",
+                 "--duration", str(duration), "--mode", "lockstep") as run:
+        code = run.wait()
+        assert_no_process_left(run)
     assert code == 0, f"bringup failed ({code}): {run.stderr[-2000:]}"
     offline = simulate(load_scenario("generic_orbit"), duration)
     ros = read_trajectory(run.out / "trajectory.csv")
@@ -171,6 +165,38 @@ def test_lockstep_graph_equals_simulate_and_tracks_the_orbit(ros_env, tmp_path):
     graph = json.loads((run.out / "graph.json").read_text())
     assert graph["plant"]["lockstep_timeouts"] == 0
     assert "rms tracking error" in run.stdout and "steps/s" in run.stdout
+    check_the_run_bag(run.out, duration, metrics)
+
+
+def check_the_run_bag(out: Path, duration: float, metrics: dict) -> None:
+    """The run's bag: read by rosbags, every sample there, the report's metrics equal bringup's,
+    and a fresh controller fed its measurements reproduces its commands."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from pendulum_bag.bag_data import load_run
+    from pendulum_bag.replay import replay
+    from pendulum_bag.report import run_metrics as bag_metrics
+
+    samples = int(round(duration / 1e-3)) + 1
+    with AnyReader([out / "run.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        counts = {c.topic: 0 for c in reader.connections}
+        stamps = {c.topic: set() for c in reader.connections}
+        for connection, _, raw in reader.messages():
+            message = reader.deserialize(raw, connection.msgtype)
+            counts[connection.topic] += 1
+            if connection.msgtype == "sensor_msgs/msg/JointState":
+                stamps[connection.topic].add(message.header.stamp.sec * 10**9 + message.header.stamp.nanosec)
+    for topic in ("/pendulum/joint_states", "/pendulum/command", "/pendulum/controller_state"):
+        assert len(stamps[topic]) >= samples, (topic, len(stamps[topic]))  # every sample answered
+    assert counts["/pendulum/reference"] >= duration / 0.25 and counts["/clock"] >= 1
+    run = load_run(out / "run.mcap")
+    from_bag = bag_metrics(run)
+    assert from_bag["window"] == metrics["window"]
+    for key in ("rms_tracking_error", "max_tracking_error", "rms_command", "control_energy"):
+        assert from_bag[key] == pytest.approx(metrics[key], rel=1e-12), key
+    replayed = replay(out / "run.mcap")
+    assert replayed.recorded.size == samples and replayed.max_difference <= 1e-9
 
 
 def test_realtime_run_reports_the_plant_latency(ros_env, tmp_path):
