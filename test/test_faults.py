@@ -444,6 +444,8 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
     worst = max(abs(m.position[0] - offline[s][0]) for s, m in published.items())
     first = min((s for s, m in published.items() if abs(m.position[0] - offline[s][0]) > 1e-9),
                 default=None)
+    print(f"lockstep rig_rehearsal: {len(published)} of {len(offline)} samples in the bag, "
+          f"max |d phi| = {worst:.3g} rad")
     assert worst <= 1e-9, f"the angles part from t = {first} ns on"
     assert all(len(m.velocity) == 0 for m in published.values()), "angle only: empty velocity"
     answers = {stamp_of(m): m.position[0] for m in commands}
@@ -457,6 +459,7 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
             compared += 1
         if stamp in state:
             assert state[stamp]["s"] == s[k]
+    print(f"commands equal to simulate's: {compared} of {len(offline)}")
     assert compared >= 0.9 * len(offline)
     assert max(abs(v) for v in answers.values()) <= 0.03 + 1e-15
 
