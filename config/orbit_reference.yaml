@@ -4,18 +4,20 @@
 # test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
-    # kind of reference streamed, one of generic_orbit, switching, upo, read-only after start
+    # kind of reference streamed, one of generic_orbit, switching, upo
     reference_type: "generic_orbit"
-    # amplitude A of the generic orbit phi_d = A sin(2 pi f t) [rad], read-only after start
+    # amplitude A of the generic orbit phi_d = A sin(2 pi f t) [rad]
     amplitude: 2.3
-    # frequency f of the generic orbit (> 0) [Hz], range [0.0, inf], read-only after start
+    # frequency f of the generic orbit (> 0) [Hz], range [0.0, inf]
     frequency: 1.0
-    # UPO catalog (a shipped name or a file) of reference_type upo, read-only after start
+    # UPO catalog (a shipped name or a file) of reference_type upo
     catalog: "upo_catalog"
-    # orbit of the catalog of reference_type upo, read-only after start
+    # orbit of the catalog of reference_type upo
     orbit: "P1a"
-    # the reference's options as a YAML mapping (e.g. a switching schedule); when set, they replace the typed options above, read-only after start
+    # the reference's options as a YAML mapping (e.g. a switching schedule); when set, they replace the typed options above
     options: ""
+    # blend time of a live switch (> 0): setting any reference parameter above while the node runs switches to the new reference from the current time, phi_d and its derivatives continuous [s], range [0.0, inf]
+    transition: 2.0
     # length of each streamed window (> 0, a whole multiple of sample_period) [s], range [0.0, inf], read-only after start
     window: 1.0
     # ROS time between two windows (> 0) [s], range [0.0, inf], read-only after start

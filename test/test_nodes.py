@@ -518,3 +518,53 @@ def test_launch_file_describes_the_three_nodes():
     arguments = {entity.name for entity in description.entities if hasattr(entity, "default_value")}
     assert {"namespace", "use_sim_time", "params_file"} <= arguments
     assert set(module.NODES) == set(TABLES)
+
+
+def test_reference_switches_live_and_continuously(ros_env, tmp_path):
+    """Setting the reference parameters while the node runs switches generic -> P1a -> P2a:
+    each new window carries the blend from the switch time on, phi_d and phi_dot_d continuous;
+    after the transition the window is the new orbit's exactly; a bad orbit is refused."""
+    from upo_planner.reference import reference_from_spec
+
+    ros_args = ["-p", "window:=0.5", "-p", "publish_period:=0.1", "-p", "transition:=0.2"]
+    with NodeProcess("orbit_reference", ros_env, tmp_path, ros_args) as ref, \
+            Probe(ros_env) as probe:
+        windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
+        clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
+        probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+
+        def tick(t_ns: int) -> None:
+            now = Clock()
+            set_stamp(now.clock, t_ns)
+            clock.publish(now)
+            probe.spin_for(0.3)
+
+        tick(0)
+        probe.spin_until(lambda: windows, 20.0, "the first window")
+        old = windows[-1]
+        tick(120 * MS)  # the node's time is now 0.120 s
+        for orbit, expected_at in (("P1a", 120 * MS), ("P2a", 120 * MS)):
+            count = len(windows)
+            results = probe.set_parameters("/pendulum/orbit_reference",
+                                           [Parameter("reference_type", value="upo"),
+                                            Parameter("orbit", value=orbit)])
+            assert all(r.successful for r in results), [r.reason for r in results]
+            probe.spin_until(lambda c=count: len(windows) > c, 20.0, f"the window of {orbit}")
+            new = windows[-1]
+            assert stamp_to_ns(new.header.stamp) == expected_at
+            # continuous at the switch: the new window starts where the old stream was
+            previous = old.points[expected_at // MS - stamp_to_ns(old.header.stamp) // MS]
+            first = new.points[0]
+            assert first.positions[0] == pytest.approx(previous.positions[0], abs=1e-9)
+            assert first.velocities[0] == pytest.approx(previous.velocities[0], abs=1e-9)
+            steps = [abs(b.positions[0] - a.positions[0]) for a, b in zip(new.points, new.points[1:])]
+            assert max(steps) < 0.05  # no jump anywhere in the blend (samples 1 ms apart)
+            # after the 0.2 s transition: the orbit itself
+            target = reference_from_spec({"type": "upo", "catalog": "upo_catalog", "orbit": orbit})
+            late = new.points[300]
+            sample = target.sample(time_from_nanoseconds(expected_at + 300 * MS))
+            assert (late.positions[0], late.velocities[0]) == (sample.phi, sample.phi_dot)
+            old = new
+        results = probe.set_parameters("/pendulum/orbit_reference", [Parameter("orbit", value="nope")])
+        assert not results[0].successful and "nope" in results[0].reason
+        assert ref.stop(signal.SIGTERM) == 0

@@ -22,6 +22,10 @@ The reference is built by `reference_from_spec({type: reference_type, ...})`, so
 REFERENCE_TYPES streams the same way: REFERENCE_OPTIONS names the parameters each type takes
 (generic_orbit: amplitude, frequency; upo: catalog, orbit), and the string parameter `options`
 (a YAML mapping) gives any type its options, e.g. a switching schedule.
+Live switching: setting reference_type, amplitude, frequency, catalog, orbit or options while the
+node runs (`ros2 param set /pendulum/orbit_reference orbit P2a`) switches to the new reference
+from the current sample on, blended over `transition` s so that phi_d, phi_dot_d and phi_ddot_d
+stay continuous (upo_reference.SwitchingReference); generic -> P1 -> P2 in one run is two sets.
 Samples are cached by absolute sample index, so consecutive overlapping windows evaluate each
 time once, and a window is packed into CDR bytes in one call (see trajectory_cdr).
 """
@@ -31,6 +35,7 @@ from __future__ import annotations
 import math
 
 import yaml
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
@@ -50,8 +55,12 @@ from pendulum_sim.ros_interface import (
 )
 
 from .reference import REFERENCE_TYPES, reference_from_spec
+from .upo_reference import SwitchingReference
 
 NODE_NAME = "orbit_reference"
+
+#: the parameters whose change switches the streamed reference live
+LIVE_PARAMETERS = ("reference_type", "amplitude", "frequency", "catalog", "orbit", "options", "transition")
 
 #: reference type -> the parameters of this node passed to its factory as options
 REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", "frequency"),
@@ -59,18 +68,21 @@ REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", 
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("reference_type", "string", "generic_orbit", "",
-                  "kind of reference streamed", read_only=True, choices=tuple(sorted(REFERENCE_TYPES))),
+                  "kind of reference streamed", choices=tuple(sorted(REFERENCE_TYPES))),
     ParameterSpec("amplitude", "double", 2.3, "rad",
-                  "amplitude A of the generic orbit phi_d = A sin(2 pi f t)", read_only=True),
+                  "amplitude A of the generic orbit phi_d = A sin(2 pi f t)"),
     ParameterSpec("frequency", "double", 1.0, "Hz",
-                  "frequency f of the generic orbit (> 0)", minimum=0.0, read_only=True),
+                  "frequency f of the generic orbit (> 0)", minimum=0.0),
     ParameterSpec("catalog", "string", "upo_catalog", "",
-                  "UPO catalog (a shipped name or a file) of reference_type upo", read_only=True),
-    ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo",
-                  read_only=True),
+                  "UPO catalog (a shipped name or a file) of reference_type upo"),
+    ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo"),
     ParameterSpec("options", "string", "", "",
                   "the reference's options as a YAML mapping (e.g. a switching schedule); when "
-                  "set, they replace the typed options above", read_only=True),
+                  "set, they replace the typed options above"),
+    ParameterSpec("transition", "double", 2.0, "s",
+                  "blend time of a live switch (> 0): setting any reference parameter above "
+                  "while the node runs switches to the new reference from the current time, "
+                  "phi_d and its derivatives continuous", minimum=0.0),
     ParameterSpec("window", "double", 1.0, "s",
                   "length of each streamed window (> 0, a whole multiple of sample_period)",
                   minimum=0.0, read_only=True),
@@ -131,15 +143,21 @@ class OrbitReferenceNode(Node):
         self.timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
         kind = values["reference_type"]
         spec = {"type": kind, **reference_options(kind, values)}
-        self.reference = reference_from_spec(spec)
-        if self.reference is None:
+        base = reference_from_spec(spec)
+        if base is None:
             raise ValueError("reference_type none streams nothing; name a reference")
+        if not values["transition"] > 0.0:
+            raise ValueError(f"transition must be > 0 s, got {values['transition']}")
+        # live switches are scheduled on this (one entry: exactly the base reference's samples)
+        self.reference = SwitchingReference([{"at": 0.0, "reference": base}], values["transition"])
         self._cache: dict[int, tuple[float, float, float]] = {}
         self._last_start_ns: int | None = None
         self._middle_ns = 0
         self.windows_published = 0
         self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
         self._sim_time = self.get_parameter("use_sim_time").value
+        self._now_ns: int | None = None  # the newest time seen ([ns], /clock or system)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._timer = None
         if self._sim_time:
             # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
@@ -172,10 +190,48 @@ class OrbitReferenceNode(Node):
             return True
         return now_ns - last >= self.timing.publish_ns or now_ns >= self._middle_ns
 
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        """A change of the reference parameters switches live: the new reference takes over
+        from the start of the current sample, blended over `transition` s (see
+        SwitchingReference), and a window of it goes out at once. A reference that cannot be
+        built is refused with the reason."""
+        current = {name: self.get_parameter(name).value for name in LIVE_PARAMETERS}
+        changes = {p.name: p.value for p in parameters
+                   if p.name in LIVE_PARAMETERS and p.value != current[p.name]}
+        if not changes:
+            return SetParametersResult(successful=True)
+        values = current | changes
+        try:
+            transition = float(values["transition"])
+            if not (math.isfinite(transition) and transition > 0.0):
+                raise ValueError(f"transition must be > 0 s, got {values['transition']}")
+            if set(changes) == {"transition"}:
+                self.reference.default_transition = transition
+                return SetParametersResult(successful=True)
+            kind = values["reference_type"]
+            new = reference_from_spec({"type": kind, **reference_options(kind, values)})
+            if new is None:
+                raise ValueError("reference_type none streams nothing; name a reference")
+            now_ns = self._now_ns if self._now_ns is not None else self.get_clock().now().nanoseconds
+            at_ns = self.window_start(max(now_ns, 0))
+            self.reference.switch(time_from_nanoseconds(at_ns), new, transition)
+        except Exception as error:  # noqa: BLE001 - any failure to build it is a refusal
+            return SetParametersResult(successful=False, reason=f"cannot switch to {changes}: {error}")
+        first = at_ns // self.timing.sample_ns
+        for index in [i for i in self._cache if i >= first]:
+            del self._cache[index]  # samples from the switch on are the new reference's
+        self.get_logger().info(f"switching to {new!r} at t = {time_from_nanoseconds(at_ns)} s "
+                               f"over {transition:g} s")
+        if self._last_start_ns is not None:
+            self._last_start_ns = None  # due at once: the next window carries the switch
+            self.publish_window(now_ns)
+        return SetParametersResult(successful=True)
+
     def _on_clock(self, data: bytes) -> None:
         now_ns = ClockLayout.decode(data)
         if now_ns is None:
             return
+        self._now_ns = now_ns
         if self._last_start_ns is not None and now_ns < self._last_start_ns:
             self.get_logger().info(f"the clock went back to t = {time_from_nanoseconds(now_ns)} s: "
                                    "streaming from there")
@@ -183,7 +239,7 @@ class OrbitReferenceNode(Node):
             self.publish_window(now_ns)
 
     def _on_timer(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns = self.get_clock().now().nanoseconds
         if self.due(now_ns):
             self.publish_window(now_ns)
 
