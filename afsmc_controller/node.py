@@ -216,6 +216,8 @@ class AfsmcControllerNode(Node):
         self._warned: dict[str, float] = {}  # kind -> steady time of its last warning
         self.uncovered_measurements = 0
         self.repeated_measurements = 0  # the stamp answered last again: its command re-sent
+        self.commands_published = 0  # command messages sent (re-sent, stale and last ones too)
+        self.states_published = 0    # controller_state messages sent
         self.stale = False
         self.watchdog_trips = 0
         self.output_enabled = True
@@ -366,6 +368,7 @@ class AfsmcControllerNode(Node):
             if stamp_ns == self._last_answered_ns:  # no second adaptation step: re-send
                 self.repeated_measurements += 1
                 self._command_publisher.publish(self._command_bytes)
+                self.commands_published += 1
             else:
                 self._reject("backwards", stamp_ns, lambda: "stamp older than the last answered "
                              f"({self._last_answered_ns} ns)")
@@ -434,6 +437,7 @@ class AfsmcControllerNode(Node):
             return
         stamp_ns = self.get_clock().now().nanoseconds
         self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
+        self.commands_published += 1
         nan = math.nan
         self._publish_signals(stamp_ns, (nan,) * 10 + (nan, 0.0, nan),
                               tuple(self.controller.adaptive_vector))
@@ -485,6 +489,7 @@ class AfsmcControllerNode(Node):
             self._reject("law", stamp_ns, "the control law could not use it; holding the last command")
         self._command_bytes = self._command_layout.encode(stamp_ns, (delta_l,))
         self._command_publisher.publish(self._command_bytes)
+        self.commands_published += 1
         raw = getattr(out, "delta_l_raw", -out.u)
         if not math.isfinite(raw):
             raw = -out.u
@@ -499,6 +504,7 @@ class AfsmcControllerNode(Node):
             *law, float(self.rejected_measurements), *(float(rejected[k]) for k in REJECTION_KINDS),
             float(self.stale), float(self.watchdog_trips), float(self.output_enabled),
             *adaptive_vector)))
+        self.states_published += 1
 
 
     def close(self) -> None:
@@ -506,9 +512,11 @@ class AfsmcControllerNode(Node):
         if self._armed:
             stamp_ns = self.get_clock().now().nanoseconds
             self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
+            self.commands_published += 1
         self.get_logger().info(
             f"{self.rejected_measurements} measurements rejected ({self.rejected}), "
-            f"{self.watchdog_trips} watchdog trips; sent delta_l = 0 last")
+            f"{self.watchdog_trips} watchdog trips; published {self.commands_published} commands and "
+            f"{self.states_published} controller_state; sent delta_l = 0 last")
 
 
 def main(args: list[str] | None = None) -> int:

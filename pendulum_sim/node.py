@@ -39,7 +39,8 @@ state, applies no more steps and idles.
 At exit (and on reaching the duration) the node logs one summary line that tools parse:
 "<steps> steps to t = <t> s; <n> lockstep timeouts, <n> ignored and <n> rejected commands;
 <rate> steps/s of wall time" (realtime adds "; command latency median <ms> ms, p99 <ms> ms,
-<n> late periods (<share> %)").
+<n> late periods (<share> %)"), then "; published <n> joint_states and <n> /clock, received
+<n> commands".
 
 `realtime_priority` > 0 puts every thread of the process under SCHED_FIFO (as a rig's driver
 runs; it needs CAP_SYS_NICE), which is what keeps a 1 kHz realtime loop on time on a busy
@@ -213,6 +214,9 @@ class PendulumSimNode(Node):
         self.rejected_commands = 0   # malformed or non-finite commands
         self.late_periods = 0        # realtime: ticks whose command had not come
         self.latencies: list[float] = []  # realtime: wall s from publishing t_k to its command
+        self.states_published = 0    # joint_states messages sent (re-sent t0 samples too)
+        self.clocks_published = 0    # /clock messages sent
+        self.commands_received = 0   # command messages received, whatever became of them
         self.started = False
         self.finished = False
         self._start_wall = 0.0
@@ -295,11 +299,14 @@ class PendulumSimNode(Node):
             # the measurement first: it is what the controller waits for
             self._state_bytes = self._state_layout.encode(stamp_ns, (measured.phi,), velocity)
             self._state_publisher.publish(self._state_bytes)
+            self.states_published += 1
         if not self.started:
             if measured is not None:  # the run's time starts with its first sample
                 self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
+                self.clocks_published += 1
         elif now_ns >= self._next_clock_ns or self.finished:
             self._clock_publisher.publish(ClockLayout.encode(now_ns))
+            self.clocks_published += 1
             self._next_clock_ns = now_ns + self._clock_period_ns
         return measured is not None
 
@@ -308,6 +315,8 @@ class PendulumSimNode(Node):
         self._published_wall = time.monotonic()
         self._state_publisher.publish(self._state_bytes)
         self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
+        self.states_published += 1
+        self.clocks_published += 1
 
     def _step(self) -> None:
         """Integrate one control period with the held command, then publish the new sample."""
@@ -335,6 +344,7 @@ class PendulumSimNode(Node):
 
     def _on_command_bytes(self, data: bytes) -> None:
         """Decode a command: the fixed layout at known offsets, any other through rclpy."""
+        self.commands_received += 1
         decoded = self._command_layout.decode(data)
         if decoded is not None:
             stamp_ns, (value,), _ = decoded
@@ -436,6 +446,8 @@ class PendulumSimNode(Node):
             text += (f"; command latency median {statistics.median(ordered) * 1e3:.3f} ms, "
                      f"p99 {p99 * 1e3:.3f} ms, {self.late_periods} late periods "
                      f"({100.0 * self.late_periods / max(self.plant.step_index, 1):.3f} %)")
+        text += (f"; published {self.states_published} joint_states and {self.clocks_published} "
+                 f"/clock, received {self.commands_received} commands")
         return text
 
     def close(self) -> None:
