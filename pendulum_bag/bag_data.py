@@ -42,7 +42,8 @@ class BagRun:
     @property
     def name(self) -> str:
         run = self.metadata.get("afsmc_pendulum", {})
-        return run.get("scenario") or self.metadata.get("run", {}).get("scenario") or self.path.stem
+        return (run.get("scenario") or self.metadata.get("run", {}).get("scenario")
+                or self.metadata.get("scenario", {}).get("name") or self.path.stem)
 
     def signal(self, name: str) -> np.ndarray:
         """A controller_state signal by name (NaN where it was not recorded)."""
