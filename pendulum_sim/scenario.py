@@ -122,7 +122,12 @@ def scenario_from_mapping(spec: Mapping[str, Any], name: str = "scenario") -> Sc
         enabled = controller_spec.get("enabled", True)
         if not isinstance(enabled, bool):
             raise ScenarioError(f"controller.enabled must be true or false, got {enabled!r}")
-        reference = reference_from_spec(spec.get("reference"))
+        reference_spec = spec.get("reference")
+        if isinstance(reference_spec, Mapping) and reference_spec.get("type") == "upo" \
+                and "model" not in reference_spec:
+            # a UPO is an orbit of one model: the catalog must be the controller's model's
+            reference_spec = {**reference_spec, "model": nominal.as_dict()}
+        reference = reference_from_spec(reference_spec)
         if enabled and reference is None:
             raise ScenarioError(f"scenario {name}: an enabled controller needs a reference")
         duration = float(spec.get("duration", 20.0))

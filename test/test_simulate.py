@@ -152,3 +152,9 @@ def test_rig_rehearsal_stabilises_the_upo_within_the_actuator_limits(tmp_path):
     assert max(abs(c) for c in commands) <= limit
     assert max(abs(b - a) for a, b in zip(commands, commands[1:])) <= rate * 1e-3 + 1e-12
     assert scenario.plant.sensor.angle_only and scenario.plant.sensor.counts_per_revolution == 1440
+
+
+def test_a_upo_catalog_of_another_model_is_refused():
+    with pytest.raises(ScenarioError, match="computed for other model parameters"):
+        scenario_from_mapping({"controller": {"nominal_parameters": {"omega": 5.0}},
+                               "reference": {"type": "upo", "catalog": "upo_catalog", "orbit": "P1a"}})
