@@ -14,7 +14,7 @@ One command per measurement. Topics (relative, in the node's namespace, /pendulu
   Hermite interpolant of (phi_d, phi_dot_d) and phi_dot_d, phi_ddot_d are linear.
 * publishes ``command`` (sensor_msgs/JointState): name [actuator_name], position [delta_l] m
   (delta_l = -u), header.stamp = the stamp of the measurement it answers (while stale: the
-  node's clock).
+  last answered one).
 * publishes ``controller_state`` (sensor_msgs/JointState): header.stamp = the measurement's
   stamp, name = the signal names below, position = their values (SI units):
 
@@ -56,7 +56,8 @@ warns (throttled); it answers the newest waiting measurement as soon as such a w
 Watchdog: when no measurement has been answered for `watchdog_timeout` seconds of steady
 (wall) time (checked every watchdog_timeout / 10; armed once two samples of a time base have
 been answered, so not while a plant re-sends its first sample until it is heard), the node goes
-stale: it warns, commands delta_l = 0 once per control_period stamped with its own clock, and
+stale: it warns, commands delta_l = 0 once per control_period stamped with the last answered
+measurement's stamp (so a lockstep plant never takes one for the answer to a newer sample), and
 publishes controller_state with stale = 1 beside them. Steady time, not ROS time: with sim
 time a dead plant also stops /clock, and a rig's driver that hangs must still be caught. The
 first valid measurement after a stale period ends it. Its stamp decides what resumes, by sample
@@ -431,11 +432,15 @@ class AfsmcControllerNode(Node):
             self._on_stale_tick()
 
     def _on_stale_tick(self) -> None:
-        """Stale: command delta_l = 0, stamped with the node's clock, once per control period."""
+        """Stale: command delta_l = 0 once per control period, stamped with the last answered
+        measurement's stamp (the node's clock before any): a driver applies the newest command
+        whatever its stamp, while a lockstep plant, waiting for the answer to a newer sample,
+        can never take a stale zero for that answer."""
         if not self.stale:
             self._stale_timer.cancel()
             return
-        stamp_ns = self.get_clock().now().nanoseconds
+        stamp_ns = (self._last_answered_ns if self._last_answered_ns >= 0
+                    else self.get_clock().now().nanoseconds)
         self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
         self.commands_published += 1
         nan = math.nan
