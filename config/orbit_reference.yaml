@@ -26,3 +26,5 @@
     sample_period: 0.001
     # joint the reference is for, read-only after start
     joint_name: "pendulum"
+    # the first window waits until this many subscriptions have met the reference publisher (>= 0; a launcher that records the run counts its recorder), so that no window of the run goes unheard, range [0, inf], read-only after start
+    wait_for_subscribers: 0

@@ -36,6 +36,7 @@ Exit status: 0 done; 1 a node died, the graph did not come up, the run stalled o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -198,7 +199,12 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
                              "window": (REFERENCE_WINDOW, REQUIRED),
                              "publish_period": (REFERENCE_PUBLISH_PERIOD, REQUIRED),
                              "sample_period": (timing.control_period, REQUIRED),
-                             "joint_name": (JOINT_NAME, REQUIRED)}
+                             "joint_name": (JOINT_NAME, REQUIRED),
+                             # the first window waits for everyone who must hear the whole run:
+                             # the controller, the bag's recorder, bringup's own recording
+                             "wait_for_subscribers": (
+                                 int(scenario.controller_enabled) + int(options.bag)
+                                 + int(not scenario.controller_enabled), 0)}
     return wanted
 
 
@@ -706,6 +712,8 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    if not record:
+        options = dataclasses.replace(options, bag=False)  # nothing recorded: no bag either
     timing = scenario.timing
     steps = timing.steps_for(duration)
     stamps = [timing.stamp_ns(k) for k in range(steps + 1)]

@@ -93,6 +93,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   minimum=0.0, read_only=True),
     ParameterSpec("joint_name", "string", "pendulum", "", "joint the reference is for",
                   read_only=True),
+    ParameterSpec("wait_for_subscribers", "int", 0, "",
+                  "the first window waits until this many subscriptions have met the reference "
+                  "publisher (>= 0; a launcher that records the run counts its recorder), so "
+                  "that no window of the run goes unheard", minimum=0, read_only=True),
 )
 
 
@@ -140,6 +144,7 @@ class OrbitReferenceNode(Node):
         values = declare_parameters(self, PARAMETERS)
         check_finite(values)
         self.joint_name = values["joint_name"]
+        self.wait_for_subscribers = values["wait_for_subscribers"]
         self.timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
         kind = values["reference_type"]
         spec = {"type": kind, **reference_options(kind, values)}
@@ -167,7 +172,7 @@ class OrbitReferenceNode(Node):
         else:
             self._timer = self.create_timer(time_from_nanoseconds(self._check_period_ns()),
                                             self._on_timer)
-            self.publish_window(self.get_clock().now().nanoseconds)
+            self._on_timer()
         self.get_logger().info(
             f"streaming {self.reference!r} on {self._publisher.topic_name}: windows of "
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
@@ -182,11 +187,13 @@ class OrbitReferenceNode(Node):
         return timing.publish_ns
 
     def due(self, now_ns: int) -> bool:
-        """True when a new window is due at `now_ns`: none yet, the time went back (a restarted
-        plant counts from t0 again), a publish period has passed, or the middle of the last
-        window is reached."""
+        """True when a new window is due at `now_ns`: none yet (once wait_for_subscribers
+        subscriptions are there), the time went back (a restarted plant counts from t0 again),
+        a publish period has passed, or the middle of the last window is reached."""
         last = self._last_start_ns
-        if last is None or now_ns < last:
+        if last is None:
+            return self._publisher.get_subscription_count() >= self.wait_for_subscribers
+        if now_ns < last:
             return True
         return now_ns - last >= self.timing.publish_ns or now_ns >= self._middle_ns
 
