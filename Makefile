@@ -34,7 +34,7 @@ DEMO_OUT := runs/demo
 EXE := install/afsmc_pendulum/lib/afsmc_pendulum
 demo: setup
 	rm -rf $(DEMO_OUT)
-	source install/setup.bash && export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( 101 + $$$$ % 130 ))} && \
+	source install/setup.bash && export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( 140 + $$$$ % 80 ))} && \
 		$(EXE)/bringup --scenario generic_orbit --mode lockstep --out $(DEMO_OUT) && \
 		$(EXE)/report $(DEMO_OUT)/run.mcap --out $(DEMO_OUT)/report && \
 		$(EXE)/replay $(DEMO_OUT)/run.mcap

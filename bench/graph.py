@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 130))
+    os.environ.setdefault("ROS_DOMAIN_ID", str(230 + os.getpid() % 3))  # the benchmarks' ids
     if args.role == "pong":
         return pong(args.executor)
     if args.role == "ping":

@@ -18,10 +18,10 @@ if str(ROOT) not in sys.path:
 # rclpy contexts made inside the test process read this too: no DDS traffic leaves the machine.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-# Domain ids 1..100 are left to people and 140..219 to manual runs during development; tests
+# Domain ids 1..100 are left to people, 140..219 and 230..232 to manual runs and benchmarks; tests
 # claim one of the others with an exclusive lock file, so that two suites running at once on one
 # machine (a developer's and CI's, say) never share a domain.
-_TEST_DOMAIN_IDS = [*range(101, 140), *range(220, 233)]
+_TEST_DOMAIN_IDS = [*range(101, 140), *range(220, 230)]
 _LOCK_DIR = Path(tempfile.gettempdir()) / "afsmc_pendulum_ros_domains"
 
 
