@@ -138,6 +138,7 @@ def read_with_rosbags(path: Path) -> dict:
     last: dict[str, int] = {}
     at_t0: dict[str, int] = {}
     windows: list[float] = []  # start time [s] of each recorded reference window
+    longest_gap = 0  # longest time between two joint_states receptions [ns]
     with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         for connection in reader.connections:
             counts.setdefault(connection.topic, 0)
@@ -145,6 +146,8 @@ def read_with_rosbags(path: Path) -> dict:
         for connection, log_time, raw in reader.messages():
             topic = connection.topic
             counts[topic] += 1
+            if topic == TOPICS[0] and topic in last:
+                longest_gap = max(longest_gap, log_time - last[topic])
             last[topic] = max(last.get(topic, 0), log_time)
             try:
                 message = reader.deserialize(raw, connection.msgtype)
@@ -156,13 +159,13 @@ def read_with_rosbags(path: Path) -> dict:
             if connection.msgtype in ("sensor_msgs/msg/JointState", "rosgraph_msgs/msg/Clock"):
                 header = message.clock if topic == "/clock" else message.header.stamp
                 at_t0[topic] = at_t0.get(topic, 0) + (header.sec == 0 and header.nanosec == 0)
-            if connection.msgtype == "sensor_msgs/msg/JointState":
-                stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+                stamp = header.sec * 1_000_000_000 + header.nanosec
                 stamps.setdefault(topic, set()).add(stamp)
                 if stamp > 0 and topic not in first_after_t0:
                     first_after_t0[topic] = log_time
     return {"counts": counts, "failed": failed, "stamps": {t: len(s) for t, s in stamps.items()},
-            "first_after_t0": first_after_t0, "last": last, "at_t0": at_t0, "windows": windows}
+            "first_after_t0": first_after_t0, "last": last, "at_t0": at_t0, "windows": windows,
+            "longest_gap": longest_gap * 1e-9}
 
 
 def stream_read(path: Path) -> dict:
@@ -244,6 +247,8 @@ def realtime_run(duration: float, out: Path, domain: int, priority: int) -> dict
         watch.join(5)
     result = {"exit": process.returncode, "wall": time.monotonic() - started, "output": output,
               "out": out, "priority": priority}
+    if process.returncode != 0:
+        return result
     logs = out / "logs"
     result["fifo"] = all("running with SCHED_FIFO" in (logs / f"{n}.log").read_text(errors="replace")
                          for n in ("pendulum_sim", "afsmc_controller")) if priority > 0 else False
@@ -392,30 +397,46 @@ def kill_run(duration: float, kill_after: float, work: Path, domain: int) -> dic
 
 # --- printing ------------------------------------------------------------------------------------
 
-def print_realtime(result: dict) -> None:
+def realtime_with_retry(duration: float, out: Path, domain: int, priority: int) -> dict | None:
+    """A realtime run; a failed bringup (e.g. the graph not up in time) is said and run again once."""
+    for attempt in (1, 2):
+        result = realtime_run(duration, out, domain, priority)
+        if result["exit"] == 0:
+            result["attempts"] = attempt
+            return result
+        lines = [ln for ln in result["output"].splitlines() if ln.strip()]
+        print(f"\n   realtime run (priority {priority}) failed, exit {result['exit']}, attempt {attempt}: "
+              f"{lines[-1] if lines else ''}", flush=True)
+    return None
+
+
+def print_realtime(result: dict, duration: float) -> None:
     label = (f"SCHED_FIFO {result['priority']}" + ("" if result["fifo"] else " (NOT applied)")
              if result["priority"] > 0 else "normal scheduling")
     print(f"\n== 1. realtime bringup, generic_orbit, 1 kHz, {label}: exit {result['exit']}, "
-          f"{result['wall']:.1f} s wall")
+          f"{result['wall']:.1f} s wall (attempt {result['attempts']})", flush=True)
     for line in result["output"].splitlines():
         if "graph " in line and "steps/s" in line or "command latency" in line or "seen by" in line:
             print("   " + line.strip())
     bag, published = result["bag"], result["published"]
     print(f"   {'topic':28s} | {'published':>9s} | {'recorded':>8s} | {'lost':>5s} | "
-          f"{'undecodable':>11s} | {'at t0':>5s} | distinct stamps")
+          f"{'undecodable':>11s} | {'at t0':>5s} | distinct stamps | samples missing")
+    samples = round(duration / 1e-3) + 1
     for topic in TOPICS:
         sent = published.get(topic)
         got = bag["counts"].get(topic, 0)
         lost = "?" if sent is None else str(sent - got)
         print(f"   {topic:28s} | {sent if sent is not None else '?':>9} | {got:>8d} | {lost:>5s} | "
               f"{bag['failed'].get(topic, 0):>11d} | {bag['at_t0'].get(topic, ''):>5} | "
-              f"{bag['stamps'].get(topic, '')}")
+              f"{bag['stamps'].get(topic, ''):>15} | "
+              f"{samples - bag['stamps'][topic] if topic in bag['stamps'] else '':>15}")
     extra = sorted(set(bag["counts"]) - set(TOPICS))
     for topic in extra:
         print(f"   {topic:28s} | {'?':>9s} | {bag['counts'][topic]:>8d} |")
     if bag["windows"]:
         print(f"   reference windows in the bag start at t = {min(bag['windows']):g} .. "
               f"{max(bag['windows']):g} s ({len(bag['windows'])} windows)")
+    print(f"   longest time between two joint_states receptions: {bag['longest_gap'] * 1e3:.1f} ms")
     received = published.get("commands received by the plant")
     if received is not None:
         print(f"   commands received by the plant: {received} (of {published.get('/pendulum/command', '?')} "
@@ -496,14 +517,21 @@ def main(argv: list[str] | None = None) -> int:
     try:
         results = []
         if args.realtime_priority > 0:
-            results.append(realtime_run(args.duration, work / "realtime_fifo", DOMAIN_REALTIME,
-                                        args.realtime_priority))
-            print_realtime(results[-1])
+            result = realtime_with_retry(args.duration, work / "realtime_fifo", DOMAIN_REALTIME,
+                                         args.realtime_priority)
+            if result is not None:
+                results.append(result)
+                print_realtime(result, args.duration)
         if not args.skip_normal or args.realtime_priority <= 0:
-            results.append(realtime_run(args.duration, work / "realtime_normal", DOMAIN_NORMAL, 0))
-            print_realtime(results[-1])
-        kill = kill_run(args.kill_duration or args.kill_after + 5.0, args.kill_after, work, DOMAIN_KILL)
-        print_kill(kill, args.kill_after)
+            result = realtime_with_retry(args.duration, work / "realtime_normal", DOMAIN_NORMAL, 0)
+            if result is not None:
+                results.append(result)
+                print_realtime(result, args.duration)
+        try:
+            kill = kill_run(args.kill_duration or args.kill_after + 5.0, args.kill_after, work, DOMAIN_KILL)
+            print_kill(kill, args.kill_after)
+        except (RuntimeError, OSError, subprocess.TimeoutExpired) as error:
+            print(f"\n== 2. the SIGKILL run failed: {error}")
         print_cpu_size(results, args.duration)
         print_replay(results)
     finally:
