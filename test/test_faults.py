@@ -448,8 +448,13 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
           f"max |d phi| = {worst:.3g} rad")
     assert worst <= 1e-9, f"the angles part from t = {first} ns on"
     assert all(len(m.velocity) == 0 for m in published.values()), "angle only: empty velocity"
-    answers = {stamp_of(m): m.position[0] for m in commands}
-    state = {stamp_of(m): dict(zip(m.name, m.position)) for m in signals}
+    # the first command (and controller_state) of a stamp answers it: once the plant stops, the
+    # stale controller's zeros repeat the last answered stamp
+    answers, state = {}, {}
+    for m in commands:
+        answers.setdefault(stamp_of(m), m.position[0])
+    for m in signals:
+        state.setdefault(stamp_of(m), dict(zip(m.name, m.position)))
     delta_l, s = result.column("delta_l"), result.column("s")
     assert delta_l[0] == 0.0  # the delay line filling: the held zero
     compared = 0

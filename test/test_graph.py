@@ -189,7 +189,7 @@ def check_the_run_bag(out: Path, duration: float, metrics: dict) -> None:
                 stamps[connection.topic].add(message.header.stamp.sec * 10**9 + message.header.stamp.nanosec)
     for topic in ("/pendulum/joint_states", "/pendulum/command", "/pendulum/controller_state"):
         assert len(stamps[topic]) >= samples, (topic, len(stamps[topic]))  # every sample answered
-    assert counts["/pendulum/reference"] >= duration / 0.25 and counts["/clock"] >= 1
+    assert counts["/pendulum/reference"] >= 1 and counts["/clock"] >= 1
     run = load_run(out / "run.mcap")
     from_bag = bag_metrics(run)
     assert from_bag["window"] == metrics["window"]
@@ -197,6 +197,8 @@ def check_the_run_bag(out: Path, duration: float, metrics: dict) -> None:
         assert from_bag[key] == pytest.approx(metrics[key], rel=1e-12), key
     replayed = replay(out / "run.mcap")
     assert replayed.recorded.size == samples and replayed.max_difference <= 1e-9
+    # every sample's reference is in the bag's windows (the first window waited for the recorder)
+    assert replayed.reference_from_controller_state == 0 and replayed.unanswered == 0
 
 
 def test_realtime_run_reports_the_plant_latency(ros_env, tmp_path):
