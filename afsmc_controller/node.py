@@ -232,7 +232,7 @@ class AfsmcControllerNode(Node):
         self._window_bytes: bytes | None = None  # newest window, decoded when needed
         self._window_middle_ns = 0
 
-        # the hot loop's messages as CDR bytes of a fixed layout (see joint_state_cdr)
+        # the hot loop's messages as CDR bytes of a fixed layout (see pendulum_sim.cdr)
         self._measurement_layout = JointStateLayout([self.joint_name], positions=1, velocities=1)
         self._angle_layout = JointStateLayout([self.joint_name], positions=1)  # angle-only rigs
         self._command_layout = JointStateLayout([self.actuator_name], positions=1)

@@ -227,7 +227,7 @@ class PendulumSimNode(Node):
         self._published_wall = 0.0
         self._pace_origin: tuple[float, int] | None = None
 
-        # the hot loop's messages as CDR bytes of a fixed layout (see joint_state_cdr)
+        # the hot loop's messages as CDR bytes of a fixed layout (see pendulum_sim.cdr)
         self._state_layout = JointStateLayout([values["joint_name"]], positions=1,
                                               velocities=0 if values["sensor.angle_only"] else 1)
         self._state_bytes = b""  # the measurement published last (re-sent before the start)

@@ -27,7 +27,7 @@ node runs (`ros2 param set /pendulum/orbit_reference orbit P2a`) switches to the
 from the current sample on, blended over `transition` s so that phi_d, phi_dot_d and phi_ddot_d
 stay continuous (upo_reference.SwitchingReference); generic -> P1 -> P2 in one run is two sets.
 Samples are cached by absolute sample index, so consecutive overlapping windows evaluate each
-time once, and a window is packed into CDR bytes in one call (see trajectory_cdr).
+time once, and a window is packed into CDR bytes in one call (see pendulum_sim.cdr).
 """
 
 from __future__ import annotations
