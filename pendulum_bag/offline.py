@@ -64,9 +64,9 @@ def _offered(depth: int, reliability: str, durability: str) -> QosProfile:
 
 
 #: the QoS of the topic contract (DESIGN.md section 3)
-STREAM_QOS = _offered(100, "reliable", "volatile")
+STREAM_QOS = _offered(5000, "reliable", "volatile")  # ros_interface.STREAM_DEPTH
 REFERENCE_QOS = _offered(1, "reliable", "transient_local")
-CLOCK_QOS = _offered(10, "reliable", "volatile")
+CLOCK_QOS = _offered(1000, "reliable", "volatile")  # ros_interface.CLOCK_DEPTH
 QOS = {
     "/clock": CLOCK_QOS,
     f"{NAMESPACE}/joint_states": STREAM_QOS,

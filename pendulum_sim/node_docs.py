@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .ros_interface import STREAM_DEPTH, ParameterSpec, params_file_text
+from .ros_interface import CLOCK_DEPTH, STREAM_DEPTH, ParameterSpec, params_file_text
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -68,7 +68,7 @@ TOPICS = (
      "P_hat_0..P_hat_{N-1})",
      "afsmc_controller -> recorder", _STREAM),
     ("/clock", "rosgraph_msgs/Clock = t_k, at every sample (or every `clock_period`)",
-     "pendulum_sim -> the nodes on sim time", "reliable, volatile, depth 10"),
+     "pendulum_sim -> the nodes on sim time", f"reliable, volatile, keep_last {CLOCK_DEPTH}"),
 )
 
 

@@ -45,7 +45,9 @@ REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: /clock as the plant publishes it (the time source subscribes best effort, depth 1)
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+#: history of /clock: 1 s at 1 kHz, so that a recorder that stalls for a moment loses none
+CLOCK_DEPTH = 1000
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CLOCK_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 _TYPES = {

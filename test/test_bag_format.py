@@ -81,7 +81,7 @@ def test_type_hash_is_rihs01_of_the_type(type_name):
 def test_qos_yaml_is_rosbag2_version_9():
     text = ros2_format.dump_qos_profiles([STREAM_QOS])
     assert text == "\n".join([
-        "- history: keep_last", "  depth: 100", "  reliability: reliable", "  durability: volatile",
+        "- history: keep_last", "  depth: 5000", "  reliability: reliable", "  durability: volatile",
         "  deadline:", "    sec: 9223372036", "    nsec: 854775807",
         "  lifespan:", "    sec: 9223372036", "    nsec: 854775807",
         "  liveliness: automatic",
@@ -92,7 +92,7 @@ def test_qos_yaml_is_rosbag2_version_9():
                 STREAM_QOS]
     text = ros2_format.dump_qos_profiles(profiles)
     parsed = parse_qos(text)
-    assert [q.depth for q in parsed] == [0, 100]
+    assert [q.depth for q in parsed] == [0, 5000]
     assert parsed[0].reliability.name == "BEST_EFFORT"
     assert parsed[0].durability.name == "TRANSIENT_LOCAL"
     assert (parsed[0].deadline.sec, parsed[0].deadline.nsec) == (1, 500_000_000)
@@ -202,7 +202,7 @@ def test_offline_bag_is_written_like_rosbag2(offline_run):
     qos = {c.topic: parse_qos(c.metadata["offered_qos_profiles"])[0] for c in summary.channels.values()}
     assert qos["/pendulum/reference"].durability.name == "TRANSIENT_LOCAL"
     assert qos["/pendulum/reference"].depth == 1
-    assert qos["/pendulum/joint_states"].depth == 100
+    assert qos["/pendulum/joint_states"].depth == 5000  # the nodes' STREAM_QOS
     assert qos["/pendulum/joint_states"].reliability.name == "RELIABLE"
     # zstd chunks, none spanning a second of log time or more
     assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)

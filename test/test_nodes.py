@@ -568,3 +568,15 @@ def test_reference_switches_live_and_continuously(ros_env, tmp_path):
         results = probe.set_parameters("/pendulum/orbit_reference", [Parameter("orbit", value="nope")])
         assert not results[0].successful and "nope" in results[0].reason
         assert ref.stop(signal.SIGTERM) == 0
+
+
+def test_offline_bag_offers_the_nodes_qos():
+    """simulate's bag states the QoS the nodes offer (so a replay of it behaves like the graph)."""
+    from pendulum_bag import offline
+    from pendulum_sim.ros_interface import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+
+    for ours, nodes in ((offline.STREAM_QOS, STREAM_QOS), (offline.CLOCK_QOS, CLOCK_QOS),
+                        (offline.REFERENCE_QOS, REFERENCE_QOS)):
+        assert ours.depth == nodes.depth
+        assert ours.reliability == nodes.reliability.name.lower()
+        assert ours.durability == nodes.durability.name.lower()
