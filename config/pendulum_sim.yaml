@@ -66,6 +66,8 @@
       rate_limit: 0.0
       # first-order lag of the string actuator (0: none) [s], range [0.0, inf], read-only after start
       time_constant: 0.0
+    # the run starts (the first command is taken) only once this many subscriptions have met joint_states (>= 0; a launcher that records the run counts its recorders), so that no sample of the run goes unheard, range [0, inf], read-only after start
+    wait_for_subscribers: 0
     # wall time to wait for the command of a sample before holding the last one (> 0) [s], range [0.0, inf]
     lockstep_timeout: 1.0
     # lockstep pacing: sim seconds per wall second (0: as fast as possible), range [0.0, inf]

@@ -114,6 +114,7 @@ class RunOptions:
     stop_timeout: float = 5.0
     realtime_priority: int = 0
     bag: bool = True  # record every topic to DIR/run.mcap with the `recorder` executable
+    record: bool = True  # bringup records joint_states and controller_state itself
 
 
 REQUIRED = object()  # marks a parameter every node of the contract must declare
@@ -164,6 +165,11 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
                                                                       "phase")},
     }
     wanted[PLANT] = {name: (value, REQUIRED) for name, value in plant_wanted.items()}
+    # the run starts once everyone who must hear it from its first sample listens: the
+    # controller, bringup's own recording (it also drives a controller-less plant) and the bag
+    listeners = (int(scenario.controller_enabled) + int(options.bag)
+                 + int(options.record or not scenario.controller_enabled))
+    wanted[PLANT]["wait_for_subscribers"] = (listeners, 0)
     wanted[PLANT]["realtime_priority"] = (options.realtime_priority, 0)
     sensor = getattr(plant, "sensor", SensorConfig())
     ideal_sensor = SensorConfig(seed=sensor.seed)
@@ -713,7 +719,7 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
     from rclpy.signals import SignalHandlerOptions
 
     if not record:
-        options = dataclasses.replace(options, bag=False)  # nothing recorded: no bag either
+        options = dataclasses.replace(options, bag=False, record=False)  # nothing recorded, no bag
     timing = scenario.timing
     steps = timing.steps_for(duration)
     stamps = [timing.stamp_ns(k) for k in range(steps + 1)]

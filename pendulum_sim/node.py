@@ -146,6 +146,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   read_only=True),
     ParameterSpec("actuator.time_constant", "double", ActuatorConfig.time_constant, "s",
                   "first-order lag of the string actuator (0: none)", minimum=0.0, read_only=True),
+    ParameterSpec("wait_for_subscribers", "int", 0, "",
+                  "the run starts (the first command is taken) only once this many subscriptions "
+                  "have met joint_states (>= 0; a launcher that records the run counts its "
+                  "recorders), so that no sample of the run goes unheard", minimum=0, read_only=True),
     ParameterSpec("lockstep_timeout", "double", 1.0, "s",
                   "wall time to wait for the command of a sample before holding the last one (> 0)",
                   minimum=0.0),
@@ -252,6 +256,7 @@ class PendulumSimNode(Node):
     # parameters ---------------------------------------------------------------------------
     def _apply_live(self, values: dict) -> None:
         self._timeout = values["lockstep_timeout"]
+        self.wait_for_subscribers = values["wait_for_subscribers"]
         self._real_time_factor = values["real_time_factor"]
         duration = values["duration"]
         self._last_step = self._timing.steps_for(duration) if duration > 0.0 else None
@@ -384,9 +389,14 @@ class PendulumSimNode(Node):
             return None
         return position[index]
 
+    def _everyone_listens(self) -> bool:
+        """True once wait_for_subscribers subscriptions have met joint_states (the run may start)."""
+        return self._state_publisher.get_subscription_count() >= self.wait_for_subscribers
+
     def _on_command_lockstep(self, stamp_ns: int, value: float) -> None:
-        if stamp_ns != self._stamp_ns or self._answered:
-            self.ignored_commands += 1
+        if stamp_ns != self._stamp_ns or self._answered or (
+                not self.started and not self._everyone_listens()):
+            self.ignored_commands += 1  # (before the start: answered again on the next re-send)
             return
         self.plant.set_command(value)
         self._answered = True
@@ -398,7 +408,8 @@ class PendulumSimNode(Node):
     def _on_command_realtime(self, stamp_ns: int, value: float) -> None:
         # the latest command wins, also one that answers an earlier sample and comes late;
         # commands older than the one applied, or for samples not yet published, are ignored
-        if stamp_ns <= self._applied_ns or stamp_ns > self._stamp_ns:
+        if stamp_ns <= self._applied_ns or stamp_ns > self._stamp_ns or (
+                not self.started and not self._everyone_listens()):
             self.ignored_commands += 1
             return
         self._applied_ns = stamp_ns
