@@ -164,25 +164,27 @@ def config_directories(subdir: str | os.PathLike) -> list[Path]:
     return directories
 
 
-def scenario_directories() -> list[Path]:
-    """Return where shipped scenarios are looked up: the installed share dir, then the source tree."""
-    return config_directories(SCENARIO_DIR)
-
-
-def resolve_scenario_path(name_or_file: str | os.PathLike) -> Path:
-    """Return the file of a scenario given as a path or as a shipped scenario's name."""
+def resolve_config_file(name_or_file: str | os.PathLike, subdir: str | Path, what: str,
+                        error: type[Exception]) -> Path:
+    """Return the file a `what` is given as: a path, or the name of a shipped `subdir/NAME.yaml`
+    (see config_directories); raise `error` naming the known ones when there is none."""
     candidate = Path(name_or_file)
     if candidate.suffix in (".yaml", ".yml") or candidate.exists():
         if not candidate.is_file():
-            raise ScenarioError(f"scenario file {candidate} does not exist")
+            raise error(f"{what} file {candidate} does not exist")
         return candidate
-    searched = scenario_directories()
+    searched = config_directories(subdir)
     for directory in searched:
         path = directory / f"{name_or_file}.yaml"
         if path.is_file():
             return path
     known = sorted({p.stem for d in searched if d.is_dir() for p in d.glob("*.yaml")})
-    raise ScenarioError(f"no scenario named {str(name_or_file)!r}; known: {known}")
+    raise error(f"no {what} named {str(name_or_file)!r}; known: {known}")
+
+
+def resolve_scenario_path(name_or_file: str | os.PathLike) -> Path:
+    """Return the file of a scenario given as a path or as a shipped scenario's name."""
+    return resolve_config_file(name_or_file, SCENARIO_DIR, "scenario", ScenarioError)
 
 
 def load_scenario(name_or_file: str | os.PathLike) -> Scenario:

@@ -226,27 +226,11 @@ def _orbit_from_mapping(item: Mapping[str, Any], section: StroboscopicSection, w
     return orbit
 
 
-def catalog_directories() -> list[Path]:
-    """Return where shipped catalogs are looked up: the installed share dir's config/, then the
-    source tree's."""
-    from pendulum_sim.scenario import config_directories
-
-    return config_directories(CATALOG_DIR)
-
-
 def resolve_catalog_path(name_or_file: str | os.PathLike = DEFAULT_CATALOG) -> Path:
     """Return the file of a catalog given as a path or as a shipped catalog's name."""
-    candidate = Path(name_or_file)
-    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
-        if not candidate.is_file():
-            raise CatalogError(f"catalog file {candidate} does not exist")
-        return candidate
-    searched = catalog_directories()
-    for directory in searched:
-        path = directory / f"{name_or_file}.yaml"
-        if path.is_file():
-            return path
-    raise CatalogError(f"no catalog named {str(name_or_file)!r} in {[str(d) for d in searched]}")
+    from pendulum_sim.scenario import resolve_config_file
+
+    return resolve_config_file(name_or_file, CATALOG_DIR, "catalog", CatalogError)
 
 
 _CACHE: dict[tuple[str, float], UpoCatalog] = {}
