@@ -65,6 +65,8 @@ LOG = logging.getLogger(__name__)
 
 PLANT, CONTROLLER, REFERENCE = "pendulum_sim", "afsmc_controller", "orbit_reference"
 BAG_RECORDER = "recorder"
+#: wall time [s] the nodes stay up after the run so that the bag's recorder catches up
+BAG_DRAIN_TIME = 3.0
 #: the node of `recorder` that holds its subscriptions (pendulum_bag.recorder)
 BAG_RECORDER_SUBSCRIBER = "pendulum_recorder_subscriptions"
 #: executable (console script) of each process, as `ros2 run afsmc_pendulum <exe>` names it
@@ -864,8 +866,10 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
                         break
             finally:
                 bar.close()
-            # the last messages of the run may still be in flight on the other topics
-            spin_for(executor, 0.2)
+            # the last messages of the run may still be in flight on the other topics; a
+            # recorder that fell behind on a loaded machine drains what the nodes' writers still
+            # hold before they are stopped (a stopped writer takes its history with it)
+            spin_for(executor, BAG_DRAIN_TIME if bag_process is not None else 0.2)
         finally:
             statuses = stop_processes([p for p in processes.values() if p is not bag_process],
                                       options.stop_timeout)

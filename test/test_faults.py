@@ -312,7 +312,9 @@ def _params_files(tmp_path: Path, scenario: str, mode: str, duration: float,
     from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
     from pendulum_sim.instruments import SensorConfig
     from pendulum_sim.scenario import load_scenario
-    options = RunOptions(mode=mode, real_time_factor=real_time_factor)
+    # the nodes of these tests are started by hand: the plant and the reference wait for the
+    # controller only (not for bringup's recordings)
+    options = RunOptions(mode=mode, real_time_factor=real_time_factor, bag=False, record=False)
     loaded = load_scenario(scenario)
     ideal = replace(loaded, plant=replace(loaded.plant, sensor=SensorConfig()))
     params = node_parameters(ideal, duration, options)
