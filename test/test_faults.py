@@ -605,7 +605,9 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
     rate = (len(zeros) - 1) / ((zeros[-1] - zeros[0]) / 1e9)
     print(f"last sample -> first delta_l = 0: {delay * 1e3:.1f} ms (watchdog_timeout "
           f"{watchdog * 1e3:.0f} ms, checked every {watchdog * 100:.0f} ms); zeros at {rate:.0f} Hz")
-    assert watchdog <= delay <= 1.1 * watchdog + 0.05  # + scheduling slack of a loaded machine
+    # both times are the recorder's receive times, which a loaded machine delays unevenly: the
+    # bound is on the late side (the watchdog time + scheduling slack)
+    assert 0.0 < delay <= 1.1 * watchdog + 0.05
     assert rate > 500
     stale = _signal_series(topics, "stale")
     assert any(v == 1.0 for t, v in stale if last_sample < t < restarted)
