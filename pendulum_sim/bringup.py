@@ -44,7 +44,6 @@ import os
 import re
 import shutil
 import signal
-import struct
 import subprocess
 import sys
 import time
@@ -56,6 +55,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from .cdr import header_stamp_ns
 from .closed_loop import COLUMNS, compute_metrics, write_metrics, write_trajectory
 from .plant import time_from_nanoseconds
 from .scenario import PACKAGE, Scenario, ScenarioError, load_scenario
@@ -407,13 +407,6 @@ class SignalGuard:
 
 # --- the recorder --------------------------------------------------------------------------------
 
-def cdr_stamp_ns(data: bytes) -> int:
-    """Return header.stamp [ns] of a serialized message that starts with std_msgs/Header."""
-    little = data[1] & 1
-    sec, nanosec = struct.unpack_from("<iI" if little else ">iI", data, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
 @dataclass
 class Recording:
     """What the recorder received: serialized messages by stamp [ns], and wall receive times."""
@@ -472,7 +465,7 @@ class GraphRecorder:
 
     # callbacks: keep them short; messages are decoded after the run
     def _on_joint_states(self, data: bytes) -> None:
-        stamp = cdr_stamp_ns(data)
+        stamp = header_stamp_ns(data)
         rec = self.recording
         if stamp not in rec.joint_states:
             rec.joint_states[stamp] = data
@@ -482,10 +475,10 @@ class GraphRecorder:
             self.send_zero_command(stamp)
 
     def _on_controller_state(self, data: bytes) -> None:
-        self.recording.controller_state.setdefault(cdr_stamp_ns(data), data)
+        self.recording.controller_state.setdefault(header_stamp_ns(data), data)
 
     def _on_command(self, data: bytes) -> None:
-        stamp = cdr_stamp_ns(data)
+        stamp = header_stamp_ns(data)
         if stamp not in self.recording.commands:
             self.recording.commands[stamp] = data
             self.recording.command_received_ns[stamp] = time.monotonic_ns()

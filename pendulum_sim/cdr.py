@@ -54,6 +54,14 @@ _UINT32 = struct.Struct("<I")
 _CLOCK = struct.Struct("<4siI")
 
 
+def header_stamp_ns(data: bytes | memoryview) -> int:
+    """Return header.stamp [ns] of a serialized message that starts with std_msgs/Header
+    (either byte order, as the encapsulation header says)."""
+    little = data[1] & 1
+    sec, nanosec = struct.unpack_from("<iI" if little else ">iI", data, 4)
+    return sec * NANOSECONDS_PER_SECOND + nanosec
+
+
 def split_nanoseconds(nanoseconds: int) -> tuple[int, int]:
     """Return (sec, nanosec) of a time in integer nanoseconds, 0 <= nanosec < 1e9."""
     return divmod(int(nanoseconds), NANOSECONDS_PER_SECOND)

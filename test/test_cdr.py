@@ -5,6 +5,7 @@ the fixed layouts of the hot loop and the reference windows write the same bytes
 from __future__ import annotations
 
 import math
+import struct
 
 import pytest
 
@@ -253,3 +254,12 @@ def test_window_sample_is_exact_on_samples_and_hermite_between():
     window = decode_window(encode_window(0, "p", times, cubic, [3 * (t / 1e9) ** 2 for t in times],
                                          [0.0] * 4))
     assert window.sample(1_500_000).phi == pytest.approx(1.5e-3 ** 3, rel=1e-12)
+
+
+def test_header_stamp_is_read_in_either_byte_order():
+    from pendulum_sim.cdr import header_stamp_ns, joint_state
+
+    little = joint_state(3_000_000_007, ["pendulum"], [1.0], [2.0])
+    assert header_stamp_ns(little) == 3_000_000_007
+    big = b"\x00\x00\x00\x00" + struct.pack(">iI", 3, 7)
+    assert header_stamp_ns(big) == 3_000_000_007
