@@ -53,12 +53,16 @@ no second adaptation step: its cached command is re-sent, so a plant that missed
 (counted apart, not a fault). Until a window covers the stamp the node publishes nothing and
 warns (throttled); it answers the newest waiting measurement as soon as such a window arrives.
 
-Watchdog: when no measurement has been answered for `watchdog_timeout` seconds of steady
-(wall) time (checked every watchdog_timeout / 10; armed once two samples of a time base have
-been answered, so not while a plant re-sends its first sample until it is heard), the node goes
-stale: it warns, commands delta_l = 0 once per control_period stamped with the last answered
-measurement's stamp (so a lockstep plant never takes one for the answer to a newer sample), and
-publishes controller_state with stale = 1 beside them. Steady time, not ROS time: with sim
+Watchdog: delta_l = 0 is commanded before `watchdog_timeout` seconds of steady (wall) time
+have passed without an answered measurement. The silence is checked every watchdog_timeout / 10,
+and the node goes stale at the first check that finds 0.8 watchdog_timeout of it (so between
+0.8 and 0.9 of the timeout): the first zero leaves within the timeout of the last sample, the
+last tenth kept for the check's own scheduling and the sample's delivery. The watchdog is armed
+once two samples of a time base have been answered (not while a plant re-sends its first sample
+until it is heard). Stale, it warns, commands
+delta_l = 0 once per control_period stamped with the last answered measurement's stamp (so a
+lockstep plant never takes one for the answer to a newer sample), and publishes controller_state
+with stale = 1 beside them. Steady time, not ROS time: with sim
 time a dead plant also stops /clock, and a rig's driver that hangs must still be caught. The
 first valid measurement after a stale period ends it. Its stamp decides what resumes, by sample
 time: newer than the last answered by at most watchdog_timeout, the samples never stopped
@@ -128,6 +132,10 @@ SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s",
            "output_enabled")
 #: a trip is checked this many times per watchdog_timeout
 WATCHDOG_CHECKS = 10
+#: stale from a silence of watchdog_timeout less this many check periods: the first zero then
+#: leaves 0.8 to 0.9 of the timeout after the last answered measurement, a tenth of it kept
+#: for the check's own scheduling and the measurement's delivery
+WATCHDOG_MARGIN = 2
 #: at most one warning per rejection kind in this many seconds [s]
 WARN_PERIOD = 2.0
 
@@ -177,8 +185,9 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("actuator_name", "string", "string_actuator", "", "actuator named in command",
                   read_only=True),
     ParameterSpec("watchdog_timeout", "double", 0.05, "s",
-                  "wall (steady-clock) time without an answered measurement after which "
-                  "delta_l = 0 is commanded at the control rate and the state is stale (> 0)",
+                  "longest wall (steady-clock) time without an answered measurement before "
+                  "delta_l = 0 is commanded at the control rate and the state is stale (> 0; "
+                  "checked every tenth of it)",
                   minimum=0.0, read_only=True),
     realtime_priority_spec(),
 )
@@ -248,7 +257,8 @@ class AfsmcControllerNode(Node):
         self.create_service(Trigger, "~/reset_adaptation", self._on_reset_adaptation)
         # the watchdog runs on the steady clock: with sim time a dead plant also stops /clock
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        self._watchdog_timer = self.create_timer(self.watchdog_timeout / WATCHDOG_CHECKS,
+        self._watchdog_check_period = self.watchdog_timeout / WATCHDOG_CHECKS
+        self._watchdog_timer = self.create_timer(self._watchdog_check_period,
                                                  self._on_watchdog, clock=steady)
         self._stale_timer = self.create_timer(self.controller.config.control_period,
                                               self._on_stale_tick, clock=steady)
@@ -420,7 +430,7 @@ class AfsmcControllerNode(Node):
         if not self._armed or self.stale:
             return
         silence = time.monotonic() - self._last_answer_wall
-        if silence >= self.watchdog_timeout:
+        if silence >= self.watchdog_timeout - WATCHDOG_MARGIN * self._watchdog_check_period:
             self.stale = True
             self._resync = True
             self.watchdog_trips += 1

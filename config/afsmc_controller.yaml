@@ -59,7 +59,7 @@
     joint_name: "pendulum"
     # actuator named in command, read-only after start
     actuator_name: "string_actuator"
-    # wall (steady-clock) time without an answered measurement after which delta_l = 0 is commanded at the control rate and the state is stale (> 0) [s], range [0.0, inf], read-only after start
+    # longest wall (steady-clock) time without an answered measurement before delta_l = 0 is commanded at the control rate and the state is stale (> 0; checked every tenth of it) [s], range [0.0, inf], read-only after start
     watchdog_timeout: 0.05
     # SCHED_FIFO priority of every thread of the process (1..99; 0: normal scheduling); needs CAP_SYS_NICE, else a warning, range [0, 99], read-only after start
     realtime_priority: 0

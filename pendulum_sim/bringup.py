@@ -28,6 +28,11 @@ the plant on its wall-clock timer (delta_l in a row is the controller's answer t
 which the plant applies from when it arrives), and bringup reports the command latency that the
 plant measured (publishing t_k -> receiving its command) beside its own probe.
 
+A node that dies during the run (a killed plant, say) ends it with status 1, but not at once:
+the others stay up BAG_DRAIN_TIME s more, as they would beside a rig whose driver died, so the
+bag records their reaction (the controller's watchdog commanding delta_l = 0) and is closed
+whole; no trajectory.csv is written for the cut run.
+
 Exit status: 0 done; 1 a node died, the graph did not come up, the run stalled or lost samples;
 2 bad arguments or a scenario the nodes cannot run (e.g. a sensor model the plant node lacks);
 128 + signal number when SIGINT / SIGTERM / SIGHUP stopped it (every node is stopped first).
@@ -87,6 +92,14 @@ EXIT_ERROR, EXIT_USAGE = 1, 2
 
 class BringupError(RuntimeError):
     """A run that cannot start or complete; the message is the one line the user sees."""
+
+
+class NodeExited(BringupError):
+    """A node of the graph exited by itself (or was killed) while the graph ran."""
+
+    def __init__(self, message: str, node: str) -> None:
+        super().__init__(message)
+        self.node = node
 
 
 class UnsupportedScenario(BringupError):
@@ -744,8 +757,8 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             code = p.returncode()
             if code is not None:
                 last = p.last_log_line()
-                raise BringupError(f"node {p.name} exited with status {code} {what}"
-                                   f" (log {p.log_path}{': ' + last if last else ''})")
+                raise NodeExited(f"node {p.name} exited with status {code} {what}"
+                                 f" (log {p.log_path}{': ' + last if last else ''})", p.name)
 
     bag_process = None
     if options.bag and record:
@@ -841,7 +854,19 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
                 while record:
                     spin_for(executor, 0.1)
                     guard.check("during the run")
-                    check_alive("during the run")
+                    try:
+                        check_alive("during the run")
+                    except NodeExited as error:
+                        if bag_process is None or error.node == BAG_RECORDER \
+                                or bag_process.returncode() is not None:
+                            raise
+                        # as on a rig whose driver died: the others go on (the controller's
+                        # watchdog commands delta_l = 0) and the bag records how they react
+                        log(f"{error}; keeping the other nodes up {BAG_DRAIN_TIME:g} s so that the "
+                            f"bag records how the graph reacts, then stopping")
+                        spin_for(executor, BAG_DRAIN_TIME)
+                        raise NodeExited(f"{error}; the bag {out / 'run.mcap'} holds the run up to it "
+                                         "and the graph's reaction", error.node) from None
                     now = time.monotonic()
                     if watch is not None:
                         watch.check(now)

@@ -401,8 +401,7 @@ class PendulumSimNode(Node):
         self.plant.set_command(value)
         self._answered = True
         if not self.started:
-            self.started = True
-            self._start_wall = time.monotonic()
+            self._start()
         self._step()
 
     def _on_command_realtime(self, stamp_ns: int, value: float) -> None:
@@ -419,9 +418,13 @@ class PendulumSimNode(Node):
         self.latencies.append(time.monotonic() - self._published_wall)
         self._answered = True
         if not self.started:
-            self.started = True
-            self._start_wall = time.monotonic()
+            self._start()
             self._tick_timer.reset()
+
+    def _start(self) -> None:
+        self.started = True
+        self._start_wall = time.monotonic()
+        self.get_logger().info(f"first command came: running from t = {self.plant.time} s")
 
     def _on_tick(self) -> None:
         if not self._answered:

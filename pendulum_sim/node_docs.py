@@ -36,7 +36,7 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   nothing until a window covers the stamp; NaN/inf, other-joint, empty or mismatched and
   backwards-stamped measurements are rejected and counted per kind; gains and output limits
   change live (checked by building an AfsmcConfig; a refusal gives its reason). A watchdog
-  commands delta_l = 0 when nothing was answered for `watchdog_timeout` (steady time) and
+  commands delta_l = 0 before `watchdog_timeout` (steady time) passes with nothing answered and
   resumes on the next measurement, on its time base. Services `~/enable_output`
   (std_srvs/SetBool) and `~/reset_adaptation` (std_srvs/Trigger). See docs/rig.md.
 - **orbit_reference** (`upo_planner/reference_node.py`): windows of any OrbitReference

@@ -258,6 +258,71 @@ def test_nodes_die_with_a_killed_bringup(ros_env, tmp_path):
         assert_no_process_left(run)
 
 
+def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros_env, tmp_path):
+    """SIGKILL the plant of a realtime bringup mid-run, as a rig's driver dies: bringup keeps the
+    others up while the bag records their reaction, then ends with status 1 naming the plant;
+    the bag (readable by rosbags) ends on delta_l = 0, only zeros once the first zero is sent
+    (about the watchdog time after the last sample, both send times: the bag's publish_time),
+    at the control rate, with stale = 1."""
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    from pendulum_sim.cdr import JointStateLayout
+
+    package_prefix(ros_env)
+    watchdog = 0.05  # the controller's default watchdog_timeout [s]
+    with Bringup(ros_env, tmp_path / "run", "--duration", "600", "--mode", "realtime") as run:
+        deadline = time.monotonic() + RUN_TIMEOUT
+        plant_log = run.out / "logs" / "pendulum_sim.log"
+        while time.monotonic() < deadline and run.process.poll() is None and not (
+                plant_log.is_file() and "first command came" in plant_log.read_text(errors="replace")):
+            time.sleep(0.2)
+        assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+        time.sleep(2.0)  # two seconds of control
+        os.kill(run.node_pids()["pendulum_sim"], signal.SIGKILL)
+        code = run.wait()
+        assert code == 1, run.stderr[-2000:]
+        last = run.stderr.strip().splitlines()[-1]
+        assert "node pendulum_sim exited with status -9" in last and "run.mcap" in last, last
+        assert_no_process_left(run)
+    assert not (run.out / "trajectory.csv").exists()
+    bag = run.out / "run.mcap"
+    samples, commands, stale = [], [], []
+    command_layout = JointStateLayout(["string_actuator"], positions=1)
+    with open(bag, "rb") as handle:
+        for _, channel, message in make_reader(handle).iter_messages(log_time_order=False):
+            if channel.topic == "/pendulum/joint_states":
+                samples.append(message.publish_time)
+            elif channel.topic == "/pendulum/command":
+                commands.append((message.publish_time, command_layout.decode(message.data)[1][0]))
+            elif channel.topic == "/pendulum/controller_state":
+                stale.append((message.publish_time, message.data))
+    with AnyReader([bag]) as reader:  # an independent reader decodes the whole bag
+        decoded = sum(1 for c, _, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
+    assert decoded >= len(samples) + len(commands) + len(stale)
+    commands.sort()
+    last_sample = max(samples)
+    assert len(samples) > 1000 and commands[-1][1] == 0.0, "the bag ends on delta_l = 0"
+    after = [(t, v) for t, v in commands if t > last_sample]
+    first_zero = next(t for t, v in after if v == 0.0)
+    assert all(v == 0.0 for t, v in after if t >= first_zero), "only zeros once the watchdog acts"
+    delay = (first_zero - last_sample) * 1e-9
+    zeros = [t for t, v in after if v == 0.0]
+    rate = (len(zeros) - 1) / ((zeros[-1] - zeros[0]) * 1e-9)
+    print(f"last sample sent -> first delta_l = 0 sent: {delay * 1e3:.1f} ms (watchdog_timeout "
+          f"{watchdog * 1e3:.0f} ms); {len(zeros)} zeros at {rate:.0f} Hz")
+    # the zero leaves at the last watchdog check before the timeout; a host that stalls the
+    # controller's process delays that check, so the bound here has slack (bench/faults.py
+    # measures the delays of repeated kills against the watchdog time)
+    assert 0.0 < delay <= watchdog + 0.05
+    assert rate > 500
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    final = deserialize_message(max(stale)[1], JointState)
+    signals = dict(zip(final.name, final.position))
+    assert signals["stale"] == 1.0 and signals["watchdog_trips"] >= 1.0
+
+
 def _reference_streaming(out: Path) -> bool:
     """True once the last node is up: the reference streams, the controller answers, the loop runs."""
     log = out / "logs" / "orbit_reference.log"
