@@ -68,6 +68,10 @@
       time_constant: 0.0
     # the run starts (the first command is taken) only once this many subscriptions have met joint_states (>= 0; a launcher that records the run counts its recorders), so that no sample of the run goes unheard, range [0, inf], read-only after start
     wait_for_subscribers: 0
+    # also publish the true state on true_state at every sample (simulation only), read-only after start
+    publish_true_state: false
+    # with publish_true_state, the run starts only once this many subscriptions have also met true_state (>= 0), range [0, inf], read-only after start
+    wait_for_true_state_subscribers: 0
     # wall time to wait for the command of a sample before holding the last one (> 0) [s], range [0.0, inf]
     lockstep_timeout: 1.0
     # lockstep pacing: sim seconds per wall second (0: as fast as possible), range [0.0, inf]

@@ -190,11 +190,10 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
     ideal_sensor = SensorConfig(seed=sensor.seed)
     if sensor != ideal_sensor:
         # simulate's rows hold the true state at t_k; with a sensor model joint_states carries the
-        # measurement (quantised, noisy, delayed, maybe without rate) and no topic the true state
-        raise UnsupportedScenario(
-            f"scenario {scenario.name} has a sensor model: joint_states then carries the measurement, "
-            "and the plant publishes no true state, so the rows of simulate (the true phi, phi_dot "
-            "at t_k) cannot be recorded from the graph (simulate runs it offline)")
+        # measurement (quantised, noisy, delayed, maybe without rate): the rows then come from
+        # the plant's true_state, which bringup's recording and the bag hear from the first sample
+        wanted[PLANT]["publish_true_state"] = (True, False)
+        wanted[PLANT]["wait_for_true_state_subscribers"] = (int(options.bag) + int(options.record), 0)
     wanted[PLANT].update({f"sensor.{k}": (v, getattr(ideal_sensor, k)) for k, v in sensor.as_dict().items()})
     actuator = getattr(plant, "actuator", ActuatorConfig())
     wanted[PLANT].update({f"actuator.{k}": (v, getattr(ActuatorConfig(), k))
@@ -425,6 +424,8 @@ class Recording:
     """What the recorder received: serialized messages by stamp [ns], and wall receive times."""
 
     joint_states: dict[int, bytes] = field(default_factory=dict)
+    #: the plant's true_state by stamp (runs with a sensor model: the rows' phi, phi_dot)
+    true_state: dict[int, bytes] = field(default_factory=dict)
     controller_state: dict[int, bytes] = field(default_factory=dict)
     commands: dict[int, bytes] = field(default_factory=dict)
     received_ns: dict[int, int] = field(default_factory=dict)
@@ -437,7 +438,8 @@ class GraphRecorder:
     """bringup's own node: checks the graph, records its topics, drives a controller-less lockstep."""
 
     def __init__(self, namespace: str, nodes: Sequence[str], drive_commands: bool,
-                 record_reference: bool, probe_commands: bool = False, record: bool = True) -> None:
+                 record_reference: bool, probe_commands: bool = False, record: bool = True,
+                 true_state: bool = False) -> None:
         import rclpy
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -453,12 +455,16 @@ class GraphRecorder:
         stream_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
         self.topic = {name: f"{self.namespace}/{name}"
-                      for name in ("joint_states", "command", "controller_state", "reference")}
+                      for name in ("joint_states", "true_state", "command", "controller_state",
+                                   "reference")}
         self.topic["clock"] = "/clock"
         self.subscriptions = {}
         if record or drive_commands:
             self.subscriptions["joint_states"] = self.node.create_subscription(
                 JointState, self.topic["joint_states"], self._on_joint_states, qos, raw=True)
+        if record and true_state:
+            self.subscriptions["true_state"] = self.node.create_subscription(
+                JointState, self.topic["true_state"], self._on_true_state, qos, raw=True)
         if record:
             self.subscriptions["controller_state"] = self.node.create_subscription(
                 JointState, self.topic["controller_state"], self._on_controller_state, qos, raw=True)
@@ -486,6 +492,9 @@ class GraphRecorder:
         rec.latest_stamp_ns = stamp if rec.latest_stamp_ns is None else max(rec.latest_stamp_ns, stamp)
         if self.driving:
             self.send_zero_command(stamp)
+
+    def _on_true_state(self, data: bytes) -> None:
+        self.recording.true_state.setdefault(header_stamp_ns(data), data)
 
     def _on_controller_state(self, data: bytes) -> None:
         self.recording.controller_state.setdefault(header_stamp_ns(data), data)
@@ -544,7 +553,8 @@ class GraphRecorder:
             wanted_pubs, wanted_subs = needs[name]
             missing += [f"{name} does not publish {x}" for x in sorted(wanted_pubs - pubs)]
             missing += [f"{name} does not subscribe to {x}" for x in sorted(wanted_subs - subs)]
-        matched = {"joint_states": PLANT, "controller_state": CONTROLLER, "command": CONTROLLER}
+        matched = {"joint_states": PLANT, "true_state": PLANT, "controller_state": CONTROLLER,
+                   "command": CONTROLLER}
         for key, owner in matched.items():
             if owner in nodes and key in self.subscriptions \
                     and self.subscriptions[key].get_publisher_count() < 1:
@@ -595,11 +605,15 @@ class Rows:
 
 
 def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
-                  reference: bool) -> Rows:
+                  reference: bool, delay_periods: int = 0, true_state: bool = False) -> Rows:
     """Return one row per sample stamp: joint_states(t_k) + controller_state(t_k), as `simulate`.
 
     Without a controller the row carries delta_l = 0 and NaN for s and p_hat (as `simulate`), and
-    the reference, if any, from the streamed windows.
+    the reference, if any, from the streamed windows. With a sensor model (`true_state`) the
+    state comes from the plant's true_state(t_k); with a measurement delay of d periods the
+    command and signals of row k answer the measurement of t_k-d (controller_state(t_k-d):
+    what the controller sent at step k), rows k < d hold the zero the plant stepped on with
+    (s and p_hat NaN, as `simulate`), and the reference at t_k comes from the streamed windows.
     """
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
@@ -607,19 +621,24 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
     nan = math.nan
     rows, missing_states, missing_controller = [], [], []
     index: dict[str, int] | None = None
-    table = reference_table(recording.references) if (reference and not controller) else {}
-    for stamp in stamps:
-        data = recording.joint_states.get(stamp)
+    windows = reference and (not controller or delay_periods > 0)
+    table = reference_table(recording.references) if windows else {}
+    states = recording.true_state if true_state else recording.joint_states
+    for k, stamp in enumerate(stamps):
+        data = states.get(stamp)
         if data is None:
             missing_states.append(stamp)
             continue
         state = deserialize_message(data, JointState)
         t = time_from_nanoseconds(stamp)
         phi, phi_dot = state.position[0], (state.velocity[0] if len(state.velocity) else nan)
-        if controller:
-            cs_data = recording.controller_state.get(stamp)
+        if controller and k < delay_periods:  # the delay line filling: nothing to answer yet
+            rows.append((t, phi, phi_dot, *table.get(stamp, (nan, nan, nan)), 0.0, nan, nan))
+        elif controller:
+            answered = stamps[k - delay_periods]
+            cs_data = recording.controller_state.get(answered)
             if cs_data is None:
-                missing_controller.append(stamp)
+                missing_controller.append(answered)
                 continue
             cs = deserialize_message(cs_data, JointState)
             if index is None:
@@ -628,8 +647,9 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
                 if absent:
                     raise BringupError(f"controller_state lacks the signals {absent}; has {list(cs.name)}")
             signals = {col: cs.position[index[sig]] for col, sig in STATE_SIGNALS.items()}
-            rows.append((t, phi, phi_dot, signals["phi_ref"], signals["phi_dot_ref"],
-                         signals["phi_ddot_ref"], signals["delta_l"], signals["s"], signals["p_hat"]))
+            ref = (table.get(stamp, (nan, nan, nan)) if windows else
+                   (signals["phi_ref"], signals["phi_dot_ref"], signals["phi_ddot_ref"]))
+            rows.append((t, phi, phi_dot, *ref, signals["delta_l"], signals["s"], signals["p_hat"]))
         else:
             ref = table.get(stamp, (nan, nan, nan)) if reference else (nan, nan, nan)
             rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
@@ -733,6 +753,9 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
     stamps = [timing.stamp_ns(k) for k in range(steps + 1)]
     t_end = time_from_nanoseconds(stamps[-1])
     params = node_parameters(scenario, duration, options)
+    # a sensor model: the rows' state from the plant's true_state, commands d periods behind
+    true_state = bool(params[PLANT].get("publish_true_state", False))
+    delay_periods = int(params[PLANT].get("sensor.delay_periods", 0))
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.spec, sort_keys=False))
@@ -782,9 +805,10 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
         try:
             uncontrolled = CONTROLLER not in processes
             recorder = GraphRecorder(options.namespace, list(processes), drive_commands=uncontrolled,
-                                     record_reference=REFERENCE in processes and uncontrolled,
+                                     record_reference=REFERENCE in processes and (
+                                         uncontrolled or delay_periods > 0),
                                      probe_commands=record and options.mode == "realtime",
-                                     record=record)
+                                     record=record, true_state=true_state)
             executor = EventsExecutor()
             executor.add_node(recorder.node)
 
@@ -828,6 +852,8 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             wait_for(first_nodes, "waiting for the plant and the controller")
             if bag_process is not None:  # the streams must reach the bag from their first sample
                 streams = [recorder.topic["joint_states"], recorder.topic["clock"]]
+                if true_state:
+                    streams.append(recorder.topic["true_state"])
                 if CONTROLLER in processes:
                     streams += [recorder.topic["command"], recorder.topic["controller_state"]]
                 wait_for_log(bag_process, [f"matched {topic}" for topic in streams],
@@ -879,8 +905,9 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
                               else f"t = {time_from_nanoseconds(last_stamp):g} s")
                         raise BringupError(f"the plant's time stopped at {at} "
                                            f"for {options.stall_timeout:g} s")
-                    if stamps[-1] in rec.joint_states and (
-                            not need_controller or stamps[-1] in rec.controller_state):
+                    last_answered = stamps[max(0, len(stamps) - 1 - delay_periods)]
+                    if stamps[-1] in (rec.true_state if true_state else rec.joint_states) and (
+                            not need_controller or last_answered in rec.controller_state):
                         break
             finally:
                 bar.close()
@@ -906,7 +933,8 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
         plant_report = parse_plant_summary(processes[PLANT].log_path) or {}
         return RunRecord(scenario, duration, None, None, math.nan,
                          plant_report.get("steps_per_second", math.nan), None, out, graph_up, plant_report)
-    rows = assemble_rows(rec, stamps, need_controller, scenario.reference is not None)
+    rows = assemble_rows(rec, stamps, need_controller, scenario.reference is not None,
+                         delay_periods, true_state)
     # the loop runs from the first command on: time it from sample 1 (sample 0 waits for the graph)
     received = [s for s in stamps[1:] if s in rec.received_ns]
     wall = (rec.received_ns[received[-1]] - rec.received_ns[received[0]]) * 1e-9 if len(received) > 1 else 0.0

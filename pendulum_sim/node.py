@@ -13,6 +13,10 @@ Topics (relative names land in the node's namespace, /pendulum by default):
   run on the plant's time (this node itself runs on system time); before the first command it
   holds /clock at the first measurement's stamp (t0), so that the first reference window covers
   it also when a delayed sensor made the plant step on already;
+* with `publish_true_state` (simulation only: a rig has no such topic) publishes
+  ``true_state`` (sensor_msgs/JointState): the true phi, phi_dot at every sample t_k, stamped
+  t_k, also while the delay line fills, so that a launcher can record the trajectory of a run
+  whose joint_states carries a sensor model's measurement. No node of the stack subscribes to it;
 * subscribes ``command`` (sensor_msgs/JointState): name [actuator_name], position [delta_l] m,
   header.stamp = the stamp of the measurement it answers.
 
@@ -32,9 +36,10 @@ Modes:
   summarised at exit.
 
 In both modes the plant starts integrating only once the controller has answered: until the
-first command for t0 arrives it re-publishes the t0 state and /clock every 0.1 s, so that the
-nodes can come up in any order. After `duration` s of sim time (0: never) it publishes the last
-state, applies no more steps and idles.
+first command for t0 arrives it re-publishes the t0 state and /clock every 0.1 s (and the true
+states of the periods the delay line took), so that the nodes can come up in any order. After
+`duration` s of sim time (0: never) it publishes the last state, applies no more steps and
+idles.
 
 At exit (and on reaching the duration) the node logs one summary line that tools parse:
 "<steps> steps to t = <t> s; <n> lockstep timeouts, <n> ignored and <n> rejected commands;
@@ -150,6 +155,12 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "the run starts (the first command is taken) only once this many subscriptions "
                   "have met joint_states (>= 0; a launcher that records the run counts its "
                   "recorders), so that no sample of the run goes unheard", minimum=0, read_only=True),
+    ParameterSpec("publish_true_state", "bool", False, "",
+                  "also publish the true state on true_state at every sample (simulation only)",
+                  read_only=True),
+    ParameterSpec("wait_for_true_state_subscribers", "int", 0, "",
+                  "with publish_true_state, the run starts only once this many subscriptions have "
+                  "also met true_state (>= 0)", minimum=0, read_only=True),
     ParameterSpec("lockstep_timeout", "double", 1.0, "s",
                   "wall time to wait for the command of a sample before holding the last one (> 0)",
                   minimum=0.0),
@@ -237,6 +248,10 @@ class PendulumSimNode(Node):
         self._state_bytes = b""  # the measurement published last (re-sent before the start)
         self._command_layout = JointStateLayout([self.actuator_name], positions=1)
         self._state_publisher = self.create_publisher(JointState, "joint_states", STREAM_QOS)
+        self._true_layout = JointStateLayout([values["joint_name"]], positions=1, velocities=1)
+        self._true_publisher = (self.create_publisher(JointState, "true_state", STREAM_QOS)
+                                if values["publish_true_state"] else None)
+        self._true_before_start: list[bytes] = []  # re-sent with the first measurement
         self._clock_publisher = self.create_publisher(Clock, "/clock", CLOCK_QOS)
         self._on_command = (self._on_command_lockstep if self.mode == "lockstep"
                             else self._on_command_realtime)
@@ -257,6 +272,7 @@ class PendulumSimNode(Node):
     def _apply_live(self, values: dict) -> None:
         self._timeout = values["lockstep_timeout"]
         self.wait_for_subscribers = values["wait_for_subscribers"]
+        self.wait_for_true_state_subscribers = values["wait_for_true_state_subscribers"]
         self._real_time_factor = values["real_time_factor"]
         duration = values["duration"]
         self._last_step = self._timing.steps_for(duration) if duration > 0.0 else None
@@ -305,6 +321,11 @@ class PendulumSimNode(Node):
             self._state_bytes = self._state_layout.encode(stamp_ns, (measured.phi,), velocity)
             self._state_publisher.publish(self._state_bytes)
             self.states_published += 1
+        if self._true_publisher is not None:
+            true_bytes = self._true_layout.encode(now_ns, (plant.phi,), (plant.phi_dot,))
+            self._true_publisher.publish(true_bytes)
+            if not self.started:
+                self._true_before_start.append(true_bytes)
         if not self.started:
             if measured is not None:  # the run's time starts with its first sample
                 self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
@@ -319,6 +340,8 @@ class PendulumSimNode(Node):
         """Send the first measurement and /clock = its stamp again (before the first command)."""
         self._published_wall = time.monotonic()
         self._state_publisher.publish(self._state_bytes)
+        for true_bytes in self._true_before_start:
+            self._true_publisher.publish(true_bytes)
         self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
         self.states_published += 1
         self.clocks_published += 1
@@ -390,8 +413,11 @@ class PendulumSimNode(Node):
         return position[index]
 
     def _everyone_listens(self) -> bool:
-        """True once wait_for_subscribers subscriptions have met joint_states (the run may start)."""
-        return self._state_publisher.get_subscription_count() >= self.wait_for_subscribers
+        """True once wait_for_subscribers subscriptions have met joint_states (and
+        wait_for_true_state_subscribers true_state): the run may start."""
+        return self._state_publisher.get_subscription_count() >= self.wait_for_subscribers and (
+            self._true_publisher is None
+            or self._true_publisher.get_subscription_count() >= self.wait_for_true_state_subscribers)
 
     def _on_command_lockstep(self, stamp_ns: int, value: float) -> None:
         if stamp_ns != self._stamp_ns or self._answered or (
@@ -423,6 +449,7 @@ class PendulumSimNode(Node):
 
     def _start(self) -> None:
         self.started = True
+        self._true_before_start.clear()
         self._start_wall = time.monotonic()
         self.get_logger().info(f"first command came: running from t = {self.plant.time} s")
 

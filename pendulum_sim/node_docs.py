@@ -67,6 +67,9 @@ TOPICS = (
      "rejected_joint, rejected_layout, rejected_backwards, stale, watchdog_trips, output_enabled, "
      "P_hat_0..P_hat_{N-1})",
      "afsmc_controller -> recorder", _STREAM),
+    ("true_state", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity [phi_dot] "
+     "rad/s, the true state at every sample, stamp = t_k; only with publish_true_state "
+     "(simulation only, no rig has it)", "pendulum_sim -> bringup, recorder", _STREAM),
     ("/clock", "rosgraph_msgs/Clock = t_k, at every sample (or every `clock_period`)",
      "pendulum_sim -> the nodes on sim time", f"reliable, volatile, keep_last {CLOCK_DEPTH}"),
 )

@@ -305,21 +305,13 @@ def test_invalid_plant_parameters_are_refused_with_a_reason(overrides, reason):
 
 def _params_files(tmp_path: Path, scenario: str, mode: str, duration: float,
                   real_time_factor: float = 0.0) -> dict[str, Path]:
-    """Params files of the three nodes for a scenario, as bringup writes them, plus the sensor
-    model's parameters (bringup's rows need the true state, so it runs no sensor model)."""
-    from dataclasses import replace
-
+    """Params files of the three nodes for a scenario, as bringup writes them."""
     from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
-    from pendulum_sim.instruments import SensorConfig
     from pendulum_sim.scenario import load_scenario
     # the nodes of these tests are started by hand: the plant and the reference wait for the
     # controller only (not for bringup's recordings)
     options = RunOptions(mode=mode, real_time_factor=real_time_factor, bag=False, record=False)
-    loaded = load_scenario(scenario)
-    ideal = replace(loaded, plant=replace(loaded.plant, sensor=SensorConfig()))
-    params = node_parameters(ideal, duration, options)
-    params["pendulum_sim"].update({f"sensor.{name}": value
-                                   for name, value in loaded.plant.sensor.as_dict().items()})
+    params = node_parameters(load_scenario(scenario), duration, options)
     return {name: write_params_file(tmp_path / f"{name}.params.yaml", name, "/pendulum", values)
             for name, values in params.items()}
 

@@ -378,11 +378,50 @@ def test_a_missing_executable_is_named(ros_env, tmp_path):
     assert not run.node_pids()  # it looked every executable up before starting any node
 
 
-def test_scenarios_the_graph_cannot_record_are_refused_by_name(tmp_path):
-    """A sensor model hides the true state that simulate's rows hold: bringup says so, exit 2."""
+def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatch):
+    """A scenario setting that no node declares (here: a plant node without the sensor's delay
+    line) is refused by name before anything starts, exit 2, rather than run differently."""
+    from pendulum_sim import bringup
     from pendulum_sim.bringup import RunOptions, UnsupportedScenario, main, node_parameters
 
-    with pytest.raises(UnsupportedScenario, match="sensor model"):
+    tables = bringup._node_tables()
+
+    def without_delay_line():
+        return {**tables, "pendulum_sim": {name: spec for name, spec in tables["pendulum_sim"].items()
+                                           if name != "sensor.delay_periods"}}
+    monkeypatch.setattr(bringup, "_node_tables", without_delay_line)
+    with pytest.raises(UnsupportedScenario, match="sensor.delay_periods"):
         node_parameters(load_scenario("rig_rehearsal"), 5.0, RunOptions())
     assert main(["--scenario", "rig_rehearsal", "--duration", "1", "--quiet", "--out", str(tmp_path)]) == 2
     assert not any(tmp_path.iterdir())  # refused before anything was started or written
+
+
+def test_rig_rehearsal_bringup_equals_simulate(ros_env, tmp_path):
+    """The rig's sensor (1440 counts, angle only, noise, 1 ms delay) and actuator through the
+    nodes in lockstep: bringup's rows (the true state from the plant's true_state, the command
+    that answers the delayed measurement) and metrics equal `simulate`'s, the bag holds the
+    true state of every sample beside the measurements."""
+    from mcap.reader import make_reader
+
+    package_prefix(ros_env)
+    duration = 3.0
+    scenario = load_scenario("rig_rehearsal")
+    assert scenario.plant.sensor.delay_periods == 1
+    with Bringup(ros_env, tmp_path / "run", "--scenario", "rig_rehearsal", "--duration", str(duration),
+                 "--mode", "lockstep") as run:
+        code = run.wait()
+        assert code == 0, f"bringup failed ({code}): {run.stderr[-2000:]}"
+        assert_no_process_left(run)
+    rows = read_trajectory(run.out / "trajectory.csv")
+    offline = simulate(scenario, duration)
+    assert len(rows["t"]) == offline.data.shape[0] == round(duration / 1e-3) + 1
+    for i, name in enumerate(COLUMNS):
+        np.testing.assert_array_equal(rows[name], offline.data[:, i], err_msg=name)
+    expected = run_metrics(offline)
+    assert json.loads((run.out / "metrics.json").read_text()) == json.loads(json.dumps(expected))
+    counts: dict[str, int] = {}
+    with open(run.out / "run.mcap", "rb") as handle:
+        for _, channel, _ in make_reader(handle).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts["/pendulum/true_state"] >= len(rows["t"])
+    assert counts["/pendulum/joint_states"] >= len(rows["t"]) - 1  # the delay line took one
