@@ -11,6 +11,7 @@ conversion to seconds goes through `pendulum_sim.plant.time_from_nanoseconds`.
 
 from __future__ import annotations
 
+import faulthandler
 import math
 import os
 import signal
@@ -28,6 +29,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 NANOSECONDS_PER_SECOND = 1_000_000_000
+#: wall time [s] a node's teardown may take after SIGINT / SIGTERM; a teardown that hangs (the
+#: middleware's, on a starved machine) is cut off with the threads' tracebacks and status 1
+TEARDOWN_TIMEOUT = 10.0
 
 #: every node runs in this namespace unless remapped with --ros-args -r __ns:=/other
 DEFAULT_NAMESPACE = "pendulum"
@@ -294,10 +298,12 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
 
     SIGINT and SIGTERM end the spin loop at the next event or within 0.1 s (the handlers only
     set a flag, so no callback is cut off halfway and nothing publishes on a shut-down
-    context); then the node is destroyed and rclpy shut down. A node whose start-up
-    parameters are invalid logs why and exits with status 2. `executor` (default: the
-    environment variable AFSMC_PENDULUM_EXECUTOR, else "events") picks the EventsExecutor or
-    the SingleThreadedExecutor ("single").
+    context); then the node is destroyed and rclpy shut down, within TEARDOWN_TIMEOUT s (else
+    the process ends with every thread's traceback on stderr and status 1, rather than
+    outliving the launcher that stopped it). A node whose start-up parameters are invalid
+    logs why and exits with status 2. `executor` (default: the environment variable
+    AFSMC_PENDULUM_EXECUTOR, else "events") picks the EventsExecutor or the
+    SingleThreadedExecutor ("single").
     """
     stop = []
 
@@ -325,11 +331,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     finally:
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)  # a second signal during teardown is no error
+        faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
         close = getattr(node, "close", None)
         if close is not None:
             close()
         spinner.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return 0
 
