@@ -2,6 +2,7 @@
 
     python bench/graph.py [--repeats 3] [--steps-duration 5] [--pingpong-duration 3]
                           [--duration 10] [--realtime-priority 0] [--skip-realtime] [--skip-lockstep]
+                          [--skip-floor]
 
 Measured in one run, interleaved, medians over `repeats`:
   - ping-pong: two processes, one sends a sensor_msgs/JointState (one joint, position and
@@ -17,10 +18,20 @@ Measured in one run, interleaved, medians over `repeats`:
     ceiling it leaves the graph: one round trip plus one core step per control step.
   - the ratio lockstep / ping-pong with the nodes' executor (target >= 0.8).
 Then a realtime run at the scenario's control rate (1 kHz) for `--duration` s (the closing
-figures use 60 s): the plant's command latency (median, p99) and share of late periods.
+figures use 60 s): the plant's command latency (median, p99) and share of late periods, and
+beside it, measured in the same run (unless --skip-floor):
+  - the machine's own floor: bench/jitter.py's do-nothing 1 kHz loop for min(duration, 10) s
+    under SCHED_FIFO `--realtime-priority` (0: normal scheduling);
+  - a bare rclpy realtime ping-pong: the ping process sends a JointState on a 1 kHz wall timer
+    (rclpy timer, EventsExecutor spun with spin_once, the QoS above), the pong process answers
+    it; a period is late when the answer to the previous tick's ping has not come when the next
+    tick fires (the plant node's rule), both processes under SCHED_FIFO `--realtime-priority`
+    (every thread, as the nodes do), for `--duration` s after 0.5 s of warm-up: round trip
+    (median, p99) and share of late periods;
+  - the ratio of the graph's late share to the bare ping-pong's.
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
-environment (default: one of 101..230 picked from the pid).
+environment (default: one of 230..232 picked from the pid).
 """
 
 from __future__ import annotations
@@ -38,6 +49,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import jitter  # noqa: E402
 
 from pendulum_sim.bringup import (  # noqa: E402
     BringupError,
@@ -67,8 +81,9 @@ def _executor(kind: str):
     return rclpy.executors.SingleThreadedExecutor()
 
 
-def pong(executor_kind: str) -> int:
-    """Answer every ping with a JointState echoing its stamp, until SIGINT / SIGTERM."""
+def pong(executor_kind: str, priority: int = 0) -> int:
+    """Answer every ping with a JointState echoing its stamp, until SIGINT / SIGTERM; every
+    thread under SCHED_FIFO `priority` when > 0."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
@@ -87,6 +102,7 @@ def pong(executor_kind: str) -> int:
     node.create_subscription(JointState, "ping", answer, _stream_qos())
     executor = _executor(executor_kind)
     executor.add_node(node)
+    _realtime(node, priority)
     try:
         # spin_once in a loop: this Jazzy EventsExecutor never returns from (nor processes
         # anything in) a spin without a timeout
@@ -160,6 +176,144 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
     return 0 if result else 1
 
 
+def _realtime(node, priority: int) -> bool:
+    """Every thread of this process under SCHED_FIFO `priority` (> 0), as the nodes do it."""
+    from pendulum_sim.ros_interface import apply_realtime_priority
+    return apply_realtime_priority(node, priority)
+
+
+def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup: float = 0.5,
+                  timeout: float = 30.0) -> int:
+    """Send a ping on a `period` wall timer; a tick is late when the previous tick's ping has no
+    answer yet (pendulum_sim.node's rule for its realtime ticks). After `warmup` s, count ticks,
+    late ticks and the round trips of the answers that came in time, for `duration` s; print them
+    as JSON (round trips [s])."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node("ping", namespace=NAMESPACE)
+    publisher = node.create_publisher(JointState, "ping", _stream_qos())
+    executor = _executor("events")
+    executor.add_node(node)
+    fifo = _realtime(node, priority)
+    state = {"k": 0, "answered": False, "sent": 0.0, "start": None, "end": None, "ticks": 0, "late": 0}
+    round_trips: list[float] = []
+
+    def send(k: int) -> None:
+        msg = JointState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k, 1_000_000_000)
+        msg.name = ["pendulum"]
+        msg.position = [0.1]
+        msg.velocity = [0.2]
+        state["k"], state["answered"], state["sent"] = k, False, time.perf_counter()
+        publisher.publish(msg)
+
+    def on_pong(msg: JointState) -> None:
+        k = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if k != state["k"] or state["answered"]:
+            return  # an answer to an earlier ping, come late: counted by the tick without it
+        state["answered"] = True
+        if state["start"] is not None and state["end"] is None:
+            round_trips.append(time.perf_counter() - state["sent"])
+
+    def on_tick() -> None:
+        now = time.perf_counter()
+        if state["start"] is None and now - first_tick >= warmup:
+            state["start"] = now
+        if state["start"] is not None:
+            if now - state["start"] >= duration:
+                state["end"] = now
+                return
+            state["ticks"] += 1
+            state["late"] += not state["answered"]
+        send(state["k"] + 1)
+
+    node.create_subscription(JointState, "pong", on_pong, _stream_qos())
+    deadline = time.monotonic() + timeout
+    while publisher.get_subscription_count() < 1 or node.count_publishers(f"{NAMESPACE}/pong") < 1:
+        if time.monotonic() > deadline:
+            print(json.dumps({"error": "pong not discovered"}))
+            return 1
+        executor.spin_once(timeout_sec=0.05)
+    # one answered ping first (the match may be one-sided for a while), re-sent every 0.1 s
+    while not state["answered"]:
+        if time.monotonic() > deadline:
+            print(json.dumps({"error": "pong does not answer"}))
+            return 1
+        send(0)
+        until = time.monotonic() + 0.1
+        while not state["answered"] and time.monotonic() < until:
+            executor.spin_once(timeout_sec=0.01)
+    first_tick = time.perf_counter()
+    node.create_timer(period, on_tick)
+    end = time.monotonic() + warmup + duration + timeout
+    while state["end"] is None and time.monotonic() < end:  # spun the way the nodes spin
+        executor.spin_once(timeout_sec=0.1)
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    if state["end"] is None or not state["ticks"]:
+        print(json.dumps({"error": "the timer did not run its duration"}))
+        return 1
+    round_trips.sort()
+    count = len(round_trips)
+    span = state["end"] - state["start"]
+    print(json.dumps({
+        "sched_fifo": fifo, "priority": priority, "period": period, "ticks": state["ticks"],
+        "expected_ticks": round(span / period), "late": state["late"],
+        "late_share": state["late"] / state["ticks"], "answered": count,
+        "median": statistics.median(round_trips) if count else math.nan,
+        "p99": round_trips[min(count - 1, int(0.99 * count))] if count else math.nan}))
+    return 0
+
+
+def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str]) -> dict:
+    """Run pong and the timed ping (realtime_ping) as two processes; return ping's figures."""
+    script = [sys.executable, str(Path(__file__).resolve())]
+    with tempfile.TemporaryFile("w+") as pong_log:
+        answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events",
+                                              "--realtime-priority", str(priority)],
+                                    env=env, start_new_session=True, stderr=pong_log)
+        try:
+            out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration),
+                                           "--realtime-priority", str(priority)],
+                                 env=env, capture_output=True, text=True, timeout=duration + 90)
+        finally:
+            _stop(answerer)
+        pong_log.seek(0)
+        pong_fifo = "running with SCHED_FIFO" in pong_log.read()
+    lines = out.stdout.strip().splitlines()
+    figures = json.loads(lines[-1]) if lines else {"error": out.stderr.strip()[-500:]}
+    if "error" in figures:
+        raise RuntimeError(f"realtime ping-pong failed: {figures['error']}")
+    figures["pong_sched_fifo"] = pong_fifo
+    return figures
+
+
+def _stop(process: subprocess.Popen) -> None:
+    """SIGINT, then SIGKILL, to the process group of a process this script started."""
+    os.killpg(process.pid, 2)
+    try:
+        process.wait(10)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, 9)
+        process.wait()
+
+
+def format_pingpong(figures: dict) -> str:
+    if figures["priority"] > 0:
+        scheduling = (f"SCHED_FIFO {figures['priority']}, applied in ping: "
+                      f"{'yes' if figures['sched_fifo'] else 'NO'}, "
+                      f"pong: {'yes' if figures['pong_sched_fifo'] else 'NO'}")
+    else:
+        scheduling = "normal scheduling"
+    return (f"  bare rclpy ping-pong ({scheduling}; {1 / figures['period']:.0f} Hz wall timer, "
+            f"EventsExecutor): round trip median {figures['median'] * 1e3:.3f} ms, p99 "
+            f"{figures['p99'] * 1e3:.3f} ms, late {100 * figures['late_share']:.3f} % of "
+            f"{figures['ticks']} periods ({figures['expected_ticks']} wall periods)")
+
+
 def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> float:
     """Run pong and ping as two processes; return ping's round trips per second."""
     script = [sys.executable, str(Path(__file__).resolve())]
@@ -174,12 +328,7 @@ def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> fl
             raise RuntimeError(f"ping-pong failed: {out.stdout} {out.stderr}")
         return float(value)
     finally:
-        os.killpg(answerer.pid, 2)
-        try:
-            answerer.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(answerer.pid, 9)
-            answerer.wait()
+        _stop(answerer)
 
 
 def run_lockstep(duration: float, work: Path, record: bool, executor: str = "events") -> float:
@@ -253,7 +402,8 @@ def show(values: list[float]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--role", choices=("bench", "ping", "pong"), default="bench", help=argparse.SUPPRESS)
+    parser.add_argument("--role", choices=("bench", "ping", "pong", "realtime-ping"), default="bench",
+                        help=argparse.SUPPRESS)
     parser.add_argument("--executor", choices=EXECUTORS, default="events", help=argparse.SUPPRESS)
     parser.add_argument("--repeats", type=int, default=3, help="repetitions of each measurement")
     parser.add_argument("--steps-duration", type=float, default=5.0,
@@ -265,13 +415,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime-priority", type=int, default=0,
                         help="SCHED_FIFO priority of plant and controller in the realtime run (0: normal)")
     parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
+    parser.add_argument("--skip-floor", action="store_true",
+                        help="leave out the do-nothing loop and the bare ping-pong beside the realtime run")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", str(230 + os.getpid() % 3))  # the benchmarks' ids
     if args.role == "pong":
-        return pong(args.executor)
+        return pong(args.executor, args.realtime_priority)
     if args.role == "ping":
         return ping(args.executor, args.pingpong_duration)
+    if args.role == "realtime-ping":
+        return realtime_ping(args.duration, args.realtime_priority)
 
     env = child_environment()
     print(f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, "
@@ -302,8 +456,26 @@ def main(argv: list[str] | None = None) -> int:
                                RunOptions(mode="realtime", realtime_priority=args.realtime_priority),
                                progress=False, write=False)
             period = scenario.timing.control_period
+            floor = pingpong_figures = None
+            if not args.skip_floor:
+                try:
+                    pingpong_figures = run_realtime_pingpong(args.duration, args.realtime_priority, env)
+                except (RuntimeError, ValueError, subprocess.TimeoutExpired) as error:
+                    print(f"  {error}", flush=True)
+                floor = jitter.measure(min(args.duration, 10.0), period, args.realtime_priority)
             print(f"realtime, {1 / period:.0f} Hz, {args.duration:g} s:")
             print(format_latency(record.latency))
+            if pingpong_figures is not None:
+                print(format_pingpong(pingpong_figures))
+            if floor is not None:
+                print("  " + jitter.format_figures(floor))
+            graph_late = (record.latency.get("plant") or {}).get("late_share")
+            if pingpong_figures is not None and graph_late is not None:
+                bare_late = pingpong_figures["late_share"]
+                ratio = (f"{graph_late / bare_late:.2f}" if bare_late > 0
+                         else "n/a (no late period in the ping-pong)")
+                print(f"ratio late share graph / bare ping-pong: {ratio} "
+                      f"({100 * graph_late:.3f} % / {100 * bare_late:.3f} %)")
     return 0
 
 
