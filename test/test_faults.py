@@ -365,14 +365,16 @@ def stamp_of(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def _read_bag(path: Path) -> dict[str, list[tuple[int, object]]]:
-    """Return {topic: [(log_time ns, JointState)]} of the bag's JointState topics."""
+def _read_bag(path: Path, time_of: str = "log_time") -> dict[str, list[tuple[int, object]]]:
+    """Return {topic: [(time ns, JointState)]} of the bag's JointState topics in log-time order;
+    the time is the recorder's receive time (log_time) or the sender's (publish_time)."""
     from mcap.reader import make_reader
     topics: dict[str, list] = {}
     with open(path, "rb") as handle:
         for _schema, channel, message in make_reader(handle).iter_messages(log_time_order=True):
             if channel.topic.startswith("/pendulum/") and channel.topic != "/pendulum/reference":
-                topics.setdefault(channel.topic, []).append((message.log_time, _decode(message.data)))
+                topics.setdefault(channel.topic, []).append((getattr(message, time_of),
+                                                             _decode(message.data)))
     return topics
 
 
@@ -464,7 +466,7 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
 
 
 def _signal_series(topics, name: str) -> list[tuple[int, float]]:
-    """(log time ns, value) of one controller_state signal, in log-time order."""
+    """(time ns as read by _read_bag, value) of one controller_state signal, in log-time order."""
     return [(t, dict(zip(m.name, m.position))[name]) for t, m in topics["/pendulum/controller_state"]]
 
 
@@ -584,22 +586,22 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
         probe.spin_for(0.5)
         assert recorder.controller.process.poll() is None
         assert recorder.finish() == 0
-    topics = _read_bag(bag)
+    topics = _read_bag(bag, "publish_time")  # when plant and controller sent them
     states = topics["/pendulum/joint_states"]
     commands = topics["/pendulum/command"]
     last_sample = max(t for t, _ in states if t < killed)
-    after = [(t, m.position[0]) for t, m in commands if last_sample < t < restarted]
+    after = sorted((t, m.position[0]) for t, m in commands if last_sample < t < restarted)
     # answers in flight when the plant died, then only zeros, the first within the watchdog time
     zeros = [t for t, v in after if v == 0.0]
     first_zero = zeros[0]
     assert all(v == 0.0 for t, v in after if t >= first_zero)
     delay = (first_zero - last_sample) / 1e9
     rate = (len(zeros) - 1) / ((zeros[-1] - zeros[0]) / 1e9)
-    print(f"last sample -> first delta_l = 0: {delay * 1e3:.1f} ms (watchdog_timeout "
+    print(f"last sample sent -> first delta_l = 0 sent: {delay * 1e3:.1f} ms (watchdog_timeout "
           f"{watchdog * 1e3:.0f} ms, checked every {watchdog * 100:.0f} ms); zeros at {rate:.0f} Hz")
-    # both times are the recorder's receive times, which a loaded machine delays unevenly: the
-    # bound is on the late side (the watchdog time + scheduling slack)
-    assert 0.0 < delay <= 1.1 * watchdog + 0.05
+    # the zero leaves at 0.8-0.9 of the timeout; a host that stalls the controller's process
+    # delays the check, so the bound has slack (bench/faults.py measures repeated kills)
+    assert 0.0 < delay <= watchdog + 0.05
     assert rate > 500
     stale = _signal_series(topics, "stale")
     assert any(v == 1.0 for t, v in stale if last_sample < t < restarted)
