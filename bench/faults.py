@@ -183,7 +183,8 @@ def fault_run(out: Path, priority: int, kill_after: float, env: dict[str, str]) 
                                           for n in ("pendulum_sim", "afsmc_controller"))
     silences = _SILENCE.findall((logs / "afsmc_controller.log").read_text(errors="replace")) \
         if (logs / "afsmc_controller.log").is_file() else []
-    result["controller_silence"] = float(silences[0]) * 1e-3 if silences else None
+    # the last trip is the kill's (a loaded host may have tripped the watchdog briefly before)
+    result["controller_silence"] = float(silences[-1]) * 1e-3 if silences else None
     if (out / "run.mcap").is_file():
         result.update(read_bag(out / "run.mcap"))
     return result

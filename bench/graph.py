@@ -40,6 +40,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -293,11 +294,11 @@ def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str]) -
 
 def _stop(process: subprocess.Popen) -> None:
     """SIGINT, then SIGKILL, to the process group of a process this script started."""
-    os.killpg(process.pid, 2)
+    os.killpg(process.pid, signal.SIGINT)
     try:
         process.wait(10)
     except subprocess.TimeoutExpired:
-        os.killpg(process.pid, 9)
+        os.killpg(process.pid, signal.SIGKILL)
         process.wait()
 
 

@@ -58,13 +58,6 @@ def measure(duration: float, period: float = 0.001, priority: int = 0) -> dict:
     return json.loads(output.stdout)
 
 
-def late_share(figures: dict, threshold: float) -> float:
-    """Share of the loop's periods that woke later than `threshold` s (the nearest threshold
-    at or below it among THRESHOLDS)."""
-    usable = [t for t in THRESHOLDS if t <= threshold] or [THRESHOLDS[0]]
-    return figures["late_share"][f"{max(usable):g}"]
-
-
 def format_figures(figures: dict) -> str:
     """One line: the loop's wake-up lateness and the shares of periods past each threshold."""
     shares = ", ".join(f"> {float(t) * 1e3:g} ms {share * 100:.2f} %"

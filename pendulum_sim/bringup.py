@@ -8,7 +8,11 @@ until the graph has discovered itself, records `joint_states` and `controller_st
 plant's time reaches t0 + duration, stops every process (SIGINT, then SIGTERM, then SIGKILL, to
 each node's own process group) and writes DIR/trajectory.csv and DIR/metrics.json with exactly
 the columns and keys of `simulate`: one row per sample t_k = joint_states(t_k) (t, phi, phi_dot)
-+ controller_state(t_k) (phi_ref, phi_dot_ref, phi_ddot_ref, delta_l, s, p_hat). DIR also
++ controller_state(t_k) (phi_ref, phi_dot_ref, phi_ddot_ref, delta_l, s, p_hat). With a sensor
+model joint_states carries the measurement, so the plant also publishes its true state on
+`true_state` and the row takes (t, phi, phi_dot) from true_state(t_k); with a measurement delay
+of d periods the row's delta_l, s and p_hat are those of controller_state(t_k-d) (what the
+controller sent at step k, as in `simulate`) and its reference comes from the streamed windows. DIR also
 receives the scenario, the parameters files, the nodes' logs, nodes.json (executables, command
 lines, pids), graph.json (loop rate, the plant's counters) and, in realtime, latency.json.
 
@@ -18,20 +22,24 @@ with the scenario, bringup's settings and every node's parameters as metadata); 
 last, once the nodes are quiet, so the bag holds the whole run. `report DIR/run.mcap` draws it.
 
 Start order: the recorder; then the plant and the controller; the reference last, once the recorder's
-subscriptions are matched to them. The controller sends nothing until it has a reference and the
-plant does not step before the first command, so no sample is published before the recorder
-listens. A scenario without a controller starts no controller node: bringup then answers each
-sample with delta_l = 0 (the uncontrolled plant of `simulate`).
+subscriptions are matched to them (true_state, found by the recorder's discovery, too). The
+controller sends nothing until it has a reference and the plant does not step before the first
+command (a delayed sensor's first d periods excepted, whose true states it re-sends with the
+first measurement until the run starts), so no sample of the run goes unrecorded. A scenario
+without a controller starts no controller node: bringup then answers each sample with
+delta_l = 0 (the uncontrolled plant of `simulate`).
 
 Modes (DESIGN.md section 3): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
 the plant on its wall-clock timer (delta_l in a row is the controller's answer to that sample,
-which the plant applies from when it arrives), and bringup reports the command latency that the
-plant measured (publishing t_k -> receiving its command) beside its own probe.
+or to t_k-d with a delayed sensor, which the plant applies from when it arrives), and bringup
+reports the command latency that the plant measured (publishing t_k -> receiving its command)
+beside its own probe.
 
-A node that dies during the run (a killed plant, say) ends it with status 1, but not at once:
-the others stay up BAG_DRAIN_TIME s more, as they would beside a rig whose driver died, so the
-bag records their reaction (the controller's watchdog commanding delta_l = 0) and is closed
-whole; no trajectory.csv is written for the cut run.
+A node that dies once the loop runs (a killed plant, say) ends the run with status 1, but with
+a bag recording not at once: the others stay up BAG_DRAIN_TIME s more, as they would beside a
+rig whose driver died, so the bag records their reaction (the controller's watchdog commanding
+delta_l = 0) and is closed whole; no trajectory.csv is written for the cut run. Without a bag
+(--no-bag), or when the recorder itself died, bringup stops at once.
 
 Exit status: 0 done; 1 a node died, the graph did not come up, the run stalled or lost samples;
 2 bad arguments or a scenario the nodes cannot run (e.g. a sensor model the plant node lacks);
@@ -170,6 +178,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
 
     timing, plant = scenario.timing, scenario.plant
     wanted: dict[str, dict] = {}
+    delayed = getattr(plant, "sensor", SensorConfig()).delay_periods > 0
     plant_wanted = {
         "mode": options.mode, "control_period": timing.control_period, "substeps": timing.substeps,
         "t0": timing.t0, "initial_state": plant.initial_state,
@@ -222,9 +231,11 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
                              "joint_name": (JOINT_NAME, REQUIRED),
                              # the first window waits for everyone who must hear the whole run:
                              # the controller, the bag's recorder, bringup's own recording
+                             # (bringup's own takes the rows' reference from the windows
+                             # without a controller, or with a delayed sensor)
                              "wait_for_subscribers": (
                                  int(scenario.controller_enabled) + int(options.bag)
-                                 + int(not scenario.controller_enabled), 0)}
+                                 + int(not scenario.controller_enabled or delayed), 0)}
     return wanted
 
 
@@ -602,6 +613,8 @@ class Rows:
     data: np.ndarray
     missing_states: list[int]
     missing_controller: list[int]
+    #: samples whose reference no recorded window holds (rows that take it from the windows)
+    missing_reference: list[int] = field(default_factory=list)
 
 
 def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
@@ -619,7 +632,7 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
     from sensor_msgs.msg import JointState
 
     nan = math.nan
-    rows, missing_states, missing_controller = [], [], []
+    rows, missing_states, missing_controller, missing_reference = [], [], [], []
     index: dict[str, int] | None = None
     windows = reference and (not controller or delay_periods > 0)
     table = reference_table(recording.references) if windows else {}
@@ -632,8 +645,11 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
         state = deserialize_message(data, JointState)
         t = time_from_nanoseconds(stamp)
         phi, phi_dot = state.position[0], (state.velocity[0] if len(state.velocity) else nan)
+        if windows and stamp not in table:
+            missing_reference.append(stamp)
+            continue
         if controller and k < delay_periods:  # the delay line filling: nothing to answer yet
-            rows.append((t, phi, phi_dot, *table.get(stamp, (nan, nan, nan)), 0.0, nan, nan))
+            rows.append((t, phi, phi_dot, *table[stamp], 0.0, nan, nan))
         elif controller:
             answered = stamps[k - delay_periods]
             cs_data = recording.controller_state.get(answered)
@@ -647,14 +663,14 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
                 if absent:
                     raise BringupError(f"controller_state lacks the signals {absent}; has {list(cs.name)}")
             signals = {col: cs.position[index[sig]] for col, sig in STATE_SIGNALS.items()}
-            ref = (table.get(stamp, (nan, nan, nan)) if windows else
+            ref = (table[stamp] if windows else
                    (signals["phi_ref"], signals["phi_dot_ref"], signals["phi_ddot_ref"]))
             rows.append((t, phi, phi_dot, *ref, signals["delta_l"], signals["s"], signals["p_hat"]))
         else:
-            ref = table.get(stamp, (nan, nan, nan)) if reference else (nan, nan, nan)
+            ref = table[stamp] if reference else (nan, nan, nan)
             rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
     data = np.array(rows, dtype=float).reshape(-1, len(COLUMNS))
-    return Rows(data, missing_states, missing_controller)
+    return Rows(data, missing_states, missing_controller, missing_reference)
 
 
 def latency_figures(recording: Recording, stamps: Sequence[int], control_period: float) -> dict:
@@ -880,19 +896,7 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
                 while record:
                     spin_for(executor, 0.1)
                     guard.check("during the run")
-                    try:
-                        check_alive("during the run")
-                    except NodeExited as error:
-                        if bag_process is None or error.node == BAG_RECORDER \
-                                or bag_process.returncode() is not None:
-                            raise
-                        # as on a rig whose driver died: the others go on (the controller's
-                        # watchdog commands delta_l = 0) and the bag records how they react
-                        log(f"{error}; keeping the other nodes up {BAG_DRAIN_TIME:g} s so that the "
-                            f"bag records how the graph reacts, then stopping")
-                        spin_for(executor, BAG_DRAIN_TIME)
-                        raise NodeExited(f"{error}; the bag {out / 'run.mcap'} holds the run up to it "
-                                         "and the graph's reaction", error.node) from None
+                    check_alive("during the run")
                     now = time.monotonic()
                     if watch is not None:
                         watch.check(now)
@@ -915,6 +919,22 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             # recorder that fell behind on a loaded machine drains what the nodes' writers still
             # hold before they are stopped (a stopped writer takes its history with it)
             spin_for(executor, BAG_DRAIN_TIME if bag_process is not None else 0.2)
+        except NodeExited as error:
+            running = recorder is not None and len(recorder.recording.joint_states) > 1
+            if not running or bag_process is None or error.node == BAG_RECORDER \
+                    or bag_process.returncode() is not None:
+                raise
+            # the loop ran (maybe before bringup saw the whole graph): as beside a rig whose
+            # driver died, the others go on (the controller's watchdog commands delta_l = 0)
+            # and the bag records how they react
+            log(f"{error}; keeping the other nodes up {BAG_DRAIN_TIME:g} s so that the bag records "
+                "how the graph reacts, then stopping")
+            drain_end = time.monotonic() + BAG_DRAIN_TIME
+            while time.monotonic() < drain_end:
+                spin_for(executor, 0.1)
+                guard.check("while the bag recorded the graph's reaction")
+            raise NodeExited(f"{error}; the bag {out / 'run.mcap'} holds the run up to it and the "
+                             "graph's reaction", error.node) from None
         finally:
             statuses = stop_processes([p for p in processes.values() if p is not bag_process],
                                       options.stop_timeout)
@@ -943,18 +963,18 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
     latency = None
     if options.mode == "realtime":
         latency = {"plant": plant_latency(plant_report, timing.control_period),
-                   "probe": latency_figures(rec, stamps, timing.control_period)}
-    incomplete = len(rows.missing_states) + len(rows.missing_controller)
+                   "probe": latency_figures(rec, stamps[:len(stamps) - delay_periods],
+                                            timing.control_period)}
+    incomplete = len(rows.missing_states) + len(rows.missing_controller) + len(rows.missing_reference)
+    state_topic = "true_state" if true_state else "joint_states"
+    lacks = (f"{len(rows.missing_states)} {state_topic}, {len(rows.missing_controller)} controller_state "
+             f"and {len(rows.missing_reference)} reference samples of {len(stamps)}")
     if incomplete and options.mode == "lockstep":
-        lost = sorted(rows.missing_states + rows.missing_controller)
-        raise BringupError(f"the recording lacks {len(rows.missing_states)} joint_states and "
-                           f"{len(rows.missing_controller)} controller_state samples of {len(stamps)} "
-                           f"(first at t = {time_from_nanoseconds(lost[0]):g} s, last at "
-                           f"t = {time_from_nanoseconds(lost[-1]):g} s)")
+        lost = sorted(rows.missing_states + rows.missing_controller + rows.missing_reference)
+        raise BringupError(f"the recording lacks {lacks} (first at t = {time_from_nanoseconds(lost[0]):g} s, "
+                           f"last at t = {time_from_nanoseconds(lost[-1]):g} s)")
     if incomplete:
-        log(f"{len(rows.missing_states)} joint_states and {len(rows.missing_controller)} controller_state "
-            f"samples of {len(stamps)} are missing; trajectory.csv has the {rows.data.shape[0]} "
-            "complete rows")
+        log(f"the recording lacks {lacks}; trajectory.csv has the {rows.data.shape[0]} complete rows")
     if rows.data.shape[0] == 0:
         raise BringupError("no complete sample was recorded")
     if options.mode == "lockstep" and plant_report and plant_report.get("lockstep_timeouts"):

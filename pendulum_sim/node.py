@@ -35,7 +35,8 @@ Modes:
   counted late. The latency from publishing t_k to receiving its command is recorded and
   summarised at exit.
 
-In both modes the plant starts integrating only once the controller has answered: until the
+In both modes the plant starts integrating only once the controller has answered (but for the
+periods a delayed sensor needs to hand out its first sample, stepped at start-up): until the
 first command for t0 arrives it re-publishes the t0 state and /clock every 0.1 s (and the true
 states of the periods the delay line took), so that the nodes can come up in any order. After
 `duration` s of sim time (0: never) it publishes the last state, applies no more steps and
@@ -449,6 +450,8 @@ class PendulumSimNode(Node):
 
     def _start(self) -> None:
         self.started = True
+        for true_bytes in self._true_before_start:  # once more: every listener is matched now
+            self._true_publisher.publish(true_bytes)
         self._true_before_start.clear()
         self._start_wall = time.monotonic()
         self.get_logger().info(f"first command came: running from t = {self.plant.time} s")

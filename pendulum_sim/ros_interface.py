@@ -31,7 +31,8 @@ from rclpy.signals import SignalHandlerOptions
 NANOSECONDS_PER_SECOND = 1_000_000_000
 #: wall time [s] a node's teardown may take after SIGINT / SIGTERM; a teardown that hangs (the
 #: middleware's, on a starved machine) is cut off with the threads' tracebacks and status 1
-TEARDOWN_TIMEOUT = 10.0
+#: (under bringup's stop_timeout of 5 s, so that the traceback comes before its SIGKILL)
+TEARDOWN_TIMEOUT = 4.0
 
 #: every node runs in this namespace unless remapped with --ros-args -r __ns:=/other
 DEFAULT_NAMESPACE = "pendulum"
@@ -332,12 +333,14 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)  # a second signal during teardown is no error
         faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
-        close = getattr(node, "close", None)
-        if close is not None:
-            close()
-        spinner.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        faulthandler.cancel_dump_traceback_later()
+        try:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            spinner.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
     return 0
 

@@ -238,27 +238,37 @@ def test_watchdog_goes_stale_then_takes_the_new_time_base(controller_factory):
     assert not node.stale, "not armed before a first answer"
     for k in range(5):
         node._on_measurement(_joint_state((1000 + k) * MS, [JOINT], [0.1], [0.0]))
+    # stale from 0.8 of the timeout on (checks every tenth of it): the first zero leaves
+    # within the timeout, not a check period after it
+    node._last_answer_wall = time.monotonic() - 0.035
+    node._on_watchdog()
+    assert not node.stale, "35 ms of silence: not yet"
+    node._last_answer_wall = time.monotonic() - 0.0405
+    node._on_watchdog()
+    assert node.stale and node.watchdog_trips == 1, "40.5 ms of silence: stale"
+    node._on_measurement(_joint_state(1005 * MS, [JOINT], [0.1], [0.0]))  # back, in step
+    assert not node.stale
     node._last_answer_wall -= 0.06  # 60 ms of silence
     node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 1
+    assert node.stale and node.watchdog_trips == 2
     node._on_stale_tick()
     assert [v for _, v in _commands(node)[-2:]] == [0.0, 0.0]
     signals = _last_signals(node)
     assert signals["stale"] == 1.0 and signals["delta_l"] == 0.0 and math.isnan(signals["s"])
     # the samples went on (a stalled graph): the law's state is kept, nothing restarts
     observer = (node.controller.observer.phi, node.controller.observer.initialised)
-    node._on_measurement(_joint_state(1005 * MS, [JOINT], [0.1], [0.0]))
-    assert not node.stale and _commands(node)[-1][0] == 1005 * MS
+    node._on_measurement(_joint_state(1006 * MS, [JOINT], [0.1], [0.0]))
+    assert not node.stale and _commands(node)[-1][0] == 1006 * MS
     assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
     node._last_answer_wall -= 0.06
     node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 2
+    assert node.stale and node.watchdog_trips == 3
     # a restarted plant: stamps from t0 again are taken, not rejected as backwards
     node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
     assert not node.stale and _commands(node)[-1][0] == 0
     signals = _last_signals(node)
     assert signals["stale"] == 0.0 and signals["rejected_backwards"] == 0.0
-    assert signals["watchdog_trips"] == 2.0 and node.controller.last_command == _commands(node)[-1][1]
+    assert signals["watchdog_trips"] == 3.0 and node.controller.last_command == _commands(node)[-1][1]
     node._on_measurement(_joint_state(1004 * MS, [JOINT], [0.1], [0.0]))
     node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))  # not stale: an old stamp
     assert node.rejected["backwards"] == 1

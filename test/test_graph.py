@@ -265,7 +265,9 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     (about the watchdog time after the last sample, both send times: the bag's publish_time),
     at the control rate, with stale = 1."""
     from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
     from rosbags.highlevel import AnyReader
+    from sensor_msgs.msg import JointState
 
     from pendulum_sim.cdr import JointStateLayout
 
@@ -287,7 +289,7 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
         assert_no_process_left(run)
     assert not (run.out / "trajectory.csv").exists()
     bag = run.out / "run.mcap"
-    samples, commands, stale = [], [], []
+    samples, commands, signals_sent = [], [], []
     command_layout = JointStateLayout(["string_actuator"], positions=1)
     with open(bag, "rb") as handle:
         for _, channel, message in make_reader(handle).iter_messages(log_time_order=False):
@@ -296,10 +298,10 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
             elif channel.topic == "/pendulum/command":
                 commands.append((message.publish_time, command_layout.decode(message.data)[1][0]))
             elif channel.topic == "/pendulum/controller_state":
-                stale.append((message.publish_time, message.data))
+                signals_sent.append((message.publish_time, message.data))
     with AnyReader([bag]) as reader:  # an independent reader decodes the whole bag
         decoded = sum(1 for c, _, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
-    assert decoded >= len(samples) + len(commands) + len(stale)
+    assert decoded >= len(samples) + len(commands) + len(signals_sent)
     commands.sort()
     last_sample = max(samples)
     assert len(samples) > 1000 and commands[-1][1] == 0.0, "the bag ends on delta_l = 0"
@@ -316,9 +318,7 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     # measures the delays of repeated kills against the watchdog time)
     assert 0.0 < delay <= watchdog + 0.05
     assert rate > 500
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-    final = deserialize_message(max(stale)[1], JointState)
+    final = deserialize_message(max(signals_sent)[1], JointState)
     signals = dict(zip(final.name, final.position))
     assert signals["stale"] == 1.0 and signals["watchdog_trips"] >= 1.0
 
@@ -396,6 +396,52 @@ def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatc
     assert not any(tmp_path.iterdir())  # refused before anything was started or written
 
 
+@pytest.mark.parametrize("delay_periods", [0, 2])
+def test_rows_of_a_delayed_sensor_are_simulates(delay_periods):
+    """bringup's rows from what its recording holds (true_state(t_k), controller_state of the
+    measurement stamps, the streamed windows) equal `simulate`'s rows for a sensor delay of d
+    periods: rows k < d with the held zero, row k with the answer to t_k-d, the last rows."""
+    from dataclasses import replace
+
+    from pendulum_sim.bringup import Recording, assemble_rows
+    from pendulum_sim.cdr import JointStateLayout, encode_window
+
+    base = load_scenario("rig_rehearsal")
+    scenario = replace(base, plant=replace(base.plant, sensor=replace(base.plant.sensor,
+                                                                      delay_periods=delay_periods)))
+    duration = 0.05
+    result = simulate(scenario, duration)
+    stamps = [scenario.timing.stamp_ns(k) for k in range(len(result.data))]
+    true_layout = JointStateLayout(["pendulum"], positions=1, velocities=1)
+    names = ["phi_ref", "phi_dot_ref", "phi_ddot_ref", "delta_l", "s", "p_hat"]
+    state_layout = JointStateLayout(names, positions=len(names))
+    recording = Recording()
+    column = {name: result.column(name) for name in COLUMNS}
+    for k, stamp in enumerate(stamps):
+        recording.true_state[stamp] = true_layout.encode(stamp, (column["phi"][k],), (column["phi_dot"][k],))
+        if k >= delay_periods:  # step k answered the measurement of t_k-d
+            answered = stamps[k - delay_periods]
+            recording.controller_state[answered] = state_layout.encode(answered, (
+                math.nan, math.nan, math.nan, column["delta_l"][k], column["s"][k], column["p_hat"][k]))
+    offsets = [stamp - stamps[0] for stamp in stamps]
+    recording.references.append(encode_window(stamps[0], "pendulum", offsets, column["phi_ref"],
+                                              column["phi_dot_ref"], column["phi_ddot_ref"]))
+    rows = assemble_rows(recording, stamps, controller=True, reference=True,
+                         delay_periods=delay_periods, true_state=True)
+    assert not (rows.missing_states or rows.missing_controller or rows.missing_reference)
+    if delay_periods == 0:  # the reference then comes from controller_state: here NaN
+        np.testing.assert_array_equal(rows.data[:, [0, 1, 2, 6, 7, 8]], result.data[:, [0, 1, 2, 6, 7, 8]])
+    else:
+        np.testing.assert_array_equal(rows.data, result.data)
+        assert np.all(rows.data[:delay_periods, 6] == 0.0) and np.all(np.isnan(rows.data[:delay_periods, 7]))
+    # a window that does not cover a sample leaves that row out, named
+    recording.references = [encode_window(stamps[0], "pendulum", offsets[:-1], column["phi_ref"][:-1],
+                                          column["phi_dot_ref"][:-1], column["phi_ddot_ref"][:-1])]
+    rows = assemble_rows(recording, stamps, controller=True, reference=True, delay_periods=2,
+                         true_state=True)
+    assert rows.missing_reference == [stamps[-1]]
+
+
 def test_rig_rehearsal_bringup_equals_simulate(ros_env, tmp_path):
     """The rig's sensor (1440 counts, angle only, noise, 1 ms delay) and actuator through the
     nodes in lockstep: bringup's rows (the true state from the plant's true_state, the command
@@ -419,9 +465,12 @@ def test_rig_rehearsal_bringup_equals_simulate(ros_env, tmp_path):
         np.testing.assert_array_equal(rows[name], offline.data[:, i], err_msg=name)
     expected = run_metrics(offline)
     assert json.loads((run.out / "metrics.json").read_text()) == json.loads(json.dumps(expected))
-    counts: dict[str, int] = {}
+    from pendulum_sim.cdr import header_stamp_ns
+
+    recorded: dict[str, set[int]] = {}
     with open(run.out / "run.mcap", "rb") as handle:
-        for _, channel, _ in make_reader(handle).iter_messages():
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-    assert counts["/pendulum/true_state"] >= len(rows["t"])
-    assert counts["/pendulum/joint_states"] >= len(rows["t"]) - 1  # the delay line took one
+        for _, channel, message in make_reader(handle).iter_messages():
+            recorded.setdefault(channel.topic, set()).add(header_stamp_ns(message.data))
+    stamps = {scenario.timing.stamp_ns(k) for k in range(len(rows["t"]))}
+    assert recorded["/pendulum/true_state"] == stamps, "the bag has the true state of every sample"
+    assert recorded["/pendulum/joint_states"] == stamps - {max(stamps)}  # the delay line took one
