@@ -109,11 +109,13 @@ from pendulum_sim.ros_interface import (
     REFERENCE_QOS,
     STREAM_QOS,
     ParameterSpec,
+    apply_cpu_pinning,
     apply_realtime_priority,
     changed_values,
     check_finite,
     declare_parameters,
     group,
+    pin_cpu_spec,
     realtime_priority_spec,
     run_node,
     stamp_to_ns,
@@ -190,6 +192,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "checked every tenth of it)",
                   minimum=0.0, read_only=True),
     realtime_priority_spec(),
+    pin_cpu_spec(),
 )
 
 
@@ -220,6 +223,7 @@ class AfsmcControllerNode(Node):
         self._pending_config: AfsmcConfig | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
+        apply_cpu_pinning(self, values["pin_cpu"])
 
         self.rejected_measurements = 0  # every rejection, including the law's own
         self.rejected = dict.fromkeys(REJECTION_KINDS, 0)

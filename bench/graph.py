@@ -82,7 +82,7 @@ def _executor(kind: str):
     return rclpy.executors.SingleThreadedExecutor()
 
 
-def pong(executor_kind: str, priority: int = 0) -> int:
+def pong(executor_kind: str, priority: int = 0, cpu: int = -1) -> int:
     """Answer every ping with a JointState echoing its stamp, until SIGINT / SIGTERM; every
     thread under SCHED_FIFO `priority` when > 0."""
     import rclpy
@@ -103,7 +103,7 @@ def pong(executor_kind: str, priority: int = 0) -> int:
     node.create_subscription(JointState, "ping", answer, _stream_qos())
     executor = _executor(executor_kind)
     executor.add_node(node)
-    _realtime(node, priority)
+    _realtime(node, priority, cpu)
     try:
         # spin_once in a loop: this Jazzy EventsExecutor never returns from (nor processes
         # anything in) a spin without a timeout
@@ -177,14 +177,16 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
     return 0 if result else 1
 
 
-def _realtime(node, priority: int) -> bool:
-    """Every thread of this process under SCHED_FIFO `priority` (> 0), as the nodes do it."""
-    from pendulum_sim.ros_interface import apply_realtime_priority
+def _realtime(node, priority: int, cpu: int = -1) -> bool:
+    """Every thread of this process under SCHED_FIFO `priority` (> 0) and pinned to `cpu`
+    (>= 0), as the nodes do it; return whether SCHED_FIFO was applied."""
+    from pendulum_sim.ros_interface import apply_cpu_pinning, apply_realtime_priority
+    apply_cpu_pinning(node, cpu)
     return apply_realtime_priority(node, priority)
 
 
 def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup: float = 0.5,
-                  timeout: float = 30.0) -> int:
+                  timeout: float = 30.0, cpu: int = -1) -> int:
     """Send a ping on a `period` wall timer; a tick is late when the previous tick's ping has no
     answer yet (pendulum_sim.node's rule for its realtime ticks). After `warmup` s, count ticks,
     late ticks and the round trips of the answers that came in time, for `duration` s; print them
@@ -197,7 +199,7 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     publisher = node.create_publisher(JointState, "ping", _stream_qos())
     executor = _executor("events")
     executor.add_node(node)
-    fifo = _realtime(node, priority)
+    fifo = _realtime(node, priority, cpu)
     state = {"k": 0, "answered": False, "sent": 0.0, "start": None, "end": None, "ticks": 0, "late": 0}
     round_trips: list[float] = []
 
@@ -261,7 +263,7 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     count = len(round_trips)
     span = state["end"] - state["start"]
     print(json.dumps({
-        "sched_fifo": fifo, "priority": priority, "period": period, "ticks": state["ticks"],
+        "sched_fifo": fifo, "priority": priority, "cpu": cpu, "period": period, "ticks": state["ticks"],
         "expected_ticks": round(span / period), "late": state["late"],
         "late_share": state["late"] / state["ticks"], "answered": count,
         "median": statistics.median(round_trips) if count else math.nan,
@@ -269,16 +271,18 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     return 0
 
 
-def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str]) -> dict:
-    """Run pong and the timed ping (realtime_ping) as two processes; return ping's figures."""
+def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], cpu: int = -1) -> dict:
+    """Run pong and the timed ping (realtime_ping) as two processes (both pinned to `cpu` when
+    >= 0); return ping's figures."""
     script = [sys.executable, str(Path(__file__).resolve())]
     with tempfile.TemporaryFile("w+") as pong_log:
         answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events",
-                                              "--realtime-priority", str(priority)],
+                                              "--realtime-priority", str(priority),
+                                              "--loop-cpu", str(cpu)],
                                     env=env, start_new_session=True, stderr=pong_log)
         try:
             out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration),
-                                           "--realtime-priority", str(priority)],
+                                           "--realtime-priority", str(priority), "--loop-cpu", str(cpu)],
                                  env=env, capture_output=True, text=True, timeout=duration + 90)
         finally:
             _stop(answerer)
@@ -309,6 +313,8 @@ def format_pingpong(figures: dict) -> str:
                       f"pong: {'yes' if figures['pong_sched_fifo'] else 'NO'}")
     else:
         scheduling = "normal scheduling"
+    if figures.get("cpu", -1) >= 0:
+        scheduling += f", both on CPU {figures['cpu']}"
     return (f"  bare rclpy ping-pong ({scheduling}; {1 / figures['period']:.0f} Hz wall timer, "
             f"EventsExecutor): round trip median {figures['median'] * 1e3:.3f} ms, p99 "
             f"{figures['p99'] * 1e3:.3f} ms, late {100 * figures['late_share']:.3f} % of "
@@ -401,6 +407,54 @@ def show(values: list[float]) -> str:
     return f"median {median(values):8.0f} /s   runs [{', '.join(f'{v:.0f}' for v in values)}]"
 
 
+def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) -> None:
+    """The realtime graph beside the bare realtime ping-pong and the do-nothing loop, for each
+    variant (unpinned; plant and controller pinned to --loop-cpu), interleaved; then medians."""
+    scenario = load_scenario("generic_orbit")
+    period = scenario.timing.control_period
+    variants = [-1] + ([args.loop_cpu] if args.loop_cpu >= 0 else [])
+    late: dict[int, dict[str, list[float]]] = {cpu: {"graph": [], "bare": []} for cpu in variants}
+    for repeat in range(args.realtime_repeats):
+        for cpu in variants:
+            where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+            record = run_graph(scenario, args.duration, tmp / f"realtime_{repeat}_{cpu}",
+                               RunOptions(mode="realtime", realtime_priority=args.realtime_priority,
+                                          loop_cpu=cpu), progress=False, write=False)
+            pingpong_figures = floor = None
+            if not args.skip_floor:
+                try:
+                    pingpong_figures = run_realtime_pingpong(args.duration, args.realtime_priority, env, cpu)
+                except (RuntimeError, ValueError, subprocess.TimeoutExpired) as error:
+                    print(f"  {error}", flush=True)
+                floor = jitter.measure(min(args.duration, 10.0), period, args.realtime_priority)
+            print(f"realtime, {1 / period:.0f} Hz, {args.duration:g} s, {where} "
+                  f"(run {repeat + 1}/{args.realtime_repeats}):")
+            print(format_latency(record.latency))
+            if pingpong_figures is not None:
+                print(format_pingpong(pingpong_figures))
+            if floor is not None:
+                print("  " + jitter.format_figures(floor))
+            graph_late = (record.latency.get("plant") or {}).get("late_share")
+            if graph_late is not None:
+                late[cpu]["graph"].append(graph_late)
+            if pingpong_figures is not None:
+                late[cpu]["bare"].append(pingpong_figures["late_share"])
+            if pingpong_figures is not None and graph_late is not None:
+                bare_late = pingpong_figures["late_share"]
+                ratio = (f"{graph_late / bare_late:.2f}" if bare_late > 0
+                         else "n/a (no late period in the ping-pong)")
+                print(f"ratio late share graph / bare ping-pong: {ratio} "
+                      f"({100 * graph_late:.3f} % / {100 * bare_late:.3f} %)", flush=True)
+    if len(variants) > 1 or args.realtime_repeats > 1:
+        print("late share, medians over the runs:")
+        for cpu in variants:
+            where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+            figures = ", ".join(f"{name} {100 * median(values):.3f} % (runs "
+                                f"{', '.join(f'{100 * v:.3f}' for v in values)})"
+                                for name, values in late[cpu].items() if values)
+            print(f"  {where:34s} {figures}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--role", choices=("bench", "ping", "pong", "realtime-ping"), default="bench",
@@ -416,17 +470,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime-priority", type=int, default=0,
                         help="SCHED_FIFO priority of plant and controller in the realtime run (0: normal)")
     parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
+    parser.add_argument("--loop-cpu", type=int, default=-1,
+                        help="also run the realtime graph (and the bare ping-pong) with plant and controller "
+                             "pinned to this CPU, interleaved with the unpinned runs (-1: unpinned only)")
+    parser.add_argument("--realtime-repeats", type=int, default=1,
+                        help="realtime runs of each variant, interleaved")
     parser.add_argument("--skip-floor", action="store_true",
                         help="leave out the do-nothing loop and the bare ping-pong beside the realtime run")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", str(230 + os.getpid() % 3))  # the benchmarks' ids
     if args.role == "pong":
-        return pong(args.executor, args.realtime_priority)
+        return pong(args.executor, args.realtime_priority, args.loop_cpu)
     if args.role == "ping":
         return ping(args.executor, args.pingpong_duration)
     if args.role == "realtime-ping":
-        return realtime_ping(args.duration, args.realtime_priority)
+        return realtime_ping(args.duration, args.realtime_priority, cpu=args.loop_cpu)
 
     env = child_environment()
     print(f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, "
@@ -452,31 +511,7 @@ def main(argv: list[str] | None = None) -> int:
         if alone:
             report_lockstep(pingpong, alone, alone_single, recorded, core)
         if not args.skip_realtime:
-            scenario = load_scenario("generic_orbit")
-            record = run_graph(scenario, args.duration, Path(tmp) / "realtime",
-                               RunOptions(mode="realtime", realtime_priority=args.realtime_priority),
-                               progress=False, write=False)
-            period = scenario.timing.control_period
-            floor = pingpong_figures = None
-            if not args.skip_floor:
-                try:
-                    pingpong_figures = run_realtime_pingpong(args.duration, args.realtime_priority, env)
-                except (RuntimeError, ValueError, subprocess.TimeoutExpired) as error:
-                    print(f"  {error}", flush=True)
-                floor = jitter.measure(min(args.duration, 10.0), period, args.realtime_priority)
-            print(f"realtime, {1 / period:.0f} Hz, {args.duration:g} s:")
-            print(format_latency(record.latency))
-            if pingpong_figures is not None:
-                print(format_pingpong(pingpong_figures))
-            if floor is not None:
-                print("  " + jitter.format_figures(floor))
-            graph_late = (record.latency.get("plant") or {}).get("late_share")
-            if pingpong_figures is not None and graph_late is not None:
-                bare_late = pingpong_figures["late_share"]
-                ratio = (f"{graph_late / bare_late:.2f}" if bare_late > 0
-                         else "n/a (no late period in the ping-pong)")
-                print(f"ratio late share graph / bare ping-pong: {ratio} "
-                      f"({100 * graph_late:.3f} % / {100 * bare_late:.3f} %)")
+            report_realtime(args, env, Path(tmp))
     return 0
 
 

@@ -136,6 +136,7 @@ class RunOptions:
     stall_timeout: float = 20.0
     stop_timeout: float = 5.0
     realtime_priority: int = 0
+    loop_cpu: int = -1  # the CPU plant and controller are pinned to (-1: any)
     bag: bool = True  # record every topic to DIR/run.mcap with the `recorder` executable
     record: bool = True  # bringup records joint_states and controller_state itself
 
@@ -195,6 +196,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
                  + int(options.record or not scenario.controller_enabled))
     wanted[PLANT]["wait_for_subscribers"] = (listeners, 0)
     wanted[PLANT]["realtime_priority"] = (options.realtime_priority, 0)
+    wanted[PLANT]["pin_cpu"] = (options.loop_cpu, -1)
     sensor = getattr(plant, "sensor", SensorConfig())
     ideal_sensor = SensorConfig(seed=sensor.seed)
     if sensor != ideal_sensor:
@@ -215,7 +217,8 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
                                    for k, v in scenario.nominal.as_dict().items()})
         wanted[CONTROLLER].update({"joint_name": (JOINT_NAME, REQUIRED),
                                    "actuator_name": (ACTUATOR_NAME, REQUIRED),
-                                   "realtime_priority": (options.realtime_priority, 0)})
+                                   "realtime_priority": (options.realtime_priority, 0),
+                                   "pin_cpu": (options.loop_cpu, -1)})
     if scenario.reference is not None:
         spec = dict(scenario.spec.get("reference") or {})
         kind = str(spec.pop("type"))
@@ -1140,6 +1143,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--realtime-priority", type=int, default=RunOptions.realtime_priority,
                         help="SCHED_FIFO priority (1..99) of the plant and controller processes; 0: normal "
                              "scheduling (needs CAP_SYS_NICE)")
+    parser.add_argument("--loop-cpu", type=int, default=RunOptions.loop_cpu,
+                        help="pin the plant and controller processes to this CPU (0-based; -1: any), "
+                             "so that the 1 kHz loop's wake-ups stay on one CPU")
     parser.add_argument("--no-bag", dest="bag", action="store_false",
                         help="do not record the run to DIR/run.mcap (the recorder is not started)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -1170,10 +1176,15 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.realtime_priority <= 99:
         print(f"bringup: --realtime-priority must be in 0..99, got {args.realtime_priority}", file=sys.stderr)
         return EXIT_USAGE
+    cpus = sorted(os.sched_getaffinity(0))
+    if args.loop_cpu != -1 and args.loop_cpu not in cpus:
+        print(f"bringup: --loop-cpu must be -1 or one of the CPUs this process may use {cpus}, "
+              f"got {args.loop_cpu}", file=sys.stderr)
+        return EXIT_USAGE
     options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
                          real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
                          stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority,
-                         bag=args.bag)
+                         loop_cpu=args.loop_cpu, bag=args.bag)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     try:
         record = run_graph(scenario, duration, out, options, log=log, progress=not quiet)

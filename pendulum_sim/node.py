@@ -82,11 +82,13 @@ from .ros_interface import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
     ParameterSpec,
+    apply_cpu_pinning,
     apply_realtime_priority,
     changed_values,
     check_finite,
     declare_parameters,
     group,
+    pin_cpu_spec,
     realtime_priority_spec,
     run_node,
     stamp_to_ns,
@@ -179,6 +181,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("actuator_name", "string", "string_actuator", "",
                   "actuator whose command is applied", read_only=True),
     realtime_priority_spec(),
+    pin_cpu_spec(),
 )
 
 _LIVE = ("lockstep_timeout", "real_time_factor", "duration", "clock_period")
@@ -224,6 +227,7 @@ class PendulumSimNode(Node):
         self.actuator_name = values["actuator_name"]
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
+        apply_cpu_pinning(self, values["pin_cpu"])
 
         self.timeouts = 0            # lockstep: samples stepped on with the held command
         self.ignored_commands = 0    # commands for another stamp (or another actuator)

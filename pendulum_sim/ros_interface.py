@@ -265,6 +265,29 @@ def realtime_priority_spec() -> ParameterSpec:
                          read_only=True)
 
 
+def pin_cpu_spec() -> ParameterSpec:
+    """The `pin_cpu` parameter of the nodes on the hot loop."""
+    return ParameterSpec("pin_cpu", "int", -1, "",
+                         "CPU (0-based) that every thread of the process is pinned to (-1: any); "
+                         "plant and controller on one CPU spare a 1 kHz loop the cross-CPU wake-ups",
+                         minimum=-1, maximum=4095, read_only=True)
+
+
+def apply_cpu_pinning(node: Node, cpu: int) -> bool:
+    """Pin every thread of this process (the executor's and the middleware's) to CPU `cpu`;
+    return whether it worked (-1: leave the affinity as it is). Threads made later inherit it."""
+    if cpu < 0:
+        return False
+    try:
+        for task in os.listdir("/proc/self/task"):
+            os.sched_setaffinity(int(task), {cpu})
+    except (OSError, AttributeError) as error:
+        node.get_logger().warn(f"cannot pin to CPU {cpu}: {error}; running on any CPU")
+        return False
+    node.get_logger().info(f"pinned to CPU {cpu}")
+    return True
+
+
 def apply_realtime_priority(node: Node, priority: int) -> bool:
     """Put every thread of this process (the executor's and the middleware's) under SCHED_FIFO
     at `priority`, as a rig's driver runs; return whether it worked (0: leave scheduling)."""

@@ -378,6 +378,31 @@ def test_a_missing_executable_is_named(ros_env, tmp_path):
     assert not run.node_pids()  # it looked every executable up before starting any node
 
 
+def test_cpu_pinning_reaches_every_thread_and_a_bad_cpu_is_refused(ros_env, tmp_path):
+    """pin_cpu pins every thread of a node's process (the middleware's too); a CPU this machine
+    lacks leaves the affinity alone with a warning; bringup refuses such a --loop-cpu (exit 2)."""
+    from pendulum_sim.bringup import main
+
+    cpu = max(os.sched_getaffinity(0))
+    script = (
+        "import os, rclpy\n"
+        "from pendulum_sim.ros_interface import apply_cpu_pinning\n"
+        "rclpy.init(); node = rclpy.create_node('pinned')\n"
+        f"ok = apply_cpu_pinning(node, {cpu})\n"
+        "masks = {tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir('/proc/self/task')}\n"
+        "bad = apply_cpu_pinning(node, 4095)\n"
+        "print(ok, bad, sorted(masks), len(os.listdir('/proc/self/task')))\n"
+        "node.destroy_node(); rclpy.try_shutdown()\n")
+    out = subprocess.run([sys.executable, "-c", script], env={**ros_env, "PYTHONPATH": str(ROOT)},
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    ok, bad, masks, threads = out.stdout.split(maxsplit=3)
+    assert ok == "True" and bad == "False"
+    assert masks == f"[({cpu},)]", f"every one of {threads.strip()} threads on CPU {cpu}: {masks}"
+    assert "cannot pin to CPU 4095" in out.stderr
+    assert main(["--loop-cpu", "4095", "--duration", "1", "--quiet", "--out", str(tmp_path / "x")]) == 2
+
+
 def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatch):
     """A scenario setting that no node declares (here: a plant node without the sensor's delay
     line) is refused by name before anything starts, exit 2, rather than run differently."""
