@@ -54,6 +54,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import jitter  # noqa: E402
 import yaml  # noqa: E402
+from recording import stop as stop_group  # noqa: E402
 
 from pendulum_sim.bringup import child_environment, find_executable  # noqa: E402
 
@@ -114,17 +115,7 @@ def node_pids(out: Path) -> dict[str, int]:
 def stop(process: subprocess.Popen, out: Path, timeout: float = 15.0) -> None:
     """SIGINT, then SIGKILL, to bringup's process group; then SIGKILL any node of this run still
     alive (a node is its own process group; its command line names the run's directory)."""
-    if process.poll() is None:
-        for signum in (signal.SIGINT, signal.SIGKILL):
-            try:
-                os.killpg(process.pid, signum)
-            except ProcessLookupError:
-                break
-            try:
-                process.wait(timeout)
-                break
-            except subprocess.TimeoutExpired:
-                continue
+    stop_group(process, timeout)
     for pid in node_pids(out).values():
         try:
             command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")

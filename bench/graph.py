@@ -118,6 +118,16 @@ def pong(executor_kind: str, priority: int = 0, cpu: int = -1) -> int:
     return 0
 
 
+def _discover_pong(node, publisher, executor, deadline: float) -> bool:
+    """Spin until ping and pong have met on both topics; print an error line at `deadline`."""
+    while publisher.get_subscription_count() < 1 or node.count_publishers(f"{NAMESPACE}/pong") < 1:
+        if time.monotonic() > deadline:
+            print(json.dumps({"error": "pong not discovered"}))
+            return False
+        executor.spin_once(timeout_sec=0.05)
+    return True
+
+
 def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: float = 30.0) -> int:
     """Send pings, each when the previous answer arrives; print round trips/s as JSON."""
     import rclpy
@@ -156,11 +166,8 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
     executor = _executor(executor_kind)
     executor.add_node(node)
     deadline = time.monotonic() + timeout
-    while publisher.get_subscription_count() < 1 or node.count_publishers(f"{NAMESPACE}/pong") < 1:
-        if time.monotonic() > deadline:
-            print(json.dumps({"error": "pong not discovered"}))
-            return 1
-        executor.spin_once(timeout_sec=0.05)
+    if not _discover_pong(node, publisher, executor, deadline):
+        return 1
     # resend the current ping while the match is one-sided and the answer does not come
     first_answer = [time.perf_counter()]
     node.create_timer(0.5, lambda: send() if state["k"] == 0 or
@@ -234,11 +241,8 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
 
     node.create_subscription(JointState, "pong", on_pong, _stream_qos())
     deadline = time.monotonic() + timeout
-    while publisher.get_subscription_count() < 1 or node.count_publishers(f"{NAMESPACE}/pong") < 1:
-        if time.monotonic() > deadline:
-            print(json.dumps({"error": "pong not discovered"}))
-            return 1
-        executor.spin_once(timeout_sec=0.05)
+    if not _discover_pong(node, publisher, executor, deadline):
+        return 1
     # one answered ping first (the match may be one-sided for a while), re-sent every 0.1 s
     while not state["answered"]:
         if time.monotonic() > deadline:
