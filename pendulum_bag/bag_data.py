@@ -3,9 +3,12 @@
 `load_run(path)` reads a finished bag (ours: simulate's or the recorder's) and returns a
 `BagRun`: per measurement stamp t_k, phi and phi_dot from joint_states, delta_l from the command
 answering it, the controller's signals from controller_state (phi_ref, s, ...), and the run
-information of the metadata records. Messages are decoded with rclpy's deserialize_message
-(no graph is needed); samples are joined by header stamp, so the arrays line up even when the
-recorder received the topics in a different order.
+information of the metadata records. A simulated run with a sensor model also holds the true
+state (true_state): phi and phi_dot are then the true state at each measurement's own stamp,
+the measurement kept as `measured_phi` / `measured_phi_dot`. A rig's angle-only bag has no rate:
+phi_dot is then the controller's estimate, error_rate + phi_dot_ref at that stamp. Messages are
+decoded with rclpy's deserialize_message (no graph is needed); samples are joined by header
+stamp, so the arrays line up even when the recorder received the topics in a different order.
 """
 
 from __future__ import annotations
@@ -38,6 +41,12 @@ class BagRun:
     delta_l: np.ndarray
     signals: dict[str, np.ndarray]
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: what joint_states carried (NaN rate: an angle-only sensor)
+    measured_phi: np.ndarray | None = None
+    measured_phi_dot: np.ndarray | None = None
+    #: where phi, phi_dot come from: "joint_states", "true_state", or for an angle-only bag
+    #: "joint_states, rate estimated by the controller"
+    state_source: str = "joint_states"
 
     @property
     def name(self) -> str:
@@ -97,10 +106,12 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
 
     path = check_file(path)
     states: dict[int, tuple[float, float]] = {}
+    true_states: dict[int, tuple[float, float]] = {}
     commands: dict[int, float] = {}
     controller: dict[int, dict[str, float]] = {}
     metadata: dict[str, dict[str, str]] = {}
-    topics = {f"{namespace}/joint_states", f"{namespace}/command", f"{namespace}/controller_state"}
+    topics = {f"{namespace}/joint_states", f"{namespace}/true_state", f"{namespace}/command",
+              f"{namespace}/controller_state"}
     try:
         with path.open("rb") as stream:
             reader = make_reader(stream)
@@ -111,9 +122,10 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
             for _, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=True):
                 decoded = deserialize_message(message.data, JointState)
                 stamp = _stamp(decoded)
-                if channel.topic.endswith("/joint_states"):
+                if channel.topic.endswith("/joint_states") or channel.topic.endswith("/true_state"):
                     velocity = decoded.velocity[0] if len(decoded.velocity) else math.nan
-                    states[stamp] = (decoded.position[0], velocity)
+                    (states if channel.topic.endswith("/joint_states") else true_states)[stamp] = (
+                        decoded.position[0], velocity)
                 # the first command / controller_state of a stamp is its answer (a stale
                 # controller's zero commands may reuse the last sample's stamp later)
                 elif channel.topic.endswith("/command"):
@@ -131,11 +143,22 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
     nan = math.nan
     names = sorted({name for values in controller.values() for name in values})
     signals = {name: np.array([controller.get(int(s), {}).get(name, nan) for s in stamps]) for name in names}
+    measured_phi = np.array([states[int(s)][0] for s in stamps])
+    measured_phi_dot = np.array([states[int(s)][1] for s in stamps])
+    if true_states and all(int(s) in true_states for s in stamps):
+        phi = np.array([true_states[int(s)][0] for s in stamps])
+        phi_dot = np.array([true_states[int(s)][1] for s in stamps])
+        source = "true_state"
+    elif np.all(np.isnan(measured_phi_dot)) and "error_rate" in signals and "phi_dot_ref" in signals:
+        phi, phi_dot = measured_phi, signals["error_rate"] + signals["phi_dot_ref"]
+        source = "joint_states, rate estimated by the controller"
+    else:
+        phi, phi_dot, source = measured_phi, measured_phi_dot, "joint_states"
     return BagRun(
         path=path, stamps_ns=stamps,
         t=np.array([time_from_nanoseconds(int(s)) for s in stamps]),
-        phi=np.array([states[int(s)][0] for s in stamps]),
-        phi_dot=np.array([states[int(s)][1] for s in stamps]),
+        phi=phi, phi_dot=phi_dot, measured_phi=measured_phi, measured_phi_dot=measured_phi_dot,
+        state_source=source,
         # no command at all: the uncontrolled pendulum, whose command is 0 (as in simulate's rows)
         delta_l=np.array([commands.get(int(s), nan if commands else 0.0) for s in stamps]),
         signals=signals, metadata=metadata)

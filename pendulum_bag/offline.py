@@ -7,6 +7,8 @@ Topics (namespace /pendulum), one message per control sample k at t_k = Timing.s
   what the plant node publishes, i.e. the sensor's measurement (the true state with ideal
   sensing; with a delay of d periods the sample of t_{k-d}, stamped t_{k-d}, and nothing in the
   first d periods; an empty velocity for an angle-only sensor);
+* ``true_state`` sensor_msgs/JointState name [pendulum], the true phi, phi_dot at t_k, for a
+  scenario with a sensor model only (as the plant node publishes it with publish_true_state);
 * ``command`` sensor_msgs/JointState name [string_actuator], position [delta_l], stamped with
   the measurement it answers (controller_state likewise);
 * ``controller_state`` sensor_msgs/JointState, name = CONTROLLER_SIGNALS + P_hat_0.. , position =
@@ -48,6 +50,7 @@ CONTROLLER_SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_
 TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
     f"{NAMESPACE}/joint_states": "sensor_msgs/msg/JointState",
+    f"{NAMESPACE}/true_state": "sensor_msgs/msg/JointState",
     f"{NAMESPACE}/command": "sensor_msgs/msg/JointState",
     f"{NAMESPACE}/controller_state": "sensor_msgs/msg/JointState",
     f"{NAMESPACE}/reference": "trajectory_msgs/msg/JointTrajectory",
@@ -70,6 +73,7 @@ CLOCK_QOS = _offered(1000, "reliable", "volatile")  # ros_interface.CLOCK_DEPTH
 QOS = {
     "/clock": CLOCK_QOS,
     f"{NAMESPACE}/joint_states": STREAM_QOS,
+    f"{NAMESPACE}/true_state": STREAM_QOS,
     f"{NAMESPACE}/command": STREAM_QOS,
     f"{NAMESPACE}/controller_state": STREAM_QOS,
     f"{NAMESPACE}/reference": REFERENCE_QOS,
@@ -140,7 +144,11 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
     command_topic = f"{NAMESPACE}/command"
     state_topic = f"{NAMESPACE}/controller_state"
     reference_topic = f"{NAMESPACE}/reference"
+    true_state_topic = f"{NAMESPACE}/true_state"
     topics = ["/clock", joint_states_topic]
+    true_state = not scenario.plant.sensor.ideal
+    if true_state:
+        topics.append(true_state_topic)
     if controlled:
         topics += [reference_topic, command_topic, state_topic]
 
@@ -167,6 +175,9 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
         for k in range(steps):
             stamp = timing.stamp_ns(k)
             bag.write("/clock", cdr.clock(stamp), stamp, stamp)
+            if true_state:
+                bag.write(true_state_topic, cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]),
+                          stamp, stamp)
             if given is None:
                 bag.write(joint_states_topic,
                           cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]), stamp, stamp)

@@ -10,6 +10,10 @@ Writes to DIR (no running graph needed):
   scenario's, when the bag holds it, else the second half of the run): the keys of simulate's
   metrics.json. With two bags, metrics.json is {"A": ..., "B": ...} and every figure shows
   the two runs side by side (e.g. AFSMC against SMC).
+
+The state (phi, phi_dot) is the true state where the bag holds it (a simulated sensor model's
+true_state, at each measurement's stamp), else what joint_states carried, with the controller's
+rate estimate for an angle-only rig (pendulum_bag.bag_data); the report says which.
 """
 
 from __future__ import annotations
@@ -109,14 +113,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("give one bag, or two to compare")
     try:
         report(args.bags, args.out)
+        sources = [load_run(bag).state_source for bag in args.bags]
     except BagError as error:
         print(f"report: {error}", file=sys.stderr)
         return 2
     except OSError as error:
         print(f"report: {args.out}: {error.strerror}", file=sys.stderr)
         return 2
-    print(f"report: wrote {args.out}/phase_portrait.png, control_action.png, tracking.png, metrics.json",
-          file=sys.stderr)
+    print(f"report: wrote {args.out}/phase_portrait.png, control_action.png, tracking.png, metrics.json "
+          f"(state from {'; '.join(sources)})", file=sys.stderr)
     return 0
 
 

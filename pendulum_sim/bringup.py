@@ -199,7 +199,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
     wanted[PLANT]["pin_cpu"] = (options.loop_cpu, -1)
     sensor = getattr(plant, "sensor", SensorConfig())
     ideal_sensor = SensorConfig(seed=sensor.seed)
-    if sensor != ideal_sensor:
+    if not sensor.ideal:
         # simulate's rows hold the true state at t_k; with a sensor model joint_states carries the
         # measurement (quantised, noisy, delayed, maybe without rate): the rows then come from
         # the plant's true_state, which bringup's recording and the bag hear from the first sample

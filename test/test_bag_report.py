@@ -77,6 +77,48 @@ def test_bag_data_joins_topics_by_stamp(tmp_path):
     assert run.steady_window() == pytest.approx((0.002, 0.004))
 
 
+def test_a_sensor_model_bag_reports_the_true_state_and_an_angle_only_rig_the_estimated_rate(tmp_path):
+    """simulate's rig_rehearsal bag (1440-count angle-only encoder, noise, 1 ms delay) holds
+    true_state: the report's state is the true state at each measurement's stamp, not the
+    quantised angle with no rate. The same bag without true_state (what a rig records) gives the
+    measured angle with the controller's rate estimate, error_rate + phi_dot_ref."""
+    from mcap.reader import make_reader
+
+    from pendulum_bag.offline import QOS, TYPES
+    from pendulum_sim.closed_loop import simulate
+    from pendulum_sim.scenario import load_scenario
+
+    out = tmp_path / "rig"
+    assert simulate_main(["--scenario", "rig_rehearsal", "--duration", "2", "--out", str(out),
+                          "--quiet"]) == 0
+    run = load_run(out / "run.mcap")
+    result = simulate(load_scenario("rig_rehearsal"), 2.0)
+    assert run.state_source == "true_state"
+    k = np.rint(run.t / 1e-3).astype(int)  # the measurements' own sample indices
+    assert run.t[0] == 0.0 and len(run.t) == len(result.data) - 1  # the delay line took one
+    np.testing.assert_array_equal(run.phi, result.column("phi")[k])
+    np.testing.assert_array_equal(run.phi_dot, result.column("phi_dot")[k])
+    assert np.all(np.isnan(run.measured_phi_dot)), "angle only"
+    assert 0 < np.max(np.abs(run.measured_phi - run.phi)) < 0.01  # quantised and noisy
+    assert report_main([str(out / "run.mcap"), "--out", str(tmp_path / "report")]) == 0
+
+    rig_bag = tmp_path / "rig_only.mcap"  # the same bag as a rig records it: no true_state
+    with open(out / "run.mcap", "rb") as handle, Ros2McapWriter(rig_bag) as bag:
+        for topic in TYPES:
+            if topic != "/pendulum/true_state":
+                bag.add_topic(topic, TYPES[topic], [QOS[topic]])
+        for _, channel, message in make_reader(handle).iter_messages():
+            if channel.topic != "/pendulum/true_state":
+                bag.write(channel.topic, message.data, message.log_time, message.publish_time)
+    rig = load_run(rig_bag)
+    assert rig.state_source == "joint_states, rate estimated by the controller"
+    np.testing.assert_array_equal(rig.phi, run.measured_phi)
+    settled = rig.t >= 0.5  # once the rate observer has converged
+    error = rig.phi_dot[settled] - run.phi_dot[settled]
+    print(f"rate estimate against the true rate: rms {np.sqrt(np.mean(error ** 2)):.3f} rad/s")
+    assert np.all(np.isfinite(rig.phi_dot[1:])) and np.sqrt(np.mean(error ** 2)) < 0.2
+
+
 def test_report_rejects_bad_files_in_one_line(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"hello")
