@@ -60,8 +60,10 @@ class BagRun:
 
     @property
     def duration(self) -> float:
-        """The run's duration [s]: as recorded by simulate, else first to last measurement."""
-        recorded = self.metadata.get("afsmc_pendulum", {}).get("duration")
+        """The run's duration [s]: as recorded by simulate or bringup, else first to last
+        measurement."""
+        recorded = (self.metadata.get("afsmc_pendulum", {}).get("duration")
+                    or self.metadata.get("bringup", {}).get("duration"))
         if recorded is not None:
             try:
                 return float(json.loads(recorded))

@@ -499,3 +499,13 @@ def test_rig_rehearsal_bringup_equals_simulate(ros_env, tmp_path):
     stamps = {scenario.timing.stamp_ns(k) for k in range(len(rows["t"]))}
     assert recorded["/pendulum/true_state"] == stamps, "the bag has the true state of every sample"
     assert recorded["/pendulum/joint_states"] == stamps - {max(stamps)}  # the delay line took one
+    # the report from the bag draws the true state over the run's window: per measurement stamp
+    # (the command that answers it there, not a period later), so close to bringup's figures
+    from pendulum_bag.bag_data import load_run
+    from pendulum_bag.report import run_metrics as bag_metrics
+
+    run_of_bag = load_run(run.out / "run.mcap")
+    assert run_of_bag.state_source == "true_state"
+    reported = bag_metrics(run_of_bag)
+    assert reported["window"] == expected["window"]
+    assert reported["rms_tracking_error"] == pytest.approx(expected["rms_tracking_error"], rel=1e-3)
