@@ -2,12 +2,12 @@
 
     python bench/graph.py [--repeats 3] [--steps-duration 5] [--pingpong-duration 3]
                           [--duration 10] [--realtime-priority 0] [--skip-realtime] [--skip-lockstep]
-                          [--skip-floor]
+                          [--skip-floor] [--loop-cpu -1] [--realtime-repeats 1]
 
 Measured in one run, interleaved, medians over `repeats`:
   - ping-pong: two processes, one sends a sensor_msgs/JointState (one joint, position and
     velocity), the other answers with a JointState echoing its stamp; the next ping goes when
-    the answer arrives. Same QoS as the graph's streams (reliable, volatile, keep_last 100), spun
+    the answer arrives. Reliable, volatile, keep_last 100 (the graph's streams keep 5000), spun
     the way the nodes spin (spin_once in a loop), with the EventsExecutor (the nodes' executor)
     and with the SingleThreadedExecutor.
   - lockstep graph: `bringup`'s graph (plant, controller and reference nodes, each its own
@@ -29,6 +29,9 @@ beside it, measured in the same run (unless --skip-floor):
     (every thread, as the nodes do), for `--duration` s after 0.5 s of warm-up: round trip
     (median, p99) and share of late periods;
   - the ratio of the graph's late share to the bare ping-pong's.
+With `--loop-cpu N` each realtime run is made twice, interleaved: unpinned, and with plant and
+controller (and ping and pong) pinned to CPU N; `--realtime-repeats` repeats the pair, and the
+late shares' medians per variant close the report.
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
 environment (default: one of 230..232 picked from the pid).
@@ -482,6 +485,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-floor", action="store_true",
                         help="leave out the do-nothing loop and the bare ping-pong beside the realtime run")
     args = parser.parse_args(argv)
+    if args.loop_cpu != -1 and args.loop_cpu not in os.sched_getaffinity(0):
+        parser.error(f"--loop-cpu must be -1 or one of the CPUs this process may use "
+                     f"{sorted(os.sched_getaffinity(0))}")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", str(230 + os.getpid() % 3))  # the benchmarks' ids
     if args.role == "pong":

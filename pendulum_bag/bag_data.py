@@ -60,16 +60,21 @@ class BagRun:
 
     @property
     def duration(self) -> float:
-        """The run's duration [s]: as recorded by simulate or bringup, else first to last
-        measurement."""
+        """The run's duration [s]: as recorded by simulate or bringup when the measurements reach
+        it (to within two periods: a delayed sensor's last one comes early), else first to last
+        measurement (a run cut short, or a rig's recording)."""
+        span = float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
         recorded = (self.metadata.get("afsmc_pendulum", {}).get("duration")
                     or self.metadata.get("bringup", {}).get("duration"))
         if recorded is not None:
             try:
-                return float(json.loads(recorded))
+                value = float(json.loads(recorded))
             except (ValueError, TypeError):
-                pass
-        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+                return span
+            period = self.control_period if len(self.t) > 1 else 0.0
+            if span >= value - 2.0 * period:
+                return value
+        return span
 
     @property
     def control_period(self) -> float:
@@ -147,15 +152,24 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
     signals = {name: np.array([controller.get(int(s), {}).get(name, nan) for s in stamps]) for name in names}
     measured_phi = np.array([states[int(s)][0] for s in stamps])
     measured_phi_dot = np.array([states[int(s)][1] for s in stamps])
-    if true_states and all(int(s) in true_states for s in stamps):
-        phi = np.array([true_states[int(s)][0] for s in stamps])
-        phi_dot = np.array([true_states[int(s)][1] for s in stamps])
-        source = "true_state"
-    elif np.all(np.isnan(measured_phi_dot)) and "error_rate" in signals and "phi_dot_ref" in signals:
-        phi, phi_dot = measured_phi, signals["error_rate"] + signals["phi_dot_ref"]
-        source = "joint_states, rate estimated by the controller"
-    else:
-        phi, phi_dot, source = measured_phi, measured_phi_dot, "joint_states"
+    phi, phi_dot = measured_phi.copy(), measured_phi_dot.copy()
+    parts = []
+    true = np.array([int(s) in true_states for s in stamps], dtype=bool)
+    if true.any():  # the true state wherever the bag holds it
+        phi[true] = [true_states[int(s)][0] for s in stamps[true]]
+        phi_dot[true] = [true_states[int(s)][1] for s in stamps[true]]
+        parts.append("true_state" if true.all()
+                     else f"true_state at {int(true.sum())} of {len(stamps)} stamps")
+    if not true.all():
+        parts.append("joint_states" if not true.any() else "joint_states elsewhere")
+        if "error_rate" in signals and "phi_dot_ref" in signals:  # no measured rate: the estimate
+            estimate = signals["error_rate"] + signals["phi_dot_ref"]
+            use = ~true & np.isnan(measured_phi_dot) & np.isfinite(estimate)
+            if use.any():
+                phi_dot[use] = estimate[use]
+                parts.append(f"rate estimated by the controller at {int(use.sum())} stamps"
+                             if use.sum() < (~true).sum() else "rate estimated by the controller")
+    source = ", ".join(parts)
     return BagRun(
         path=path, stamps_ns=stamps,
         t=np.array([time_from_nanoseconds(int(s)) for s in stamps]),

@@ -111,12 +111,34 @@ def test_a_sensor_model_bag_reports_the_true_state_and_an_angle_only_rig_the_est
             if channel.topic != "/pendulum/true_state":
                 bag.write(channel.topic, message.data, message.log_time, message.publish_time)
     rig = load_run(rig_bag)
-    assert rig.state_source == "joint_states, rate estimated by the controller"
+    assert rig.state_source.startswith("joint_states, rate estimated by the controller"), rig.state_source
     np.testing.assert_array_equal(rig.phi, run.measured_phi)
     settled = rig.t >= 0.5  # once the rate observer has converged
     error = rig.phi_dot[settled] - run.phi_dot[settled]
     print(f"rate estimate against the true rate: rms {np.sqrt(np.mean(error ** 2)):.3f} rad/s")
     assert np.all(np.isfinite(rig.phi_dot[1:])) and np.sqrt(np.mean(error ** 2)) < 0.2
+
+
+def test_bag_data_takes_the_true_state_where_it_is_and_the_span_of_a_cut_run(tmp_path):
+    """true_state for some stamps only: those take it, the others the measurement, and the run
+    says so; a bringup record of 10 s over 4 ms of samples (a run cut short) gives the span."""
+    path = tmp_path / "partial.mcap"
+    with Ros2McapWriter(path) as bag:
+        bag.add_metadata("bringup", {"mode": "realtime", "duration": "10.0"})
+        for topic in ("/pendulum/joint_states", "/pendulum/true_state"):
+            bag.add_topic(topic, "sensor_msgs/msg/JointState", [STREAM_QOS])
+        for k in range(5):
+            stamp = 1_000_000 * k
+            bag.write("/pendulum/joint_states", cdr.joint_state(stamp, ["pendulum"], [0.1 * k], [1.0]),
+                      stamp, stamp)
+            if k >= 2:
+                bag.write("/pendulum/true_state", cdr.joint_state(stamp, ["pendulum"], [-0.1 * k], [2.0]),
+                          stamp, stamp)
+    run = load_run(path)
+    assert np.allclose(run.phi, [0.0, 0.1, -0.2, -0.3, -0.4])
+    assert np.allclose(run.phi_dot, [1.0, 1.0, 2.0, 2.0, 2.0])
+    assert run.state_source == "true_state at 3 of 5 stamps, joint_states elsewhere"
+    assert run.duration == pytest.approx(0.004)
 
 
 def test_report_rejects_bad_files_in_one_line(tmp_path):
