@@ -94,7 +94,11 @@ def _figures(runs: Sequence[BagRun], out: Path) -> list[Path]:
 
 def report(bags: Sequence[str | Path], out: str | Path) -> dict:
     """Write the figures and metrics.json of one bag, or of two side by side; return the metrics."""
-    runs = [load_run(bag) for bag in bags]
+    return report_runs([load_run(bag) for bag in bags], out)
+
+
+def report_runs(runs: Sequence[BagRun], out: str | Path) -> dict:
+    """`report` of runs already read from their bags."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = [run_metrics(run) for run in runs]
@@ -112,8 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     if len(args.bags) > 2:
         parser.error("give one bag, or two to compare")
     try:
-        report(args.bags, args.out)
-        sources = [load_run(bag).state_source for bag in args.bags]
+        runs = [load_run(bag) for bag in args.bags]
+        report_runs(runs, args.out)
     except BagError as error:
         print(f"report: {error}", file=sys.stderr)
         return 2
@@ -121,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"report: {args.out}: {error.strerror}", file=sys.stderr)
         return 2
     print(f"report: wrote {args.out}/phase_portrait.png, control_action.png, tracking.png, metrics.json "
-          f"(state from {'; '.join(sources)})", file=sys.stderr)
+          f"(state from {'; '.join(run.state_source for run in runs)})", file=sys.stderr)
     return 0
 
 
