@@ -20,7 +20,8 @@ From each bag DIR/run_i/run.mcap (mcap's make_reader; publish_time is the sender
     recorder's own lag does not count); the watchdog's design bound is watchdog_timeout
     (the controller's default, 0.05 s, or what the run's parameters file sets);
   - whether the bag ends on delta_l = 0, whether every command from the first zero on is zero,
-    and the rate of the zeros (the control rate, 1 kHz, is what the watchdog promises);
+    and the rate of the zeros, 1 / their median interval (the control rate, 1 kHz, is what the
+    watchdog promises); pendulum_bag.watchdog computes these;
   - the controller's own figure: "no measurement answered for X ms" in its log;
   - every message decoded by an independent reader (rosbags AnyReader).
 Printed: a table of the runs, then per scheduling class the median and max delay and the
@@ -56,6 +57,7 @@ import jitter  # noqa: E402
 import yaml  # noqa: E402
 from recording import stop as stop_group  # noqa: E402
 
+from pendulum_bag.watchdog import watchdog_reaction  # noqa: E402
 from pendulum_sim.bringup import child_environment, find_executable  # noqa: E402
 
 SAMPLES, COMMANDS = "/pendulum/joint_states", "/pendulum/command"
@@ -215,20 +217,15 @@ def read_bag(path: Path) -> dict:
                      "samples": len(samples), "commands": len(commands)}
     if not samples or not commands:
         return figures
-    commands.sort()
-    last_sample = max(samples)
-    after = [(t, v) for t, v in commands if t > last_sample]
-    figures["ends_on_zero"] = commands[-1][1] == 0.0
-    first_zero = next((t for t, v in after if v == 0.0), None)
-    if first_zero is None:
+    reaction = watchdog_reaction(samples, commands)
+    figures["ends_on_zero"] = reaction.ends_on_zero
+    if reaction.first_zero_ns is None:
         return figures
-    from_zero = [v for t, v in after if t >= first_zero]
-    zeros = [t for t, v in after if v == 0.0]
-    figures["delay"] = (first_zero - last_sample) * 1e-9
-    figures["zeros_only"] = all(v == 0.0 for v in from_zero)
-    figures["zeros"] = len(zeros)
-    figures["zero_rate"] = ((len(zeros) - 1) / ((zeros[-1] - zeros[0]) * 1e-9)
-                            if len(zeros) > 1 and zeros[-1] > zeros[0] else float("nan"))
+    figures["delay"] = reaction.delay
+    figures["zeros_only"] = reaction.zeros_only
+    figures["zeros"] = reaction.zeros
+    interval = reaction.median_zero_interval
+    figures["zero_rate"] = 1.0 / interval if interval > 0.0 else float("nan")
     return figures
 
 

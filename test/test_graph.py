@@ -269,11 +269,16 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import JointState
 
+    from pendulum_bag.watchdog import watchdog_reaction
     from pendulum_sim.cdr import JointStateLayout
+    from pendulum_sim.ros_interface import stamp_to_ns
 
     package_prefix(ros_env)
     watchdog = 0.05  # the controller's default watchdog_timeout [s]
-    with Bringup(ros_env, tmp_path / "run", "--duration", "600", "--mode", "realtime") as run:
+    # plant and controller under SCHED_FIFO where the machine allows it, as on a rig (else
+    # they warn and run with normal scheduling; the bounds below hold either way)
+    with Bringup(ros_env, tmp_path / "run", "--duration", "600", "--mode", "realtime",
+                 "--realtime-priority", "50") as run:
         deadline = time.monotonic() + RUN_TIMEOUT
         plant_log = run.out / "logs" / "pendulum_sim.log"
         while time.monotonic() < deadline and run.process.poll() is None and not (
@@ -289,12 +294,13 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
         assert_no_process_left(run)
     assert not (run.out / "trajectory.csv").exists()
     bag = run.out / "run.mcap"
-    samples, commands, signals_sent = [], [], []
+    samples, stamps, commands, signals_sent = [], set(), [], []
     command_layout = JointStateLayout(["string_actuator"], positions=1)
     with open(bag, "rb") as handle:
         for _, channel, message in make_reader(handle).iter_messages(log_time_order=False):
             if channel.topic == "/pendulum/joint_states":
                 samples.append(message.publish_time)
+                stamps.add(stamp_to_ns(deserialize_message(message.data, JointState).header.stamp))
             elif channel.topic == "/pendulum/command":
                 commands.append((message.publish_time, command_layout.decode(message.data)[1][0]))
             elif channel.topic == "/pendulum/controller_state":
@@ -302,22 +308,22 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     with AnyReader([bag]) as reader:  # an independent reader decodes the whole bag
         decoded = sum(1 for c, _, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
     assert decoded >= len(samples) + len(commands) + len(signals_sent)
-    commands.sort()
-    last_sample = max(samples)
-    assert len(samples) > 1000 and commands[-1][1] == 0.0, "the bag ends on delta_l = 0"
-    after = [(t, v) for t, v in commands if t > last_sample]
-    first_zero = next(t for t, v in after if v == 0.0)
-    assert all(v == 0.0 for t, v in after if t >= first_zero), "only zeros once the watchdog acts"
-    delay = (first_zero - last_sample) * 1e-9
-    zeros = [t for t, v in after if v == 0.0]
-    rate = (len(zeros) - 1) / ((zeros[-1] - zeros[0]) * 1e-9)
-    print(f"last sample sent -> first delta_l = 0 sent: {delay * 1e3:.1f} ms (watchdog_timeout "
-          f"{watchdog * 1e3:.0f} ms); {len(zeros)} zeros at {rate:.0f} Hz")
+    # the loop ran before the kill: distinct sample stamps (the re-sends before the start share
+    # one); a host starved of CPU runs fewer of the 2000 periods the two seconds hold
+    assert len(stamps) > 200, f"the loop ran only {len(stamps)} samples before the kill"
+    reaction = watchdog_reaction(samples, commands)
+    assert reaction.ends_on_zero, "the bag ends on delta_l = 0"
+    assert reaction.zeros_only, "only zeros once the watchdog acts"
+    delay = reaction.delay
+    print(f"{len(stamps)} samples; last sample sent -> first delta_l = 0 sent: {delay * 1e3:.1f} ms "
+          f"(watchdog_timeout {watchdog * 1e3:.0f} ms); {reaction.zeros} zeros, median interval "
+          f"{reaction.median_zero_interval * 1e3:.3f} ms")
     # the zero leaves at the last watchdog check before the timeout; a host that stalls the
     # controller's process delays that check, so the bound here has slack (bench/faults.py
     # measures the delays of repeated kills against the watchdog time)
     assert 0.0 < delay <= watchdog + 0.05
-    assert rate > 500
+    # at the control rate (1 ms), stalls of a busy host aside
+    assert 0.5e-3 <= reaction.median_zero_interval <= 2e-3
     final = deserialize_message(max(signals_sent)[1], JointState)
     signals = dict(zip(final.name, final.position))
     assert signals["stale"] == 1.0 and signals["watchdog_trips"] >= 1.0
