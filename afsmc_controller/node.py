@@ -33,7 +33,8 @@ One command per measurement. Topics (relative, in the node's namespace, /pendulu
   delta_l                 m          the command sent: after output_limit and output_rate_limit
                                      (0 while the output is disabled or the state stale)
   f_hat                   rad/s^2    nominal drift f_hat(phi, phi_dot, t)
-  rejected_measurements   count      measurements rejected so far, every kind (and the law's)
+  rejected_measurements   count      measurements rejected so far, every kind (and the law's,
+                                     and a lone newer sample after a stale period)
   rejected_nonfinite      count      ... with a NaN or infinite phi or phi_dot
   rejected_joint          count      ... naming other joints only
   rejected_layout         count      ... with empty or mismatched arrays (or undecodable)
@@ -64,12 +65,16 @@ delta_l = 0 once per control_period stamped with the last answered measurement's
 lockstep plant never takes one for the answer to a newer sample), and publishes controller_state
 with stale = 1 beside them. Steady time, not ROS time: with sim
 time a dead plant also stops /clock, and a rig's driver that hangs must still be caught. The
-first valid measurement after a stale period ends it. Its stamp decides what resumes, by sample
-time: newer than the last answered by at most watchdog_timeout, the samples never stopped
-(only their delivery stalled, e.g. a lockstep graph starved of CPU) and the law goes on as if
-nothing happened, so lockstep stays deterministic; otherwise (older: a restarted plant counting
-from t0 again; or a longer gap: a rig that came back) it starts a new time base: the last-stamp
-tracking and the rate observer restart, the output restarts from 0 (under output_rate_limit).
+first valid measurement on the old time base ends a stale period: newer than the last answered
+by at most watchdog_timeout, the samples never stopped (only their delivery stalled, e.g. a
+lockstep graph starved of CPU) and the law goes on as if nothing happened, so lockstep stays
+deterministic. A new time base (older stamps: a restarted plant counting from t0 again; or a
+longer gap: a rig that came back) takes two valid samples that agree: the first is held, the
+second (the same stamp re-sent, as a plant waiting for its first answer does, or newer by at
+most watchdog_timeout) is answered. So a lone stray sample (an old one replayed, a second
+publisher) never opens one; overridden, it is rejected (as backwards when older than the last
+answered). A new time base restarts the last-stamp tracking and the rate observer, and the
+output from 0 (under output_rate_limit).
 The adaptive vector P_hat is kept either way (it learnt the same rig; ~/reset_adaptation
 clears it). A missing reference trips the watchdog too (nothing is answered).
 
@@ -235,7 +240,8 @@ class AfsmcControllerNode(Node):
         self.stale = False
         self.watchdog_trips = 0
         self.output_enabled = True
-        self._resync = False  # stale: the next valid measurement may start a new time base
+        self._resync = False  # stale: the next valid measurements may start a new time base
+        self._candidate_ns: int | None = None  # stale: a new time base's first sample, held
         self._armed = False   # the watchdog runs once two samples in a row have been answered
         self._last_answer_wall = 0.0
         self._last_answered_ns = -1
@@ -374,11 +380,8 @@ class AfsmcControllerNode(Node):
         if not (math.isfinite(phi) and (phi_dot is None or math.isfinite(phi_dot))):
             self._reject("nonfinite", stamp_ns, lambda: f"non-finite state phi={phi}, phi_dot={phi_dot}")
             return
-        if self._resync:  # the first valid sample after a stale period
-            self._resync = False
-            last = self._last_answered_ns
-            if not last < stamp_ns <= last + self._watchdog_ns:
-                self._start_time_base(stamp_ns)
+        if self._resync and not self._resynced(stamp_ns):
+            return
         if stamp_ns <= self._last_answered_ns:
             if stamp_ns == self._last_answered_ns:  # no second adaptation step: re-send
                 self.repeated_measurements += 1
@@ -412,6 +415,38 @@ class AfsmcControllerNode(Node):
                                    f"({self.rejected_measurements} rejected, "
                                    f"{self.rejected.get(kind, 0)} of this kind)")
 
+    def _resynced(self, stamp_ns: int) -> bool:
+        """Stale: may this valid sample end the stale period? On the old time base (newer than
+        the last answered by at most watchdog_timeout) it may. Off it, a new time base takes two
+        samples that agree (the second the same stamp re-sent, as a plant waiting for its first
+        answer does, or newer by at most watchdog_timeout): the first is held as the candidate,
+        so that a lone stray sample (an old one replayed, a second publisher) never opens one.
+        A candidate that another sample overrides is rejected (as backwards when older than the
+        last answered)."""
+        last, candidate = self._last_answered_ns, self._candidate_ns
+        if last < stamp_ns <= last + self._watchdog_ns:
+            self._drop_candidate()
+        elif candidate is not None and candidate <= stamp_ns <= candidate + self._watchdog_ns:
+            self._candidate_ns = None
+            self._start_time_base(stamp_ns)
+        else:
+            self._drop_candidate()
+            self._candidate_ns = stamp_ns
+            return False
+        self._resync = False
+        return True
+
+    def _drop_candidate(self) -> None:
+        candidate, self._candidate_ns = self._candidate_ns, None
+        if candidate is None:
+            return
+        if candidate < self._last_answered_ns:
+            self._reject("backwards", candidate, "a lone old sample after a stale period, not "
+                         "followed by its time base")
+        else:
+            self._reject("lone", candidate, "a lone sample after a stale period, not followed by "
+                         "its time base")
+
     def _start_time_base(self, stamp_ns: int) -> None:
         """After a stale period whose samples stopped: take `stamp_ns` as the start of a new
         time base (a restarted plant counts from t0 again; a rig that came back has a gap).
@@ -437,6 +472,7 @@ class AfsmcControllerNode(Node):
         if silence >= self.watchdog_timeout - WATCHDOG_MARGIN * self._watchdog_check_period:
             self.stale = True
             self._resync = True
+            self._candidate_ns = None
             self.watchdog_trips += 1
             self._stale_timer.reset()
             self.get_logger().warn(

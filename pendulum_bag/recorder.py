@@ -16,7 +16,9 @@ log_time = the message's receive time (the rmw's reception timestamp, system clo
 publish_time = its source timestamp [ns]. Chunks (zstd) are closed once they span
 `--chunk-interval` s of log time (0.9 s), and by a timer when the topics fall silent, so after a
 SIGKILL the streaming MCAP reader reads the file up to less than 1 s before the kill.
-SIGINT / SIGTERM finish the file (last chunk, rosbag2 metadata, summary) and exit 0.
+SIGINT / SIGTERM finish the file (last chunk, rosbag2 metadata, summary) and exit 0: they only
+ask to stop, so no write is cut off halfway (a record torn by an exception would leave the last
+chunk unreadable).
 
 Metadata records: `afsmc_pendulum` (package version, the recorder's settings), whatever the
 `--metadata` JSON / YAML file holds (see run_info.load_metadata_file), e.g. the scenario as the
@@ -35,11 +37,14 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.srv import GetParameters, ListParameters
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
+
+from pendulum_sim.ros_interface import StopSignals, spin_until_stopped
 
 from .mcap_writer import Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
@@ -274,6 +279,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else ["recorder", *args]
     options = build_parser().parse_args(remove_ros_args(argv)[1:])
+    # SIGINT / SIGTERM from here on only ask to stop: never an exception inside a write
+    with StopSignals() as stop:
+        return _record(options, argv, stop)
+
+
+def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> int:
     try:
         if not options.chunk_interval > 0.0 or not options.discovery_period > 0.0:
             raise ValueError("--chunk-interval and --discovery-period must be > 0 s")
@@ -293,20 +304,24 @@ def main(args: list[str] | None = None) -> int:
         for name, values in records.items():
             writer.add_metadata(name, values)
         writer.flush()
-        rclpy.init(args=argv)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         node = RecorderNode(writer, namespace=options.namespace, topics=options.topics,
                             discovery_period=options.discovery_period,
                             chunk_interval=options.chunk_interval, contract=options.contract)
+        spinner = SingleThreadedExecutor()
         try:
-            rclpy.spin(node)
-        except (KeyboardInterrupt, ExternalShutdownException):
+            spinner.add_node(node)
+            spin_until_stopped(spinner, node, stop)
+        except ExternalShutdownException:
             pass
         finally:
+            stop.ignore()  # the bag's end is written whatever comes now
             try:
                 node.take_all()  # what arrived since the last take
             except Exception as error:  # noqa: BLE001 - a late take must not lose the file
                 print(f"recorder: could not take the last messages: {error}", file=sys.stderr)
             counts = dict(node.received)
+            spinner.shutdown()
             node.destroy_node()
             rclpy.try_shutdown()
     finally:

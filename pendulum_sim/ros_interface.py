@@ -316,6 +316,44 @@ def make_executor(kind: str = "events") -> rclpy.executors.Executor:
     return rclpy.executors.SingleThreadedExecutor()
 
 
+class StopSignals:
+    """SIGINT and SIGTERM as a request to stop, not an exception: while active (a context
+    manager), each only appends its number to `signals`, so no callback is cut off halfway
+    (a KeyboardInterrupt raised inside a bag writer's record would leave a chunk no reader
+    can parse). `ignore()` (and leaving) ignores both from then on: a teardown that writes a
+    file's end runs to completion. Truthy once a stop was requested."""
+
+    def __init__(self) -> None:
+        self.signals: list[int] = []
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> StopSignals:
+        self._previous = {sig: signal.signal(sig, self._request) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.ignore()
+
+    def __bool__(self) -> bool:
+        return bool(self.signals)
+
+    def _request(self, signum: int, _frame: object) -> None:
+        self.signals.append(signum)
+
+    def ignore(self) -> None:
+        for sig in self._previous:
+            signal.signal(sig, signal.SIG_IGN)
+
+
+def spin_until_stopped(spinner: rclpy.executors.Executor, node: Node, stop: StopSignals) -> None:
+    """Spin until a stop is requested or the context shuts down (within 0.1 s of either).
+
+    EventsExecutor.spin() of the Jazzy wheels neither fires timers nor returns on a signal;
+    spin_once in a loop does both."""
+    while not stop and node.context.ok():
+        spinner.spin_once(timeout_sec=0.1)
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
     """Run one node in the Jazzy idiom; return the exit status (0 on SIGINT / SIGTERM).
@@ -329,41 +367,32 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     AFSMC_PENDULUM_EXECUTOR, else "events") picks the EventsExecutor or the
     SingleThreadedExecutor ("single").
     """
-    stop = []
-
-    def request_stop(signum: int, _frame: object) -> None:
-        stop.append(signum)
-
-    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = factory()
-    except (ValueError, TypeError) as error:
-        rclpy.logging.get_logger("afsmc_pendulum").fatal(f"invalid parameters: {error}")
-        rclpy.try_shutdown()
-        return 2
-    kind = executor or os.environ.get("AFSMC_PENDULUM_EXECUTOR", "events")
-    spinner = make_executor(kind)
-    try:
-        spinner.add_node(node)
-        # EventsExecutor.spin() of the Jazzy wheels neither fires timers nor returns on a
-        # signal; spin_once in a loop does both
-        while not stop and node.context.ok():
-            spinner.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for sig in previous:
-            signal.signal(sig, signal.SIG_IGN)  # a second signal during teardown is no error
-        faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
+    with StopSignals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         try:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            spinner.shutdown()
-            node.destroy_node()
+            node = factory()
+        except (ValueError, TypeError) as error:
+            rclpy.logging.get_logger("afsmc_pendulum").fatal(f"invalid parameters: {error}")
             rclpy.try_shutdown()
+            return 2
+        kind = executor or os.environ.get("AFSMC_PENDULUM_EXECUTOR", "events")
+        spinner = make_executor(kind)
+        try:
+            spinner.add_node(node)
+            spin_until_stopped(spinner, node, stop)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
         finally:
-            faulthandler.cancel_dump_traceback_later()
+            stop.ignore()  # a second signal during teardown is no error
+            faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
+            try:
+                close = getattr(node, "close", None)
+                if close is not None:
+                    close()
+                spinner.shutdown()
+                node.destroy_node()
+                rclpy.try_shutdown()
+            finally:
+                faulthandler.cancel_dump_traceback_later()
     return 0
 

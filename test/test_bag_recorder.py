@@ -168,3 +168,29 @@ def test_recorder_rejects_a_bad_metadata_file(ros_env, tmp_path, processes):
     _, err = recorder.communicate(timeout=60)
     assert recorder.returncode == 2
     assert err.strip().splitlines() == [f"recorder: metadata file {info} must hold a mapping, got list"]
+
+
+def test_a_stop_signal_is_a_request_not_an_exception():
+    """The recorder's (and the nodes') SIGINT / SIGTERM only set a flag: a KeyboardInterrupt
+    raised inside a bag writer's record once tore a chunk (a record of channel 20997 amid the
+    last chunk's messages); then both are ignored while the file's end is written."""
+    from pendulum_sim.ros_interface import StopSignals
+
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with StopSignals() as stop:
+            assert not stop
+            written = []
+            for k in range(2000):  # a write loop the signals arrive in the middle of
+                if k in (500, 1500):
+                    os.kill(os.getpid(), signal.SIGINT if k == 500 else signal.SIGTERM)
+                written.append(k)
+            assert written == list(range(2000)) and stop.signals == [signal.SIGINT, signal.SIGTERM]
+            stop.ignore()
+            os.kill(os.getpid(), signal.SIGINT)  # teardown: ignored, no exception, not counted
+            time.sleep(0.01)
+            assert stop.signals == [signal.SIGINT, signal.SIGTERM]
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

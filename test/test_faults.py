@@ -285,18 +285,47 @@ def test_watchdog_goes_stale_then_takes_the_new_time_base(controller_factory):
     node._on_measurement(_joint_state(1006 * MS, [JOINT], [0.1], [0.0]))
     assert not node.stale and _commands(node)[-1][0] == 1006 * MS
     assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
+    # stale again: a lone stray sample (an old stamp, then one far ahead) is held, never
+    # answered, and rejected once the old time base goes on
     node._last_answer_wall -= 0.06
     node._on_watchdog()
     assert node.stale and node.watchdog_trips == 3
-    # a restarted plant: stamps from t0 again are taken, not rejected as backwards
+    sent = len(_commands(node))
+    node._on_measurement(_joint_state(500 * MS, [JOINT], [0.1], [0.0]))
+    node._on_measurement(_joint_state(9000 * MS, [JOINT], [0.1], [0.0]))
+    assert node.stale and len(_commands(node)) == sent, "a lone sample is not answered"
+    assert node.rejected["backwards"] == 1 and node.rejected_measurements == 1
+    node._on_measurement(_joint_state(1007 * MS, [JOINT], [0.1], [0.0]))  # the plant goes on
+    assert not node.stale and _commands(node)[-1][0] == 1007 * MS
+    assert node.rejected["backwards"] == 1 and node.rejected_measurements == 2, "9 s: lone, total only"
+    assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
+    node._last_answer_wall -= 0.06
+    node._on_watchdog()
+    assert node.stale and node.watchdog_trips == 4
+    # a restarted plant: stamps from t0 again, its first sample re-sent until answered, are
+    # taken on the second (not rejected as backwards)
+    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
+    assert node.stale and _commands(node)[-1][0] != 0, "held: a new time base takes two samples"
     node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
     assert not node.stale and _commands(node)[-1][0] == 0
     signals = _last_signals(node)
-    assert signals["stale"] == 0.0 and signals["rejected_backwards"] == 0.0
-    assert signals["watchdog_trips"] == 3.0 and node.controller.last_command == _commands(node)[-1][1]
+    assert signals["stale"] == 0.0 and signals["rejected_backwards"] == 1.0
+    assert signals["watchdog_trips"] == 4.0 and node.controller.last_command == _commands(node)[-1][1]
+    # a streaming driver that came back after a long gap: its second sample is answered
+    node._last_answer_wall -= 0.06
+    node._on_watchdog()
+    node._on_measurement(_joint_state(1500 * MS, [JOINT], [0.1], [0.0]))
+    node._on_measurement(_joint_state(1501 * MS, [JOINT], [0.1], [0.0]))
+    assert not node.stale and _commands(node)[-1][0] == 1501 * MS
+    assert node.rejected_measurements == 2
+    node._last_answer_wall -= 0.06
+    node._on_watchdog()
+    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
+    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
+    assert not node.stale and _commands(node)[-1][0] == 0
     node._on_measurement(_joint_state(1004 * MS, [JOINT], [0.1], [0.0]))
     node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))  # not stale: an old stamp
-    assert node.rejected["backwards"] == 1
+    assert node.rejected["backwards"] == 2
 
 
 @pytest.mark.parametrize("overrides, reason", [
@@ -528,8 +557,9 @@ def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tm
     # a watchdog_timeout of 0.5 s, not the default 50 ms: a busy 2-core host stalls the loop's
     # processes for more than 40 ms now and then (that the watchdog catches such a stall is
     # test_plant_killed_then_restarted's); here the watchdog must show that no flood of bad
-    # measurements stands in for the good ones, and stale, the first valid sample after it may
-    # legitimately open a new time base (a restarted plant), so a backwards one would be answered
+    # measurements stands in for the good ones. (Stale, two valid samples that agree open a new
+    # time base, as a restarted plant's re-sent first sample does: two injected backwards ones
+    # in a row would, by design.)
     files = _params_files(tmp_path, "rig_rehearsal", "realtime", 600.0, watchdog_timeout=0.5)
     bag = tmp_path / "faults.mcap"
     per_kind = 250
