@@ -56,9 +56,9 @@ warns (throttled); it answers the newest waiting measurement as soon as such a w
 
 Watchdog: delta_l = 0 is commanded before `watchdog_timeout` seconds of steady (wall) time
 have passed without an answered measurement. The silence is checked every watchdog_timeout / 10,
-and the node goes stale at the first check that finds 0.8 watchdog_timeout of it (so between
-0.8 and 0.9 of the timeout): the first zero leaves within the timeout of the last sample, the
-last tenth kept for the check's own scheduling and the sample's delivery. The watchdog is armed
+and the node goes stale at the first check that finds 0.7 watchdog_timeout of it (so between
+0.7 and 0.8 of the timeout): the first zero leaves within the timeout of the last sample sent,
+the last fifth kept for the sample's delivery and the check's own scheduling. The watchdog is armed
 once two samples of a time base have been answered (not while a plant re-sends its first sample
 until it is heard). Stale, it warns, commands
 delta_l = 0 once per control_period stamped with the last answered measurement's stamp (so a
@@ -140,9 +140,9 @@ SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s",
 #: a trip is checked this many times per watchdog_timeout
 WATCHDOG_CHECKS = 10
 #: stale from a silence of watchdog_timeout less this many check periods: the first zero then
-#: leaves 0.8 to 0.9 of the timeout after the last answered measurement, a tenth of it kept
-#: for the check's own scheduling and the measurement's delivery
-WATCHDOG_MARGIN = 2
+#: leaves 0.7 to 0.8 of the timeout after the last answered measurement, a fifth of it kept
+#: for the measurement's delivery and the check's own scheduling
+WATCHDOG_MARGIN = 3
 #: at most one warning per rejection kind in this many seconds [s]
 WARN_PERIOD = 2.0
 

@@ -263,14 +263,14 @@ def test_watchdog_goes_stale_then_takes_the_new_time_base(controller_factory):
     assert not node.stale, "not armed before a first answer"
     for k in range(5):
         node._on_measurement(_joint_state((1000 + k) * MS, [JOINT], [0.1], [0.0]))
-    # stale from 0.8 of the timeout on (checks every tenth of it): the first zero leaves
+    # stale from 0.7 of the timeout on (checks every tenth of it): the first zero leaves
     # within the timeout, not a check period after it
-    node._last_answer_wall = time.monotonic() - 0.035
+    node._last_answer_wall = time.monotonic() - 0.030
     node._on_watchdog()
-    assert not node.stale, "35 ms of silence: not yet"
-    node._last_answer_wall = time.monotonic() - 0.0405
+    assert not node.stale, "30 ms of silence: not yet"
+    node._last_answer_wall = time.monotonic() - 0.0355
     node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 1, "40.5 ms of silence: stale"
+    assert node.stale and node.watchdog_trips == 1, "35.5 ms of silence: stale"
     node._on_measurement(_joint_state(1005 * MS, [JOINT], [0.1], [0.0]))  # back, in step
     assert not node.stale
     node._last_answer_wall -= 0.06  # 60 ms of silence
@@ -682,7 +682,7 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
     print(f"last sample sent -> first delta_l = 0 sent: {delay * 1e3:.1f} ms (watchdog_timeout "
           f"{watchdog * 1e3:.0f} ms, checked every {watchdog * 100:.0f} ms); {reaction.zeros} zeros, "
           f"median interval {reaction.median_zero_interval * 1e3:.3f} ms")
-    # the zero leaves at 0.8-0.9 of the timeout; a host that stalls the controller's process
+    # the zero leaves at 0.7-0.8 of the timeout; a host that stalls the controller's process
     # delays the check, so the bound has slack (bench/faults.py measures repeated kills)
     assert 0.0 < delay <= watchdog + 0.05
     assert 0.5e-3 <= reaction.median_zero_interval <= 2e-3  # the control rate, stalls aside
