@@ -278,14 +278,8 @@ def apply_cpu_pinning(node: Node, cpu: int) -> bool:
     return whether it worked (-1: leave the affinity as it is). Threads made later inherit it."""
     if cpu < 0:
         return False
-    try:
-        for task in os.listdir("/proc/self/task"):
-            os.sched_setaffinity(int(task), {cpu})
-    except (OSError, AttributeError) as error:
-        node.get_logger().warn(f"cannot pin to CPU {cpu}: {error}; running on any CPU")
-        return False
-    node.get_logger().info(f"pinned to CPU {cpu}")
-    return True
+    return _for_every_thread(node, lambda task: os.sched_setaffinity(task, {cpu}),
+                             f"pinned to CPU {cpu}", f"cannot pin to CPU {cpu}", "running on any CPU")
 
 
 def apply_realtime_priority(node: Node, priority: int) -> bool:
@@ -293,15 +287,22 @@ def apply_realtime_priority(node: Node, priority: int) -> bool:
     at `priority`, as a rig's driver runs; return whether it worked (0: leave scheduling)."""
     if priority <= 0:
         return False
+    return _for_every_thread(
+        node, lambda task: os.sched_setscheduler(task, os.SCHED_FIFO, os.sched_param(priority)),
+        f"running with SCHED_FIFO priority {priority}", f"cannot use SCHED_FIFO priority {priority}",
+        "running with normal scheduling")
+
+
+def _for_every_thread(node: Node, apply: Callable[[int], None], done: str, failed: str,
+                      instead: str) -> bool:
+    """Apply a scheduling setting to every thread of this process; log the outcome."""
     try:
-        param = os.sched_param(priority)
         for task in os.listdir("/proc/self/task"):
-            os.sched_setscheduler(int(task), os.SCHED_FIFO, param)
+            apply(int(task))
     except (OSError, AttributeError) as error:
-        node.get_logger().warn(f"cannot use SCHED_FIFO priority {priority}: {error}; "
-                               "running with normal scheduling")
+        node.get_logger().warn(f"{failed}: {error}; {instead}")
         return False
-    node.get_logger().info(f"running with SCHED_FIFO priority {priority}")
+    node.get_logger().info(done)
     return True
 
 

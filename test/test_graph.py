@@ -292,6 +292,10 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
         last = run.stderr.strip().splitlines()[-1]
         assert "node pendulum_sim exited with status -9" in last and "run.mcap" in last, last
         assert_no_process_left(run)
+    for node in ("pendulum_sim", "afsmc_controller"):  # FIFO asked for, and said how it went
+        text = (run.out / "logs" / f"{node}.log").read_text(errors="replace")
+        assert ("running with SCHED_FIFO priority 50" in text
+                or "cannot use SCHED_FIFO priority 50" in text), node
     assert not (run.out / "trajectory.csv").exists()
     bag = run.out / "run.mcap"
     samples, stamps, commands, signals_sent = [], set(), [], []
