@@ -40,6 +40,8 @@ class BagScan:
     finished: bool = False
     #: why reading stopped early (None for a finished file)
     stopped: str | None = None
+    #: messages on a channel no record defines (a damaged chunk), skipped when asked to
+    skipped_messages: int = 0
 
     def metadata_named(self, name: str) -> list[dict[str, str]]:
         return [dict(record.metadata) for record in self.metadata if record.name == name]
@@ -67,8 +69,13 @@ def check_file(path: str | os.PathLike) -> Path:
 
 
 def scan(path: str | os.PathLike,
-         on_message: Callable[[Channel, Message], None] | None = None) -> BagScan:
-    """Stream `path`; call on_message(channel, message) for each complete message, in file order."""
+         on_message: Callable[[Channel, Message], None] | None = None, *,
+         skip_unknown_channels: bool = False) -> BagScan:
+    """Stream `path`; call on_message(channel, message) for each complete message, in file order.
+
+    A message on a channel that no record defines (what a torn record inside a chunk reads as)
+    raises BagError, or with `skip_unknown_channels` is counted in `skipped_messages` and
+    passed over, the records after it read on."""
     path = check_file(path)
     result: BagScan | None = None
     with path.open("rb") as stream:
@@ -89,7 +96,11 @@ def scan(path: str | os.PathLike,
                 elif isinstance(record, Message):
                     channel = result.channels.get(record.channel_id)
                     if channel is None:
-                        raise BagError(f"{path}: message on unknown channel {record.channel_id}")
+                        if skip_unknown_channels:
+                            result.skipped_messages += 1
+                            continue
+                        raise BagError(f"{path}: message on unknown channel {record.channel_id} "
+                                       "(a damaged chunk: `recover` keeps the other messages)")
                     result.message_count += 1
                     if on_message is not None:
                         on_message(channel, record)

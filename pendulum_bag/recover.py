@@ -4,8 +4,10 @@ finished one.
 Every complete message is kept, in file order, with its channel (topic, type, offered QoS, type
 hash) and schema copied; the caller's metadata records are kept; the `rosbag2` record and the
 summary are written anew from what was read. What was in the last, unfinished chunk is lost
-(at most about one chunk interval, 1 s by default). Exit status 0 on success, 2 with a one-line
-message on stderr for a missing, empty, foreign or unreadable file.
+(at most about one chunk interval, 1 s by default). A damaged chunk (a torn record reads as a
+message on a channel no record defines) is read on past that record, which is skipped and
+counted. Exit status 0 on success, 2 with a one-line message on stderr for a missing, empty,
+foreign or unreadable file.
 """
 
 from __future__ import annotations
@@ -46,9 +48,11 @@ def recover(broken: str | Path, fixed: str | Path) -> dict:
     fixed = Path(fixed)
     if fixed.exists() and fixed.resolve() == broken.resolve():
         raise BagError(f"{fixed}: the output must be a new file, not the input")
-    head = scan(broken)  # schemas, channels and metadata (and the first error) before writing
+    # schemas, channels and metadata (and the first error) before writing
+    head = scan(broken, skip_unknown_channels=True)
     writer = Ros2McapWriter(fixed, custom_data=_custom_data(head.metadata_named("rosbag2")))
-    kept = {"messages": 0, "topics": {}, "finished_input": head.finished, "stopped": head.stopped}
+    kept = {"messages": 0, "topics": {}, "finished_input": head.finished, "stopped": head.stopped,
+            "skipped": head.skipped_messages}
     try:
         for record in head.metadata:
             if record.name != "rosbag2":
@@ -66,7 +70,7 @@ def recover(broken: str | Path, fixed: str | Path) -> dict:
             writer.write(channel.topic, message.data, message.log_time, message.publish_time)
             kept["messages"] += 1
 
-        scan(broken, copy)
+        scan(broken, copy, skip_unknown_channels=True)
     finally:
         writer.close()
     kept["topics"] = {topic: record.message_count for topic, record in writer.topics.items()}
@@ -88,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"recover: {args.fixed}: {error.strerror}", file=sys.stderr)
         return 2
     state = "was finished" if kept["finished_input"] else f"was cut short ({kept['stopped']})"
+    if kept["skipped"]:
+        state += (f", with {kept['skipped']} damaged record(s) read as messages on unknown "
+                  "channels (skipped; what they overlaid is lost)")
     print(f"recover: {args.broken} {state}; wrote {args.fixed} with {kept['messages']} messages on "
           f"{len(kept['topics'])} topics", file=sys.stderr)
     return 0

@@ -21,7 +21,7 @@ from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from pendulum_bag import ros2_format
-from pendulum_bag.bag_reader import BagError
+from pendulum_bag.bag_reader import BagError, scan
 from pendulum_bag.mcap_writer import Ros2McapWriter
 from pendulum_bag.offline import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
 from pendulum_bag.recover import recover
@@ -285,6 +285,34 @@ def test_truncated_bag_reads_to_its_last_chunk_and_recovers(offline_run, tmp_pat
     # a finished file recovers to the same messages
     kept = recover(path, tmp_path / "copy.mcap")
     assert kept["messages"] == total and kept["finished_input"]
+
+
+def test_recover_reads_past_a_damaged_record(tmp_path):
+    """A torn record inside a chunk reads as a message on a channel no record defines (once on
+    CI, a recorder cut off mid-write by an exception): mcap's indexed reader fails on the whole
+    bag, report says why, recover keeps every other message and counts the damaged one."""
+    path = tmp_path / "torn.mcap"
+    with Ros2McapWriter(path) as writer:
+        writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
+        for k in range(100):
+            writer.write("/clock", cdr.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
+            if k == 50:  # what the torn record reads as
+                writer._writer.add_message(channel_id=20997, log_time=k * 1_000_000 + 1,
+                                           data=b"\x00" * 64, publish_time=0)
+    with path.open("rb") as stream, pytest.raises(KeyError):
+        list(make_reader(stream).iter_messages())
+    with pytest.raises(BagError, match="unknown channel 20997.*recover"):
+        scan(path)
+    fixed = tmp_path / "fixed.mcap"
+    kept = recover(path, fixed)
+    assert kept["messages"] == 100 and kept["skipped"] == 1 and kept["finished_input"]
+    with Reader(fixed) as reader:
+        assert reader.message_count == 100
+        times = [TYPESTORE.deserialize_cdr(raw, c.msgtype).clock.nanosec for c, _, raw in reader.messages()]
+    assert times == [k * 1_000_000 for k in range(100)]
+    command = [sys.executable, "-m", "pendulum_bag.recover", str(path), str(tmp_path / "cli.mcap")]
+    run = subprocess.run(command, capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert run.returncode == 0 and "1 damaged record" in run.stderr and "100 messages" in run.stderr
 
 
 def test_writer_file_is_streamable_while_open(tmp_path):
