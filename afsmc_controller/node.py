@@ -50,33 +50,36 @@ exception; the last command stays with the plant) when phi or phi_dot is NaN or 
 when it names joints but not `joint_name`, when its arrays are empty or mismatched (position
 not of the names' length, velocity neither empty nor of the position's length), or when its
 stamp is older than the last one answered (backwards). The stamp answered last, again, gets
-no second adaptation step: its cached command is re-sent, so a plant that missed it can go on
-(counted apart, not a fault). Until a window covers the stamp the node publishes nothing and
-warns (throttled); it answers the newest waiting measurement as soon as such a window arrives.
+no second adaptation step: its cached command is re-sent (while stale: delta_l = 0), so a
+plant that missed it can go on (counted apart, not a fault). Until a window covers the stamp
+the node publishes nothing and warns (throttled); it answers the newest waiting measurement
+as soon as such a window arrives.
 
 Watchdog: delta_l = 0 is commanded before `watchdog_timeout` seconds of steady (wall) time
 have passed without an answered measurement. The silence is checked every watchdog_timeout / 10,
 and the node goes stale at the first check that finds 0.7 watchdog_timeout of it (so between
 0.7 and 0.8 of the timeout): the first zero leaves within the timeout of the last sample sent,
-the last fifth kept for the sample's delivery and the check's own scheduling. The watchdog is armed
-once two samples of a time base have been answered (not while a plant re-sends its first sample
-until it is heard). Stale, it warns, commands
-delta_l = 0 once per control_period stamped with the last answered measurement's stamp (so a
-lockstep plant never takes one for the answer to a newer sample), and publishes controller_state
-with stale = 1 beside them. Steady time, not ROS time: with sim
-time a dead plant also stops /clock, and a rig's driver that hangs must still be caught. The
-first valid measurement on the old time base ends a stale period: newer than the last answered
-by at most watchdog_timeout, the samples never stopped (only their delivery stalled, e.g. a
-lockstep graph starved of CPU) and the law goes on as if nothing happened, so lockstep stays
-deterministic. A new time base (older stamps: a restarted plant counting from t0 again; or a
-longer gap: a rig that came back) takes two valid samples that agree: the first is held, the
-second (the same stamp re-sent, as a plant waiting for its first answer does, or newer by at
-most watchdog_timeout) is answered. So a lone stray sample (an old one replayed, a second
-publisher) never opens one; overridden, it is rejected (as backwards when older than the last
-answered). A new time base restarts the last-stamp tracking and the rate observer, and the
-output from 0 (under output_rate_limit).
-The adaptive vector P_hat is kept either way (it learnt the same rig; ~/reset_adaptation
-clears it). A missing reference trips the watchdog too (nothing is answered).
+the last fifth kept for the sample's delivery and the check's own scheduling. The watchdog is
+armed once two samples of a time base have been answered (not while a plant re-sends its
+first sample until it is heard). Stale, it warns, commands delta_l = 0 once per
+control_period stamped with the last answered measurement's stamp (so a lockstep plant never
+takes one for the answer to a newer sample), and publishes controller_state with stale = 1
+beside them. Steady time, not ROS time: with sim time a dead plant also stops /clock, and a
+rig's driver that hangs must still be caught.
+
+The stale period lasts until a sample is answered. One on the old time base may be: newer than
+the last answered by at most watchdog_timeout, the samples never stopped (only their delivery
+stalled, e.g. a lockstep graph starved of CPU) and the law goes on as if nothing happened, so
+lockstep stays deterministic. A new time base (older stamps: a restarted plant counting from
+t0 again; or a longer gap: a rig that came back) takes two valid samples that agree: the first
+is held, the second (the same stamp re-sent, as a plant waiting for its first answer does, or
+newer by at most watchdog_timeout) is answered. So a single stray sample (one published by
+hand, a late one of a publisher that died) never opens one; overridden, it is rejected (as
+backwards when older than the last answered). A stream of them would (a bag played onto the
+live graph): by stamps alone it is a restarted plant. A new time base restarts the last-stamp
+tracking and the rate observer, and the output from 0 (under output_rate_limit). The adaptive
+vector P_hat is kept either way (it learnt the same rig; ~/reset_adaptation clears it). A
+missing reference trips the watchdog too (nothing is answered).
 
 At shutdown (SIGINT / SIGTERM) the node sends one last delta_l = 0, stamped with its clock.
 
@@ -380,16 +383,19 @@ class AfsmcControllerNode(Node):
         if not (math.isfinite(phi) and (phi_dot is None or math.isfinite(phi_dot))):
             self._reject("nonfinite", stamp_ns, lambda: f"non-finite state phi={phi}, phi_dot={phi_dot}")
             return
-        if self._resync and not self._resynced(stamp_ns):
-            return
-        if stamp_ns <= self._last_answered_ns:
-            if stamp_ns == self._last_answered_ns:  # no second adaptation step: re-send
-                self.repeated_measurements += 1
+        if stamp_ns == self._last_answered_ns >= 0:  # a re-send: no second adaptation step
+            self.repeated_measurements += 1
+            if self.stale:
+                self._on_stale_tick()  # stale, the answer to it is delta_l = 0
+            else:
                 self._command_publisher.publish(self._command_bytes)
                 self.commands_published += 1
-            else:
-                self._reject("backwards", stamp_ns, lambda: "stamp older than the last answered "
-                             f"({self._last_answered_ns} ns)")
+            return
+        if self._resync and not self._resynced(stamp_ns):
+            return
+        if stamp_ns < self._last_answered_ns:
+            self._reject("backwards", stamp_ns, lambda: "stamp older than the last answered "
+                         f"({self._last_answered_ns} ns)")
             return
         if self._reference_window(stamp_ns) is None:
             self.uncovered_measurements += 1
@@ -411,18 +417,20 @@ class AfsmcControllerNode(Node):
         if now - self._warned.get(kind, -math.inf) >= WARN_PERIOD:
             self._warned[kind] = now
             text = why() if callable(why) else why
+            of_kind = f", {self.rejected[kind]} of this kind" if kind in self.rejected else ""
             self.get_logger().warn(f"rejecting the measurement at {stamp_ns} ns: {text} "
-                                   f"({self.rejected_measurements} rejected, "
-                                   f"{self.rejected.get(kind, 0)} of this kind)")
+                                   f"({self.rejected_measurements} rejected{of_kind})")
 
     def _resynced(self, stamp_ns: int) -> bool:
-        """Stale: may this valid sample end the stale period? On the old time base (newer than
-        the last answered by at most watchdog_timeout) it may. Off it, a new time base takes two
-        samples that agree (the second the same stamp re-sent, as a plant waiting for its first
-        answer does, or newer by at most watchdog_timeout): the first is held as the candidate,
-        so that a lone stray sample (an old one replayed, a second publisher) never opens one.
-        A candidate that another sample overrides is rejected (as backwards when older than the
-        last answered)."""
+        """Stale: may this valid sample be answered (which ends the stale period)? On the old
+        time base (newer than the last answered by at most watchdog_timeout) it may. Off it, a
+        new time base takes two samples that agree (the second the same stamp re-sent, as a
+        plant waiting for its first answer does, or newer by at most watchdog_timeout): the
+        first is held as the candidate, so that a single stray sample (one published by hand,
+        a late one of a publisher that died) never opens one. A candidate that another sample
+        overrides is rejected (as backwards when older than the last answered). The stale
+        period (and this check) lasts until a sample is answered, not merely accepted: one that
+        waits for a reference window keeps it."""
         last, candidate = self._last_answered_ns, self._candidate_ns
         if last < stamp_ns <= last + self._watchdog_ns:
             self._drop_candidate()
@@ -433,7 +441,6 @@ class AfsmcControllerNode(Node):
             self._drop_candidate()
             self._candidate_ns = stamp_ns
             return False
-        self._resync = False
         return True
 
     def _drop_candidate(self) -> None:
@@ -539,6 +546,7 @@ class AfsmcControllerNode(Node):
         self._last_answer_wall = time.monotonic()
         if self.stale:
             self.stale = False
+            self._resync = False
             self._stale_timer.cancel()
         if not out.accepted:  # the law held its last command (e.g. an overflow on the way)
             self._reject("law", stamp_ns, "the control law could not use it; holding the last command")

@@ -29,6 +29,7 @@ its parameter services when it is discovered.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
 import sys
 import time
@@ -44,7 +45,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from pendulum_sim.ros_interface import StopSignals, spin_until_stopped
+from pendulum_sim.ros_interface import TEARDOWN_TIMEOUT, StopSignals, spin_until_stopped
 
 from .mcap_writer import Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
@@ -321,11 +322,16 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
             except Exception as error:  # noqa: BLE001 - a late take must not lose the file
                 print(f"recorder: could not take the last messages: {error}", file=sys.stderr)
             counts = dict(node.received)
-            spinner.shutdown()
-            node.destroy_node()
-            rclpy.try_shutdown()
+            writer.close()  # the file is whole before a teardown that might hang
+            faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
+            try:
+                spinner.shutdown()
+                node.destroy_node()
+                rclpy.try_shutdown()
+            finally:
+                faulthandler.cancel_dump_traceback_later()
     finally:
-        writer.close()
+        writer.close()  # (again: a no-op once closed)
     print(f"recorder: wrote {options.out}: "
           + ", ".join(f"{topic} {count}" for topic, count in sorted(counts.items())), file=sys.stderr)
     return 0

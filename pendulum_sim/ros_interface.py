@@ -321,15 +321,18 @@ class StopSignals:
     """SIGINT and SIGTERM as a request to stop, not an exception: while active (a context
     manager), each only appends its number to `signals`, so no callback is cut off halfway
     (a KeyboardInterrupt raised inside a bag writer's record would leave a chunk no reader
-    can parse). `ignore()` (and leaving) ignores both from then on: a teardown that writes a
-    file's end runs to completion. Truthy once a stop was requested."""
+    can parse). `ignore()` (and leaving) ignores both from then on, for good (the process is
+    ending; children started later inherit it): a teardown that writes a file's end runs to
+    completion. Truthy once a stop was requested."""
+
+    HANDLED = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.signals: list[int] = []
-        self._previous: dict[int, object] = {}
 
     def __enter__(self) -> StopSignals:
-        self._previous = {sig: signal.signal(sig, self._request) for sig in (signal.SIGINT, signal.SIGTERM)}
+        for sig in self.HANDLED:
+            signal.signal(sig, self._request)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -342,7 +345,7 @@ class StopSignals:
         self.signals.append(signum)
 
     def ignore(self) -> None:
-        for sig in self._previous:
+        for sig in self.HANDLED:
             signal.signal(sig, signal.SIG_IGN)
 
 

@@ -311,21 +311,37 @@ def test_watchdog_goes_stale_then_takes_the_new_time_base(controller_factory):
     signals = _last_signals(node)
     assert signals["stale"] == 0.0 and signals["rejected_backwards"] == 1.0
     assert signals["watchdog_trips"] == 4.0 and node.controller.last_command == _commands(node)[-1][1]
-    # a streaming driver that came back after a long gap: its second sample is answered
+    node._on_measurement(_joint_state(1 * MS, [JOINT], [0.1], [0.0]))  # armed: two answered
+    # stale, the last answered stamp re-sent (a driver that missed its answer) gets delta_l = 0
+    # for it, no second adaptation step, and opens no time base however often it comes
     node._last_answer_wall -= 0.06
     node._on_watchdog()
+    assert node.stale and node.watchdog_trips == 5
+    learnt = list(node.controller.adaptive_vector)
+    for _ in range(3):
+        node._on_measurement(_joint_state(1 * MS, [JOINT], [0.1], [0.0]))
+    assert node.stale and _commands(node)[-3:] == [(1 * MS, 0.0)] * 3
+    assert node.repeated_measurements == 3 and node.controller.adaptive_vector == learnt
+    # a streaming driver back after a long gap: its first sample held, the second answered
     node._on_measurement(_joint_state(1500 * MS, [JOINT], [0.1], [0.0]))
+    assert node.stale and _commands(node)[-1] == (1 * MS, 0.0), "held"
     node._on_measurement(_joint_state(1501 * MS, [JOINT], [0.1], [0.0]))
     assert not node.stale and _commands(node)[-1][0] == 1501 * MS
     assert node.rejected_measurements == 2
+    node._on_measurement(_joint_state(1502 * MS, [JOINT], [0.1], [0.0]))  # armed again
+    node._on_measurement(_joint_state(1000 * MS, [JOINT], [0.1], [0.0]))  # not stale: an old stamp
+    assert node.rejected["backwards"] == 2
+    # stale until a sample is answered: one on the old time base that waits for a reference
+    # window keeps it stale, and a restarted plant is still taken meanwhile
+    node._on_measurement(_joint_state(1999 * MS, [JOINT], [0.1], [0.0]))  # the window's end
     node._last_answer_wall -= 0.06
     node._on_watchdog()
+    sent = len(_commands(node))
+    node._on_measurement(_joint_state(2001 * MS, [JOINT], [0.1], [0.0]))  # no window covers it
+    assert node.stale and len(_commands(node)) == sent, "waiting for the reference: still stale"
     node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
     node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
-    assert not node.stale and _commands(node)[-1][0] == 0
-    node._on_measurement(_joint_state(1004 * MS, [JOINT], [0.1], [0.0]))
-    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))  # not stale: an old stamp
-    assert node.rejected["backwards"] == 2
+    assert not node.stale and _commands(node)[-1][0] == 0, "a restarted plant is taken"
 
 
 @pytest.mark.parametrize("overrides, reason", [
@@ -617,7 +633,7 @@ def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tm
     print(f"{len(during)} plant samples during the injection")
     assert len(during) > 100
     # (the recorder may miss a few samples on a busy machine; the loop itself never paused
-    # as long as the watchdog time)
+    # 50 ms of its sample time)
     assert max(b - a for a, b in zip(plant_stamps, plant_stamps[1:])) < 50 * MS
     commands = {stamp_of(m) for _, m in topics["/pendulum/command"]}
     assert len(commands & set(plant_stamps)) >= 0.95 * len(plant_stamps)
