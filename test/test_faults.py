@@ -388,19 +388,24 @@ REALTIME_PRIORITY = 50
 
 
 def _params_files(tmp_path: Path, scenario: str, mode: str, duration: float,
-                  real_time_factor: float = 0.0, **controller: float) -> dict[str, Path]:
-    """Params files of the three nodes for a scenario, as bringup writes them (with the
-    controller's parameters in `controller` changed). A realtime loop runs plant and controller
-    under SCHED_FIFO REALTIME_PRIORITY, as on a rig, where the machine allows it (else the nodes
-    warn and run with normal scheduling: the assertions hold either way, with less margin)."""
+                  real_time_factor: float = 0.0, recorded: bool = False,
+                  **controller: float) -> dict[str, Path]:
+    """Params files of the three nodes for a scenario, as bringup writes them, with the
+    controller's parameters in `controller` changed. `recorded`: the plant also waits for the
+    recorder's subscriptions before it starts, as bringup's with a bag (only the plant's file
+    is meant to be used then: the reference's would wait for bringup's own subscription too).
+    A realtime loop runs plant and controller under SCHED_FIFO REALTIME_PRIORITY, as on a rig,
+    where the machine allows it (else the nodes warn and run with normal scheduling: the
+    assertions hold either way, with less margin)."""
     from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
     from pendulum_sim.scenario import load_scenario
     # the nodes of these tests are started by hand: the plant and the reference wait for the
     # controller only (not for bringup's recordings)
-    options = RunOptions(mode=mode, real_time_factor=real_time_factor, bag=False, record=False,
+    options = RunOptions(mode=mode, real_time_factor=real_time_factor, bag=recorded, record=False,
                          realtime_priority=REALTIME_PRIORITY if mode == "realtime" else 0)
     params = node_parameters(load_scenario(scenario), duration, options)
     params["afsmc_controller"].update(controller)
+    tmp_path.mkdir(parents=True, exist_ok=True)
     return {name: write_params_file(tmp_path / f"{name}.params.yaml", name, "/pendulum", values)
             for name, values in params.items()}
 
@@ -671,7 +676,11 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
             return zeros["count"] > 1000
         probe.spin_until(stale_zeros, 30.0, "a second of delta_l = 0 from the watchdog")
         restarted = time.time_ns()
-        stack.enter_context(_node("pendulum_sim", ros_env, tmp_path, files))
+        # the new plant starts its loop once the recorder, too, has matched it (as bringup's
+        # plant does): discovery of a new process can take seconds on a busy machine
+        restart_files = _params_files(tmp_path / "restart", "rig_rehearsal", "realtime", 600.0,
+                                      recorded=True)
+        stack.enter_context(_node("pendulum_sim", ros_env, tmp_path, restart_files))
         seen = {"next": len(answered), "nonzero": 0}
 
         def resumed() -> bool:  # the law's (non-zero) answers to the new plant, counted as they come
@@ -705,8 +714,8 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
     stale = _signal_series(topics, "stale")
     assert any(v == 1.0 for t, v in stale if last_sample < t < restarted)
     # the new plant: time from t0 again, answered with the law's commands, stale cleared
-    # (the recorder hears the new plant once discovery has matched them: its first samples,
-    # published while that takes, may be missing from the bag)
+    # (the new plant waited for the recorder; its re-sent first sample from before the match
+    # may be missing from the bag)
     old_last = max(stamp_of(m) for t, m in states if t < killed)
     new_first = min(stamp_of(m) for t, m in states if t > restarted)
     print(f"plant killed at t = {old_last / 1e9} s; the bag has the new plant from t = {new_first / 1e9} s")
