@@ -29,7 +29,6 @@ its parameter services when it is discovered.
 from __future__ import annotations
 
 import argparse
-import faulthandler
 import importlib
 import sys
 import time
@@ -45,7 +44,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from pendulum_sim.ros_interface import TEARDOWN_TIMEOUT, StopSignals, spin_until_stopped
+from pendulum_sim.ros_interface import StopSignals, shut_down, spin_until_stopped
 
 from .mcap_writer import Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
@@ -323,13 +322,7 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
                 print(f"recorder: could not take the last messages: {error}", file=sys.stderr)
             counts = dict(node.received)
             writer.close()  # the file is whole before a teardown that might hang
-            faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
-            try:
-                spinner.shutdown()
-                node.destroy_node()
-                rclpy.try_shutdown()
-            finally:
-                faulthandler.cancel_dump_traceback_later()
+            shut_down(spinner, node)
     finally:
         writer.close()  # (again: a no-op once closed)
     print(f"recorder: wrote {options.out}: "

@@ -358,6 +358,22 @@ def spin_until_stopped(spinner: rclpy.executors.Executor, node: Node, stop: Stop
         spinner.spin_once(timeout_sec=0.1)
 
 
+def shut_down(spinner: rclpy.executors.Executor, node: Node,
+              first: Callable[[], None] | None = None) -> None:
+    """Run `first` (if given), shut the executor down, destroy the node and shut rclpy down,
+    all within TEARDOWN_TIMEOUT s: a teardown that hangs ends the process with every thread's
+    traceback on stderr and status 1."""
+    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
+    try:
+        if first is not None:
+            first()
+        spinner.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
     """Run one node in the Jazzy idiom; return the exit status (0 on SIGINT / SIGTERM).
@@ -388,15 +404,6 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
             pass
         finally:
             stop.ignore()  # a second signal during teardown is no error
-            faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
-            try:
-                close = getattr(node, "close", None)
-                if close is not None:
-                    close()
-                spinner.shutdown()
-                node.destroy_node()
-                rclpy.try_shutdown()
-            finally:
-                faulthandler.cancel_dump_traceback_later()
+            shut_down(spinner, node, first=getattr(node, "close", None))
     return 0
 

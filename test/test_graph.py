@@ -270,8 +270,7 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     from sensor_msgs.msg import JointState
 
     from pendulum_bag.watchdog import watchdog_reaction
-    from pendulum_sim.cdr import JointStateLayout
-    from pendulum_sim.ros_interface import stamp_to_ns
+    from pendulum_sim.cdr import JointStateLayout, header_stamp_ns
 
     package_prefix(ros_env)
     watchdog = 0.05  # the controller's default watchdog_timeout [s]
@@ -304,7 +303,7 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
         for _, channel, message in make_reader(handle).iter_messages(log_time_order=False):
             if channel.topic == "/pendulum/joint_states":
                 samples.append(message.publish_time)
-                stamps.add(stamp_to_ns(deserialize_message(message.data, JointState).header.stamp))
+                stamps.add(header_stamp_ns(message.data))
             elif channel.topic == "/pendulum/command":
                 commands.append((message.publish_time, command_layout.decode(message.data)[1][0]))
             elif channel.topic == "/pendulum/controller_state":
