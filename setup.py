@@ -34,6 +34,8 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
     ],
     install_requires=["setuptools"],
+    # `colcon test` runs the suite with pytest (colcon looks for pytest among the test extras)
+    extras_require={"test": ["pytest"]},
     zip_safe=True,
     maintainer="afsmc_pendulum maintainers",
     maintainer_email="maintainers@afsmc-pendulum.org",
