@@ -9,7 +9,9 @@ offline loop's numbers.
 
 from __future__ import annotations
 
+import gc
 import math
+import re
 import signal
 import struct
 import subprocess
@@ -48,13 +50,16 @@ class Published:
 def controller_factory():
     """Make AfsmcControllerNode instances on a private context; all destroyed at the end."""
     import rclpy
+    from conftest import claim_domain_id
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
     from afsmc_controller.node import AfsmcControllerNode
 
+    # a test domain of its own: no other participant's discovery reaches these nodes
+    domain_id, lock = claim_domain_id()
     context = Context()
-    rclpy.init(context=context, domain_id=232)  # no traffic: nothing is spun or matched
+    rclpy.init(context=context, domain_id=domain_id)  # no traffic: nothing is spun or matched
     made = []
 
     def make(**overrides):
@@ -73,7 +78,9 @@ def controller_factory():
     yield make
     for node in made:
         node.destroy_node()
+    gc.collect()  # nodes refused half-made go before their context (see _refusal)
     rclpy.try_shutdown(context=context)
+    lock.close()
 
 
 def _window_bytes(start_ns: int = 0, points: int = 2001) -> bytes:
@@ -351,8 +358,20 @@ def test_watchdog_goes_stale_then_takes_the_new_time_base(controller_factory):
     ({"observer_bandwidth": 2000.0}, "observer_bandwidth"),
 ])
 def test_invalid_controller_parameters_are_refused_with_a_reason(controller_factory, overrides, reason):
-    with pytest.raises(ValueError, match=reason):
-        controller_factory(**overrides)
+    assert re.search(reason, _refusal(controller_factory, **overrides))
+
+
+def _refusal(make, **overrides) -> str:
+    """The ValueError text of a node that `make` refuses to build.
+
+    The exception's traceback holds the half-made node; it is dropped here, so that the node
+    is destroyed while its context is alive: destroyed after the context's shutdown, its DDS
+    participant can wait forever in rmw_destroy_node for a discovery listener to finish."""
+    try:
+        make(**overrides)
+    except ValueError as error:
+        return str(error)
+    raise AssertionError(f"{overrides} accepted")
 
 
 @pytest.mark.parametrize("overrides, reason", [
@@ -364,19 +383,23 @@ def test_invalid_controller_parameters_are_refused_with_a_reason(controller_fact
 ])
 def test_invalid_plant_parameters_are_refused_with_a_reason(overrides, reason):
     import rclpy
+    from conftest import claim_domain_id
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
     from pendulum_sim.node import PendulumSimNode
+    domain_id, lock = claim_domain_id()
     context = Context()
-    rclpy.init(context=context, domain_id=232)
+    rclpy.init(context=context, domain_id=domain_id)
     try:
         parameters = [Parameter(name, Parameter.Type.INTEGER if isinstance(value, int)
                                 else Parameter.Type.DOUBLE, value) for name, value in overrides.items()]
-        with pytest.raises(ValueError, match=reason.split(".")[1]):
-            PendulumSimNode(context=context, parameter_overrides=parameters)
+        text = _refusal(lambda: PendulumSimNode(context=context, parameter_overrides=parameters))
+        assert reason.split(".")[1] in text
     finally:
+        gc.collect()
         rclpy.try_shutdown(context=context)
+        lock.close()
 
 
 # ---------------------------------------------------------------------------------------------
