@@ -16,10 +16,23 @@ The `mcap` library knows nothing of ROS; this adapter adds the ROS part:
   opened and again, with the final counts, on close, as rosbag2's SequentialWriter does;
 * any other metadata records the caller adds (run information);
 * on close, the summary (schemas, channels, statistics, chunk and metadata indexes).
+
+A full disk: the file is written unbuffered (the mcap Writer buffers whole records itself),
+beside space held in reserve in an unnamed file on the same filesystem (O_TMPFILE: it never has
+a name and the kernel frees it however the process ends), enough for one more chunk and the
+file's end. When a write finds the filesystem full (ENOSPC, EDQUOT), the reserve is released and
+the write goes on into it; from then on `write`, `add_topic` and `add_metadata` raise
+BagWriteError (`disk_full`), and `close` writes the end as usual, with a metadata record
+`incomplete` (reason, messages written, messages refused) and the same in the rosbag2
+custom_data: a finished file that says it is not the whole run. Where there is no reserve (a
+filesystem without O_TMPFILE) or it did not suffice, the file is cut back to its last whole
+record and left without its summary: the streaming reader reads it to there, `recover`
+finishes it on a disk with room, and BagWriteError says so.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -36,6 +49,118 @@ DEFAULT_CHUNK_INTERVAL_NS = 1_000_000_000
 #: ... or once it holds this many uncompressed bytes
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 _INT64_MAX = 2**63 - 1
+#: the errors that mean the filesystem has no room (no space, over the quota)
+SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+#: metadata record of a file that holds less than was written to it (see the module docstring)
+INCOMPLETE_RECORD = "incomplete"
+
+
+class BagWriteError(Exception):
+    """The bag could not be written as asked (a full disk, an I/O error); the text is the
+    one-line reason, with what the file holds. `disk_full`: the filesystem ran out of room;
+    `finished`: the file still got its end (else it stops at its last whole record)."""
+
+    def __init__(self, message: str, *, disk_full: bool, finished: bool) -> None:
+        super().__init__(message)
+        self.disk_full = disk_full
+        self.finished = finished
+
+
+def disk_full(error: BaseException) -> bool:
+    """True for an error that says the filesystem has no room (OSError or BagWriteError)."""
+    if isinstance(error, BagWriteError):
+        return error.disk_full
+    return isinstance(error, OSError) and error.errno in SPACE_ERRNOS
+
+
+class ReservedFile:
+    """The bag's file as the mcap Writer writes it (write, tell, flush), with space in reserve.
+
+    Each write goes straight to the file descriptor (`write_some`, one os.write), so
+    `record_end` (the length after the last write that completed) is always the end of a
+    whole record. `hold(n)` keeps n bytes of the filesystem in an unnamed file beside it; a
+    write that finds the filesystem full releases them and carries on (`full` keeps that
+    first error).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        self.position = 0
+        self.record_end = 0
+        self.full: OSError | None = None
+        self.reserved = 0
+        try:
+            self._reserve_fd: int | None = os.open(
+                path.parent, os.O_TMPFILE | os.O_WRONLY | os.O_CLOEXEC, 0o600)
+        except (OSError, AttributeError):  # no O_TMPFILE here: no reserve (see the module docstring)
+            self._reserve_fd = None
+
+    @property
+    def has_reserve(self) -> bool:
+        return self._reserve_fd is not None
+
+    def hold(self, size: int) -> bool:
+        """Grow the reserve to `size` bytes; False when the filesystem has no room for it."""
+        if self._reserve_fd is None or size <= self.reserved:
+            return True
+        try:
+            os.posix_fallocate(self._reserve_fd, 0, size)
+        except OSError as error:
+            if error.errno in SPACE_ERRNOS:
+                return False
+            self.release()  # a filesystem that cannot allocate ahead: no reserve
+            return True
+        self.reserved = size
+        return True
+
+    def release(self) -> bool:
+        """Give the reserve's space back to the filesystem; False if there was none."""
+        if self._reserve_fd is None:
+            return False
+        os.close(self._reserve_fd)
+        self._reserve_fd = None
+        self.reserved = 0
+        return True
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data).cast("B")
+        done = 0
+        while done < len(view):
+            try:
+                written = self.write_some(view[done:])
+            except InterruptedError:
+                continue
+            except OSError as error:
+                if error.errno in SPACE_ERRNOS and self.release():
+                    self.full = self.full or error
+                    continue
+                raise
+            done += written
+            self.position += written
+        self.record_end = self.position
+        return done
+
+    def write_some(self, data: memoryview) -> int:
+        """Write what the file takes of `data` now; return how many bytes (os.write)."""
+        return os.write(self._fd, data)
+
+    def tell(self) -> int:
+        return self.position
+
+    def flush(self) -> None:
+        """Nothing is buffered here."""
+
+    def cut_to(self, length: int) -> None:
+        """Cut the file back to `length` bytes (the end of a whole record)."""
+        os.ftruncate(self._fd, length)
+        os.lseek(self._fd, length, os.SEEK_SET)
+        self.position = self.record_end = length
+
+    def close(self) -> None:
+        self.release()
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
 
 
 class Ros2McapWriter:
@@ -51,14 +176,13 @@ class Ros2McapWriter:
                  chunk_interval_ns: int = DEFAULT_CHUNK_INTERVAL_NS,
                  chunk_size: int = DEFAULT_CHUNK_SIZE,
                  custom_data: Mapping[str, str] | None = None,
-                 ros_distro: str | None = None) -> None:
+                 ros_distro: str | None = None, file: ReservedFile | None = None) -> None:
+        """`file`: the file to write into (default: a ReservedFile at `path`)."""
         self.path = Path(path)
         self.chunk_interval_ns = int(chunk_interval_ns)
+        self.chunk_size = int(chunk_size)
         self.custom_data = dict(custom_data or {})
         self.ros_distro = ros_distro if ros_distro is not None else os.environ.get("ROS_DISTRO", "jazzy")
-        self._stream = open(self.path, "wb")  # closed in close()
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ros2", library=f"afsmc_pendulum pendulum_bag / {_mcap_library()}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._topics: dict[str, TopicRecord] = {}
@@ -67,8 +191,29 @@ class Ros2McapWriter:
         self._first_log_ns: int | None = None
         self._last_log_ns: int | None = None
         self._closed = False
-        self._write_bag_metadata()
-        self._stream.flush()
+        self._failure: BagWriteError | None = None
+        self._summary_bytes = 0      # schemas and channels, repeated in the summary
+        self._metadata_records = 0
+        self._chunks = 0
+        self._largest_message = 0
+        self.messages_written = 0
+        self.messages_refused = 0    # write() calls refused after a failure
+        self._file = file if file is not None else ReservedFile(self.path)  # closed in close()
+        if not self._file.hold(self.reserve_needed()):
+            self._file.close()
+            self.path.unlink(missing_ok=True)
+            raise BagWriteError(f"disk full: {self.path.parent} has no room for the "
+                                f"{self.reserve_needed() / 2**20:.1f} MiB a bag keeps in reserve "
+                                "for its end", disk_full=True, finished=False)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        try:
+            self._guarded(lambda: self._writer.start(
+                profile="ros2", library=f"afsmc_pendulum pendulum_bag / {_mcap_library()}"))
+            self._guarded(self._write_bag_metadata)
+        except BagWriteError:
+            self._file.close()  # a file that holds not even its header is no bag
+            self.path.unlink(missing_ok=True)
+            raise
 
     # -- context manager ------------------------------------------------------------------------
     def __enter__(self) -> Ros2McapWriter:
@@ -93,27 +238,46 @@ class Ros2McapWriter:
         """
         if topic in self._channels:
             return
+        self._check_writable()
         type_name = ros2_format.canonical_type_name(type_name)
         if type_name not in self._schemas:
             text = definition if definition is not None else ros2_format.message_definition(type_name)
-            self._schemas[type_name] = self._writer.register_schema(
-                name=type_name, encoding="ros2msg", data=text.encode())
+            self._schemas[type_name] = self._guarded(lambda: self._writer.register_schema(
+                name=type_name, encoding="ros2msg", data=text.encode()))
+            self._summary_bytes += 64 + len(type_name) + len(text.encode())
         type_hash = type_hash if type_hash is not None else ros2_format.type_description_hash(type_name)
         offered = tuple(offered_qos)
-        self._channels[topic] = self._writer.register_channel(
-            topic=topic, message_encoding="cdr", schema_id=self._schemas[type_name],
-            metadata={"offered_qos_profiles": ros2_format.dump_qos_profiles(offered),
-                      "topic_type_hash": type_hash})
+        metadata = {"offered_qos_profiles": ros2_format.dump_qos_profiles(offered),
+                    "topic_type_hash": type_hash}
+        self._channels[topic] = self._guarded(lambda: self._writer.register_channel(
+            topic=topic, message_encoding="cdr", schema_id=self._schemas[type_name], metadata=metadata))
+        self._summary_bytes += 64 + len(topic) + sum(len(k) + len(v) + 8 for k, v in metadata.items())
         self._topics[topic] = TopicRecord(topic, type_name, offered, type_hash)
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
-        """Append one CDR message of `topic` (added before) received at log_time_ns [ns]."""
+        """Append one CDR message of `topic` (added before) received at log_time_ns [ns].
+
+        BagWriteError once the file cannot take more (this message is then not in it)."""
+        if self._failure is not None:
+            self.messages_refused += 1
+            raise self._failure
         if (self._chunk_start_ns is not None
                 and log_time_ns - self._chunk_start_ns >= self.chunk_interval_ns):
-            self.flush()
+            try:
+                self.flush()
+            except BagWriteError:
+                self.messages_refused += 1
+                raise
         channel = self._channels[topic]
-        self._writer.add_message(channel_id=channel, log_time=int(log_time_ns), data=data,
-                                 publish_time=int(publish_time_ns))
+        try:
+            self._writer.add_message(channel_id=channel, log_time=int(log_time_ns), data=data,
+                                     publish_time=int(publish_time_ns))
+        except OSError as error:
+            self._fail(error, finished=False)
+            raise self._failure from None
+        self.messages_written += 1
+        self._stop_if_full()
+        self._largest_message = max(self._largest_message, len(data))
         if self._chunk_start_ns is None:
             self._chunk_start_ns = int(log_time_ns)
             self._chunk_opened_wall = time.monotonic()
@@ -124,10 +288,19 @@ class Ros2McapWriter:
             self._last_log_ns = int(log_time_ns)
 
     def flush(self) -> None:
-        """Close the open chunk (if it has messages) and hand everything to the OS."""
-        self._writer.flush()
+        """Close the open chunk (if it has messages) and hand everything to the OS; then grow
+        the reserve to what the file's end needs now (a filesystem with no room for that is
+        full: BagWriteError from the next write)."""
+        self._check_writable()
+        had_chunk = self._chunk_start_ns is not None
+        self._guarded(self._writer.flush)
         self._chunk_start_ns = None
         self._chunk_opened_wall = None
+        if had_chunk:
+            self._chunks += 1
+            if not self._file.hold(self.reserve_needed() * 3 // 2) \
+                    and not self._file.hold(self.reserve_needed()):
+                self._fail(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), finished=True)
 
     def flush_if_older_than(self, seconds: float) -> None:
         """`flush` if the open chunk was opened more than `seconds` of wall time ago.
@@ -140,7 +313,68 @@ class Ros2McapWriter:
 
     def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
         """Write a metadata record `name` of string keys and values (e.g. run information)."""
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        self._check_writable()
+        record = {str(k): str(v) for k, v in values.items()}
+        self._guarded(lambda: self._writer.add_metadata(name, record))
+        self._metadata_records += 1
+        self._summary_bytes += 32 + len(name)
+
+    # -- failures -------------------------------------------------------------------------------
+    @property
+    def failure(self) -> BagWriteError | None:
+        """Why the file takes no more (None while it does)."""
+        return self._failure
+
+    @property
+    def disk_full(self) -> bool:
+        return self._failure is not None and self._failure.disk_full
+
+    def reserve_needed(self) -> int:
+        """Bytes the file still needs at most: one chunk (chunk_size, its compression's
+        overhead and message indexes of 16 bytes a message, at most half a chunk of records
+        that hold 31 bytes or more each, one message beyond it) and the end (the summary
+        repeats schemas and channels, one index per chunk and metadata record, the final
+        rosbag2 metadata)."""
+        chunk = self.chunk_size * 8 // 5 + self._largest_message * 2 + 65536
+        end = (65536 + self._summary_bytes + self._chunks * (128 + 16 * len(self._channels))
+               + self._metadata_records * 64 + 2 * len(self.bag_metadata_yaml()))
+        return chunk + end
+
+    def _check_writable(self) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path}: the bag is closed")
+        if self._failure is not None:
+            raise self._failure
+
+    def _guarded(self, operation):
+        """Run a write of the mcap Writer; a write error ends the file's data (see `_fail`)."""
+        try:
+            result = operation()
+        except OSError as error:
+            self._fail(error, finished=False)
+            raise self._failure from None
+        self._stop_if_full()
+        return result
+
+    def _stop_if_full(self) -> None:
+        if self._file.full is not None and self._failure is None:
+            self._fail(self._file.full, finished=True)  # it went into the reserve: stop here
+
+    def _fail(self, error: OSError, *, finished: bool) -> None:
+        """Take no more writes. `finished`: the mcap Writer is whole (its last write went into
+        the reserve), so `close` can still write the end; else the file is cut back to its
+        last whole record at once and stays without an end."""
+        full = error.errno in SPACE_ERRNOS
+        what = "disk full" if full else f"cannot write: {error.strerror or error}"
+        if finished:
+            text = (f"{what} writing {self.path}: it holds the {self.messages_written} messages "
+                    "written so far and is finished, marked incomplete")
+        else:
+            self._file.cut_to(self._file.record_end)
+            text = (f"{what} writing {self.path}: it holds {self.messages_written} messages up to "
+                    "its last whole chunk, without its summary: run `recover` on it (on a disk "
+                    "with room) for a finished copy")
+        self._failure = BagWriteError(text, disk_full=full, finished=finished)
 
     # -- end ------------------------------------------------------------------------------------
     def bag_metadata_yaml(self) -> str:
@@ -159,16 +393,43 @@ class Ros2McapWriter:
         return self._closed
 
     def close(self) -> None:
-        """Close the last chunk, write the final `rosbag2` metadata and the summary."""
+        """Close the last chunk, write the final `rosbag2` metadata and the summary.
+
+        After a full disk the reserve is released first, and a file that refused writes gets
+        the record `incomplete`. BagWriteError when the end could not be written: the file is
+        then cut back to its last whole record, without summary (see the module docstring)."""
         if self._closed:
             return
         self._closed = True
+        if self._failure is not None and not self._failure.finished:
+            self._file.close()
+            raise self._failure
         try:
+            self._file.release()  # the end may use what was kept for it
             self._writer.flush()
+            if self._failure is not None:
+                reason = "disk full" if self._failure.disk_full else str(self._failure)
+                self.custom_data[INCOMPLETE_RECORD] = reason
+                self._writer.add_metadata(INCOMPLETE_RECORD, {
+                    "reason": reason, "messages_written": str(self.messages_written),
+                    "messages_refused": str(self.messages_refused)})
             self._write_bag_metadata()
-            self._writer.finish()
+            data_end = self._file.record_end
+            try:
+                self._writer.finish()
+            except OSError:
+                self._file.cut_to(data_end)
+                raise
+        except OSError as error:
+            self._file.cut_to(self._file.record_end)
+            full = error.errno in SPACE_ERRNOS
+            self._failure = BagWriteError(
+                f"{'disk full' if full else f'cannot write: {error.strerror or error}'} writing the end "
+                f"of {self.path}: it holds {self.messages_written} messages without its summary: run "
+                "`recover` on it (on a disk with room) for a finished copy", disk_full=full, finished=False)
+            raise self._failure from None
         finally:
-            self._stream.close()
+            self._file.close()
 
 
 def _mcap_library() -> str:

@@ -10,6 +10,11 @@ with the rest. Each topic's publisher offers the recorded QoS: reliability and d
 recorded offers when they all agree (rosbag2's adapt_offer_to_recorded_offers), keep_last with the
 recorded depth (at least 10). A missing, empty, truncated or foreign file gets a one-line error
 and exit status 2; a truncated file can be finished with `recover` first.
+
+Exit status: 0 played (or stopped by SIGINT); 2 bad arguments (a --remap that is not FROM:=TO,
+names no topic of the bag or a TO that is not a valid topic name; an unknown --topics entry; a
+--rate or --start out of range; --ros-args rcl refuses) or a bag that cannot be played, each
+with a one-line reason; 1 when --wait-for-subscribers runs out.
 """
 
 from __future__ import annotations
@@ -28,15 +33,39 @@ from .bag_reader import BagError, check_file
 NODE_NAME = "pendulum_player"
 
 
+class NoSubscriber(Exception):
+    """--wait-for-subscribers ran out; the text names the topics nobody subscribed to."""
+
+
 def parse_remaps(pairs: Sequence[str]) -> dict[str, str]:
-    """Return {from: to} of FROM:=TO pairs."""
+    """Return {from: to} of FROM:=TO pairs; ValueError for a pair that is not FROM:=TO or a TO
+    that is not a valid topic name (relative names resolve in the root namespace)."""
     remaps = {}
     for pair in pairs:
         source, separator, target = pair.partition(":=")
         if not separator or not source or not target:
             raise ValueError(f"--remap takes FROM:=TO, got {pair!r}")
+        check_topic_name(target, f"--remap {pair}")
         remaps[source] = target
     return remaps
+
+
+def check_topic_name(name: str, where: str) -> None:
+    """ValueError (one line) unless `name` is a valid ROS topic name, as rclpy would expand it
+    for the player's node in the root namespace."""
+    from rclpy.exceptions import NameValidationException
+    from rclpy.expand_topic_name import expand_topic_name
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    from rclpy.validate_topic_name import validate_topic_name
+
+    from pendulum_sim.ros_interface import one_line
+
+    try:
+        validate_topic_name(name)
+        validate_full_topic_name(expand_topic_name(name, NODE_NAME, "/"))
+    except (NameValidationException, ValueError, RuntimeError) as error:
+        raise ValueError(f"{where}: {name!r} is no valid topic name: "
+                         f"{one_line(error).removeprefix('Invalid topic name: ')}") from None
 
 
 def _qos_profile(offered_yaml: str):
@@ -111,19 +140,28 @@ def play(node, bag: Bag, *, rate: float = 1.0, start: float = 0.0, topics: Seque
     unknown = sorted(selected - set(available))
     if unknown:
         raise BagError(f"{bag.path}: no topic(s) {unknown}; the bag has {sorted(available)}")
+    unknown = sorted(set(remaps) - set(available))
+    if unknown:
+        raise BagError(f"--remap {', '.join(unknown)}: no such topic in {bag.path}; it has "
+                       f"{sorted(available)}")
     publishers = {}
     for channel in bag.channels.values():
         if channel.topic not in selected:
             continue
+        try:
+            message_type = message_class(available[channel.topic])
+        except (ImportError, AttributeError, ValueError):
+            raise BagError(f"{bag.path}: {channel.topic} holds {available[channel.topic]}, a type "
+                           "not installed here") from None
         publishers[channel.topic] = node.create_publisher(
-            message_class(available[channel.topic]), remaps.get(channel.topic, channel.topic),
+            message_type, remaps.get(channel.topic, channel.topic),
             _qos_profile(channel.metadata.get("offered_qos_profiles", "")))
     if wait_for_subscribers > 0.0:
         deadline = time.monotonic() + wait_for_subscribers
         while any(p.get_subscription_count() == 0 for p in publishers.values()):
             if time.monotonic() > deadline:
                 missing = sorted(t for t, p in publishers.items() if p.get_subscription_count() == 0)
-                raise BagError(f"no subscriber on {missing} after {wait_for_subscribers:g} s")
+                raise NoSubscriber(f"no subscriber on {missing} after {wait_for_subscribers:g} s")
             time.sleep(0.02)
     first_ns = bag.start_ns + round(start * 1e9)
     published = 0
@@ -175,7 +213,14 @@ def main(args: list[str] | None = None) -> int:
     except (BagError, ValueError) as error:
         print(f"player: {error}", file=sys.stderr)
         return 2
-    rclpy.init(args=ros_args)
+    from pendulum_sim.ros_arguments import ArgumentError
+    from pendulum_sim.ros_interface import init_rclpy
+
+    try:
+        init_rclpy(ros_args)
+    except ArgumentError as error:
+        print(f"player: {error}", file=sys.stderr)
+        return 2
     node = rclpy.create_node(NODE_NAME)
     try:
         count = play(node, bag, rate=options.rate, start=options.start, topics=options.topics,
@@ -186,6 +231,9 @@ def main(args: list[str] | None = None) -> int:
     except BagError as error:
         print(f"player: {error}", file=sys.stderr)
         return 2
+    except NoSubscriber as error:
+        print(f"player: {error}", file=sys.stderr)
+        return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

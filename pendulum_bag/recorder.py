@@ -20,6 +20,16 @@ SIGINT / SIGTERM finish the file (last chunk, rosbag2 metadata, summary) and exi
 ask to stop, so no write is cut off halfway (a record torn by an exception would leave the last
 chunk unreadable).
 
+A full disk (or any other write error) stops the recording: the chunk being written when the
+filesystem ran out goes into the space the writer holds in reserve, the file gets its end and
+the metadata record `incomplete` (see mcap_writer), and the recorder says "disk full" and what
+the file holds in one line on stderr and exits 1. Where even the reserve did not suffice, the
+file ends at its last whole chunk without summary (`recover` finishes it), and the line says so.
+
+Exit status: 0 stopped by SIGINT / SIGTERM with the file finished; 1 the file could not be
+written (a full disk: the line says what it holds); 2 bad arguments (a --metadata file that
+cannot be read, a --ros-args rcl refuses).
+
 Metadata records: `afsmc_pendulum` (package version, the recorder's settings), whatever the
 `--metadata` JSON / YAML file holds (see run_info.load_metadata_file), e.g. the scenario as the
 launcher knows it, and `parameters <node>` for every node of the namespace, asked once through
@@ -44,9 +54,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from pendulum_sim.ros_interface import StopSignals, shut_down, spin_until_stopped
+from pendulum_sim.ros_arguments import ArgumentError
+from pendulum_sim.ros_interface import StopSignals, init_rclpy, shut_down, spin_until_stopped
 
-from .mcap_writer import Ros2McapWriter
+from .mcap_writer import BagWriteError, Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
 from .run_info import RUN_RECORD, MetadataFileError, as_record, load_metadata_file, run_record
 
@@ -143,6 +154,9 @@ class RecorderNode(Node):
         self._parameter_queries: dict[str, tuple] = {}  # node -> (list client, get client)
         self.parameters_recorded: list[str] = []
         self._matched: set[str] = set()
+        #: why the bag takes no more messages (a full disk); the recorder then stops
+        self.write_failure: BagWriteError | None = None
+        self.not_recorded = 0  # messages taken after the bag stopped taking them
         if contract:
             for topic, type_name, qos in contract_topics(namespace):
                 if self.wants(topic):
@@ -182,9 +196,14 @@ class RecorderNode(Node):
             self._subscribe(topic, types[0], [e.qos_profile for e in endpoints])
 
     def _subscribe(self, topic: str, type_name: str, offers: list[QoSProfile]) -> None:
+        if self.write_failure is not None:
+            return
         try:
             msg_type = message_class(type_name)
             self.writer.add_topic(topic, type_name, [offered_profile(q) for q in offers])
+        except BagWriteError as error:
+            self.write_failure = error
+            return
         except (ImportError, AttributeError, ValueError, DefinitionNotFoundError) as error:
             self.get_logger().warning(f"not recording {topic} ({type_name}): {error}")
             self._skipped.add(topic)
@@ -223,7 +242,13 @@ class RecorderNode(Node):
             return
         values = {name: parameter_value_to_python(value)
                   for name, value in zip(names, answered.result().values)}
-        self.writer.add_metadata(f"parameters {node}", as_record(values))
+        if self.write_failure is not None:
+            return
+        try:
+            self.writer.add_metadata(f"parameters {node}", as_record(values))
+        except BagWriteError as error:
+            self.write_failure = error
+            return
         self.parameters_recorded.append(node)
         self.get_logger().info(f"recorded the {len(values)} parameters of {node}")
 
@@ -240,8 +265,15 @@ class RecorderNode(Node):
                 received = info.get("received_timestamp") or time.time_ns()
                 batch.append((received, info.get("source_timestamp") or received, topic, data))
         batch.sort(key=lambda item: item[0])
-        for received, source, topic, data in batch:
-            self.writer.write(topic, data, received, source)
+        for index, (received, source, topic, data) in enumerate(batch):
+            if self.write_failure is None:
+                try:
+                    self.writer.write(topic, data, received, source)
+                except BagWriteError as error:
+                    self.write_failure = error
+            if self.write_failure is not None:
+                self.not_recorded += len(batch) - index
+                break
             self.received[topic] += 1
         return len(batch)
 
@@ -250,7 +282,11 @@ class RecorderNode(Node):
         super().destroy_node()
 
     def _flush_idle_chunk(self) -> None:
-        self.writer.flush_if_older_than(self.chunk_interval)
+        if self.write_failure is None:
+            try:
+                self.writer.flush_if_older_than(self.chunk_interval)
+            except BagWriteError as error:
+                self.write_failure = error
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -291,12 +327,20 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
         records = load_metadata_file(options.metadata) if options.metadata else {}
         if options.out.parent != Path("."):
             options.out.parent.mkdir(parents=True, exist_ok=True)
-        writer = Ros2McapWriter(options.out, chunk_interval_ns=round(options.chunk_interval * 1e9),
-                                custom_data=records.get("run"))
     except (MetadataFileError, ValueError, OSError) as error:
         print(f"recorder: {error}", file=sys.stderr)
         return 2
+    try:
+        writer = Ros2McapWriter(options.out, chunk_interval_ns=round(options.chunk_interval * 1e9),
+                                custom_data=records.get("run"))
+    except OSError as error:
+        print(f"recorder: cannot write {options.out}: {error.strerror or error}", file=sys.stderr)
+        return 2
+    except BagWriteError as error:
+        print(f"recorder: {error}", file=sys.stderr)
+        return 1
     counts: dict[str, int] = {}
+    node = None
     try:
         writer.add_metadata(RUN_RECORD, run_record(
             "recorder", namespace=options.namespace, topics=options.topics or "",
@@ -304,14 +348,14 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
         for name, values in records.items():
             writer.add_metadata(name, values)
         writer.flush()
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        init_rclpy(argv, signal_handler_options=SignalHandlerOptions.NO)
         node = RecorderNode(writer, namespace=options.namespace, topics=options.topics,
                             discovery_period=options.discovery_period,
                             chunk_interval=options.chunk_interval, contract=options.contract)
         spinner = SingleThreadedExecutor()
         try:
             spinner.add_node(node)
-            spin_until_stopped(spinner, node, stop)
+            spin_until_stopped(spinner, node, stop, until=lambda: node.write_failure is not None)
         except ExternalShutdownException:
             pass
         finally:
@@ -321,13 +365,38 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
             except Exception as error:  # noqa: BLE001 - a late take must not lose the file
                 print(f"recorder: could not take the last messages: {error}", file=sys.stderr)
             counts = dict(node.received)
-            writer.close()  # the file is whole before a teardown that might hang
+            try:
+                writer.close()  # the file is whole before a teardown that might hang
+            except BagWriteError as error:
+                node.write_failure = error
             shut_down(spinner, node)
+    except ArgumentError as error:
+        writer.close()
+        options.out.unlink(missing_ok=True)  # nothing was recorded
+        print(f"recorder: {error}", file=sys.stderr)
+        return 2
+    except BagWriteError as error:  # while writing the start records
+        _close_quietly(writer)
+        print(f"recorder: {writer.failure or error}", file=sys.stderr)
+        return 1
     finally:
-        writer.close()  # (again: a no-op once closed)
+        _close_quietly(writer)  # (again: a no-op once closed)
+    failure = node.write_failure if node is not None else None
+    if failure is not None:
+        lost = f"; {node.not_recorded} messages taken after it were not recorded" if node.not_recorded else ""
+        print(f"recorder: {writer.failure or failure}{lost}", file=sys.stderr)
+        return 1
     print(f"recorder: wrote {options.out}: "
           + ", ".join(f"{topic} {count}" for topic, count in sorted(counts.items())), file=sys.stderr)
     return 0
+
+
+def _close_quietly(writer: Ros2McapWriter) -> None:
+    """Close `writer`; a failure to write the end is in writer.failure (reported by the caller)."""
+    try:
+        writer.close()
+    except BagWriteError:
+        pass
 
 
 if __name__ == "__main__":

@@ -12,7 +12,10 @@ the `scenario` record (bags of `simulate`) or the `parameters <namespace>/afsmc_
 record (bags of the recorder, which asks the running node for its parameters).
 
 Exit status: 0 when every replayed command is within the tolerance of the recorded one, 1 when
-not, 2 for a bag that cannot be replayed (missing, corrupt, no commands, no settings).
+not, 2 for a bag that cannot be replayed (missing, corrupt, a topic of another type than the
+graph's, a message that does not decode, no commands, no settings), with a one-line reason.
+A bag marked `incomplete` (its recorder ran out of disk) is replayed as far as it goes, and the
+summary line says so.
 """
 
 from __future__ import annotations
@@ -36,8 +39,13 @@ from pendulum_sim.model import PendulumParameters
 from pendulum_sim.plant import time_from_nanoseconds
 
 from .bag_reader import BagError, check_file
+from .mcap_writer import INCOMPLETE_RECORD
 
 NAMESPACE = "/pendulum"
+#: the type each replayed topic must hold (name under the namespace -> schema name)
+TOPIC_TYPES = {"joint_states": "sensor_msgs/msg/JointState", "command": "sensor_msgs/msg/JointState",
+               "reference": "trajectory_msgs/msg/JointTrajectory",
+               "controller_state": "sensor_msgs/msg/JointState"}
 
 
 @dataclass
@@ -49,6 +57,7 @@ class ReplayResult:
     replayed: np.ndarray
     unanswered: int  # measurements the replay could not answer (no reference for their stamp)
     reference_from_controller_state: int = 0  # stamps no recorded window covered
+    incomplete: str | None = None  # the bag's `incomplete` reason (a recorder out of disk)
 
     @property
     def max_difference(self) -> float:
@@ -93,8 +102,8 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
     from sensor_msgs.msg import JointState
 
     path = check_file(path)
-    topics = [f"{namespace}/{name}" for name in ("joint_states", "command", "reference",
-                                                  "controller_state")]
+    topics = [f"{namespace}/{name}" for name in TOPIC_TYPES]
+    expected = {f"{namespace}/{name}": type_name for name, type_name in TOPIC_TYPES.items()}
     recorded_reference: dict[int, tuple[float, float, float]] = {}
     measurements: list[tuple[int, float, float | None]] = []
     commands: dict[int, float] = {}
@@ -104,11 +113,16 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
         with path.open("rb") as stream:
             reader = make_reader(stream)
             metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
-            for _, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+                type_name = schema.name if schema is not None else "no schema"
+                if type_name != expected[channel.topic]:
+                    raise BagError(f"{path}: {channel.topic} holds {type_name}, not "
+                                   f"{expected[channel.topic]}: not a bag of this graph")
                 if channel.topic == topics[2]:
                     windows.append((message.log_time, decode_window(message.data)))
                     continue
-                decoded = deserialize_message(message.data, JointState)
+                decoded = _joint_state(message.data, JointState, deserialize_message, channel.topic,
+                                       message.log_time)
                 if channel.topic == topics[3]:
                     signals = dict(zip(decoded.name, decoded.position))
                     recorded_reference.setdefault(_stamp_of(decoded), tuple(
@@ -152,7 +166,17 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
             recorded.append(commands[stamp])
             replayed.append(out.delta_l)
     return ReplayResult(np.array(stamps, dtype=np.int64), np.array(recorded), np.array(replayed),
-                        unanswered, from_controller_state)
+                        unanswered, from_controller_state,
+                        metadata.get(INCOMPLETE_RECORD, {}).get("reason"))
+
+
+def _joint_state(data: bytes, message_type, deserialize, topic: str, log_time: int):
+    """Decode one JointState; BagError naming the topic and log time if the bytes are not one."""
+    try:
+        return deserialize(data, message_type)
+    except Exception as error:  # noqa: BLE001 - the C type support raises its own kinds
+        raise BagError(f"{topic}: the message at log time {log_time} ns is not a JointState "
+                       f"({' '.join(str(error).split()).split(', at ')[0]})") from None
 
 
 def _covering_window(windows, window_times, arrival: int, stamp: int) -> ReferenceWindow | None:
@@ -185,9 +209,12 @@ def main(argv: list[str] | None = None) -> int:
     figures = {"commands_compared": int(result.recorded.size), "unanswered": result.unanswered,
                "reference_from_controller_state": result.reference_from_controller_state,
                "max_abs_difference_m": difference, "tolerance_m": args.tolerance, "ok": ok}
+    if result.incomplete:
+        figures["incomplete"] = result.incomplete
+    note = f" (the bag is incomplete: {result.incomplete})" if result.incomplete else ""
     print(f"replay {args.bag}: {figures['commands_compared']} commands compared, "
           f"max |replayed - recorded| = {difference:.3g} m (tolerance {args.tolerance:g} m): "
-          f"{'reproduced' if ok else 'NOT reproduced'}")
+          f"{'reproduced' if ok else 'NOT reproduced'}{note}")
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=2) + "\n")
     return 0 if ok else 1

@@ -24,6 +24,11 @@ def _check_finite(name: str, value: float) -> float:
     return float(value)
 
 
+#: the latest time a ROS stamp holds [ns]: builtin_interfaces/Time has int32 seconds (2038-01-19
+#: as a Unix time); every sample of a run must be stamped no later
+LATEST_STAMP_NS = (2**31 - 1) * 1_000_000_000 + 999_999_999
+
+
 def time_from_nanoseconds(nanoseconds: int) -> float:
     """Return the time [s] of an integer count of nanoseconds, as every part of the stack does.
 
@@ -47,7 +52,8 @@ class Timing:
     Attributes:
         control_period: time between two measurements / commands [s] (default 1 ms)
         substeps: RK4 steps per control period (default 10, i.e. an integration step of 0.1 ms)
-        t0: time of the first sample [s], >= 0
+        t0: time of the first sample [s], >= 0 and no later than a ROS stamp holds
+            (LATEST_STAMP_NS, about 2.1e9 s)
     """
 
     control_period: float = 1.0e-3
@@ -67,6 +73,9 @@ class Timing:
         object.__setattr__(self, "t0", t0)
         object.__setattr__(self, "period_ns", _whole_nanoseconds("control_period", period))
         object.__setattr__(self, "t0_ns", _whole_nanoseconds("t0", t0))
+        if self.t0_ns > LATEST_STAMP_NS:
+            raise ValueError(f"t0 must be at most {LATEST_STAMP_NS / 1e9:.0f} s (the latest time a ROS "
+                             f"stamp holds, int32 seconds), got {t0:g} s")
         if self.period_ns < 1:
             raise ValueError(f"control_period must be at least 1 ns, got {period}")
 
@@ -89,6 +98,15 @@ class Timing:
         if duration < 0.0:
             raise ValueError(f"duration must be >= 0 s, got {duration}")
         return int(round(duration / self.control_period))
+
+    def check_run(self, duration: float) -> int:
+        """Return steps_for(duration); ValueError if the run's last sample would be stamped
+        later than a ROS stamp holds (LATEST_STAMP_NS), as its bag could not record it."""
+        steps = self.steps_for(duration)
+        if self.stamp_ns(steps) > LATEST_STAMP_NS:
+            raise ValueError(f"t0 + duration = {self.t0:g} s + {duration:g} s ends after the latest "
+                             f"time a ROS stamp holds ({LATEST_STAMP_NS / 1e9:.0f} s, int32 seconds)")
+        return steps
 
 
 @dataclass(frozen=True)

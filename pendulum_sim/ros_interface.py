@@ -14,19 +14,28 @@ from __future__ import annotations
 import faulthandler
 import math
 import os
+import re
 import signal
+import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    NameValidationException,
+    ParameterException,
+)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+
+from .ros_arguments import ArgumentError, CommandLine
 
 NANOSECONDS_PER_SECOND = 1_000_000_000
 #: wall time [s] a node's teardown may take after SIGINT / SIGTERM; a teardown that hangs (the
@@ -54,6 +63,9 @@ REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 CLOCK_DEPTH = 1000
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CLOCK_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+#: the command line of the node `run_node` is starting, for `declare_parameters` to check
+_COMMAND_LINE: CommandLine | None = None
 
 _TYPES = {
     "bool": (ParameterType.PARAMETER_BOOL, bool),
@@ -125,22 +137,60 @@ def declare_parameters(node: Node, table: ParameterTable) -> dict[str, Any]:
     """Declare every parameter of `table` on `node` and return their values (see `plain_value`).
 
     An integer given for a double (`-p duration:=3`, `initial_state: [0, 0]`) is taken as the
-    double it means; any other type mismatch raises ValueError naming the parameter.
+    double it means. An empty value (`-p "centres:=[]"`, `x: {}`: rcl gives it no type, and
+    rclpy cannot hold an empty double array) is refused, as is any other type mismatch or a
+    value outside the declared range: ValueError naming the parameter, the value and what it
+    takes. With the command line `run_node` read, what of it does not reach the node is
+    checked last (`CommandLine.check`: ArgumentError, a ValueError, for params files that all
+    name other nodes; a warning each for parameters the node does not declare).
     """
-    overrides = getattr(node, "_parameter_overrides", {})
+    overrides = _overrides(node)
     for spec in table:
         given = overrides.get(spec.name)
-        if given is not None and spec.kind == "double" and given.type_ == Parameter.Type.INTEGER:
-            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
-        elif given is not None and spec.kind == "double_array" \
-                and given.type_ == Parameter.Type.INTEGER_ARRAY:
-            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY,
-                                             [float(v) for v in given.value])
+        if given is not None:
+            given = overrides[spec.name] = _as_declared_type(spec, given)
         try:
             node.declare_parameter(spec.name, spec.value, spec.descriptor)
-        except (InvalidParameterTypeException, InvalidParameterValueException) as error:
-            raise ValueError(f"parameter {spec.name}: {error}") from None
+        except InvalidParameterTypeException:
+            raise ValueError(f"parameter {spec.name} takes {_a(spec.kind)}, got {given.value!r} "
+                             f"({_a(given.type_.name.lower())})") from None
+        except InvalidParameterValueException as error:
+            if "out of range" not in str(error):
+                raise ValueError(f"parameter {spec.name}: {one_line(error)}") from None
+            low = "-inf" if spec.minimum is None else _yaml_scalar(spec.minimum)
+            high = "inf" if spec.maximum is None else _yaml_scalar(spec.maximum)
+            unit = f" {spec.unit}" if spec.unit else ""
+            raise ValueError(f"parameter {spec.name} = {given.value!r}{unit} is outside its range "
+                             f"[{low}, {high}]{unit}") from None
+    if _COMMAND_LINE is not None:
+        for warning in _COMMAND_LINE.check(node.get_fully_qualified_name(), node.has_parameter):
+            node.get_logger().warning(warning)
     return {spec.name: plain_value(node.get_parameter(spec.name).value) for spec in table}
+
+
+def _a(kind: str) -> str:
+    return f"an {kind}" if kind[0] in "aeiou" else f"a {kind}"
+
+
+def _as_declared_type(spec: ParameterSpec, given: Parameter) -> Parameter:
+    """Return an override as the type `spec` declares where the meaning is plain (see
+    declare_parameters); ValueError for an empty value."""
+    if given.type_ == Parameter.Type.NOT_SET:  # [] or {}: rcl gives no type
+        raise ValueError(f"parameter {spec.name} takes {_a(spec.kind)}, got an empty value "
+                         f"([] or {{}}, which ROS cannot type); give one, e.g. "
+                         f"{spec.name}:={_yaml_value(spec).replace(' ', '')}")
+    if spec.kind == "double" and given.type_ == Parameter.Type.INTEGER:
+        return Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
+    if spec.kind == "double_array" and given.type_ == Parameter.Type.INTEGER_ARRAY:
+        return Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in given.value])
+    return given
+
+
+def _overrides(node: Node) -> dict[str, Parameter]:
+    """The overrides rcl matched to `node` (params files, -p rules, the constructor's
+    parameter_overrides) before its parameters are declared. rclpy has no public accessor of
+    them; this is the one place that reads Node._parameter_overrides."""
+    return getattr(node, "_parameter_overrides", {})
 
 
 def plain_value(value: Any) -> Any:
@@ -251,9 +301,8 @@ def whole_nanoseconds(name: str, seconds: float) -> int:
 
 def use_sim_time_by_default(node: Node) -> None:
     """Switch `node` to sim time (/clock) unless the user gave use_sim_time on the command line
-    or in a params file (rclpy keeps those overrides in Node._parameter_overrides)."""
-    overrides = getattr(node, "_parameter_overrides", {})
-    if "use_sim_time" not in overrides:
+    or in a params file (see `_overrides`)."""
+    if "use_sim_time" not in _overrides(node):
         node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
 
 
@@ -349,12 +398,14 @@ class StopSignals:
             signal.signal(sig, signal.SIG_IGN)
 
 
-def spin_until_stopped(spinner: rclpy.executors.Executor, node: Node, stop: StopSignals) -> None:
-    """Spin until a stop is requested or the context shuts down (within 0.1 s of either).
+def spin_until_stopped(spinner: rclpy.executors.Executor, node: Node, stop: StopSignals,
+                       until: Callable[[], bool] | None = None) -> None:
+    """Spin until a stop is requested, the context shuts down or `until()` is true (within
+    0.1 s of either).
 
     EventsExecutor.spin() of the Jazzy wheels neither fires timers nor returns on a signal;
     spin_once in a loop does both."""
-    while not stop and node.context.ok():
+    while not stop and node.context.ok() and not (until is not None and until()):
         spinner.spin_once(timeout_sec=0.1)
 
 
@@ -374,27 +425,72 @@ def shut_down(spinner: rclpy.executors.Executor, node: Node,
         faulthandler.cancel_dump_traceback_later()
 
 
+def rcl_error_text(error: BaseException) -> str:
+    """Return an rcl error (rclpy.init's RCLError) as one line, without rcl's source locations
+    ("..., at /project/src/parse.c:350")."""
+    text = " ".join(str(error).split())
+    return re.sub(r",? at /\S+:\d+", "", text).removeprefix("failed to initialize rcl: ")
+
+
+def one_line(error: BaseException) -> str:
+    """Return an exception's text as one line (rclpy's name errors put the name and a caret
+    under it on two more lines)."""
+    if isinstance(error, NameValidationException):
+        return str(error).splitlines()[0].rstrip(":")
+    return rcl_error_text(error)
+
+
+def init_rclpy(args: list[str] | None, **options: Any) -> CommandLine:
+    """rclpy.init(args) (sys.argv if None) after reading its --ros-args in plain Python; return
+    what they hold. A command line no node can use (a params file that is missing, not YAML or
+    mixes integers and doubles in an array; a -p rule rcl cannot parse) raises ArgumentError
+    with a one-line reason, before rcl would print its own error and raise RCLError."""
+    command_line = CommandLine.parse(sys.argv if args is None else args)
+    try:
+        rclpy.init(args=args, **options)
+    except RuntimeError as error:  # rclpy's RCLError
+        raise ArgumentError(f"invalid arguments: {rcl_error_text(error)}") from None
+    return command_line
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
-    """Run one node in the Jazzy idiom; return the exit status (0 on SIGINT / SIGTERM).
+    """Run one node in the Jazzy idiom; return the exit status.
+
+    Exit status: 0 after SIGINT / SIGTERM; 1 when the teardown hangs; 2 for a command line or
+    start-up parameters the node cannot run with (a params file that is missing, not YAML or
+    names no entry for this node; a value of the wrong type, out of range or refused by the
+    node's checks), each with a one-line reason on stderr and before the node publishes
+    anything.
 
     SIGINT and SIGTERM end the spin loop at the next event or within 0.1 s (the handlers only
     set a flag, so no callback is cut off halfway and nothing publishes on a shut-down
     context); then the node is destroyed and rclpy shut down, within TEARDOWN_TIMEOUT s (else
     the process ends with every thread's traceback on stderr and status 1, rather than
-    outliving the launcher that stopped it). A node whose start-up parameters are invalid
-    logs why and exits with status 2. `executor` (default: the environment variable
+    outliving the launcher that stopped it). `executor` (default: the environment variable
     AFSMC_PENDULUM_EXECUTOR, else "events") picks the EventsExecutor or the
     SingleThreadedExecutor ("single").
     """
+    global _COMMAND_LINE
+    logger = rclpy.logging.get_logger("afsmc_pendulum")
     with StopSignals() as stop:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            _COMMAND_LINE = init_rclpy(args, signal_handler_options=SignalHandlerOptions.NO)
+        except ArgumentError as error:
+            logger.fatal(str(error))
+            return 2
         try:
             node = factory()
-        except (ValueError, TypeError) as error:
-            rclpy.logging.get_logger("afsmc_pendulum").fatal(f"invalid parameters: {error}")
+        except ArgumentError as error:
+            logger.fatal(f"invalid arguments: {error}")
             rclpy.try_shutdown()
             return 2
+        except (ValueError, TypeError, ParameterException, NameValidationException) as error:
+            logger.fatal(f"invalid parameters: {one_line(error)}")
+            rclpy.try_shutdown()
+            return 2
+        finally:
+            _COMMAND_LINE = None
         kind = executor or os.environ.get("AFSMC_PENDULUM_EXECUTOR", "events")
         spinner = make_executor(kind)
         try:
@@ -406,4 +502,3 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
             stop.ignore()  # a second signal during teardown is no error
             shut_down(spinner, node, first=getattr(node, "close", None))
     return 0
-

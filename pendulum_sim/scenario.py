@@ -133,6 +133,7 @@ def scenario_from_mapping(spec: Mapping[str, Any], name: str = "scenario") -> Sc
         duration = float(spec.get("duration", 20.0))
         if not math.isfinite(duration) or duration <= 0.0:
             raise ScenarioError(f"duration must be > 0 s, got {duration}")
+        timing.check_run(duration)
         window = spec.get("steady_window")
         if window is not None:
             if len(window) != 2 or not float(window[0]) < float(window[1]):

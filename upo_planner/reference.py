@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple, Protocol, runtime_checkable
 
 
@@ -17,6 +18,36 @@ class ReferenceSample(NamedTuple):
     phi: float
     phi_dot: float
     phi_ddot: float
+
+
+class ReferenceOutOfBounds(ValueError):
+    """A reference sample beyond the ReferenceBounds (or not finite); the text says which."""
+
+
+@dataclass(frozen=True)
+class ReferenceBounds:
+    """What a streamed reference may reach: |phi_d| <= phi [rad], |phi_dot_d| <= phi_dot [rad/s],
+    |phi_ddot_d| <= phi_ddot [rad/s^2].
+
+    The defaults are 5 to 100 times what the shipped references reach (the generic orbit
+    2.3 rad, 14.5 rad/s, 91 rad/s^2; the catalog's P1a 3.4 rad, 14.9 rad/s, 103 rad/s^2): far
+    beyond any orbit of the pendulum, they stop a mistyped amplitude (1e308) or a runaway
+    reference from reaching the controller.
+    """
+
+    phi: float = 20.0
+    phi_dot: float = 200.0
+    phi_ddot: float = 1.0e4
+
+    def check(self, sample: ReferenceSample, t: float) -> None:
+        """Raise ReferenceOutOfBounds naming the first value of `sample` (at time t [s]) that is
+        beyond its bound or not finite."""
+        for name, value, bound, unit in (("phi_d", sample[0], self.phi, "rad"),
+                                         ("phi_dot_d", sample[1], self.phi_dot, "rad/s"),
+                                         ("phi_ddot_d", sample[2], self.phi_ddot, "rad/s^2")):
+            if not abs(value) <= bound:  # NaN too
+                raise ReferenceOutOfBounds(f"{name} = {value:.6g} {unit} at t = {t:.9g} s, beyond "
+                                           f"the bound {bound:g} {unit}")
 
 
 @runtime_checkable

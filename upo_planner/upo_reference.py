@@ -24,6 +24,7 @@ so phi_d, phi_dot_d and phi_ddot_d stay continuous through every switch.
 from __future__ import annotations
 
 import bisect
+import copy
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -181,9 +182,24 @@ class SwitchingReference:
         self._transitions.append(transition)
         self._references.append(reference)
 
+    def switched(self, at: float, reference: OrbitReference,
+                 transition: float | None = None) -> SwitchingReference:
+        """Return a copy of this schedule with `switch(at, reference, transition)` applied; this
+        one is left as it was (so a switch can be checked before it is taken, and undone)."""
+        other = copy.copy(self)
+        other._times, other._transitions = list(self._times), list(self._transitions)
+        other._references = list(self._references)
+        other.switch(at, reference, transition)
+        return other
+
     @property
     def references(self) -> list[OrbitReference]:
         return list(self._references)
+
+    @property
+    def times(self) -> list[float]:
+        """The time each reference of `references` takes over [s]."""
+        return list(self._times)
 
     def sample(self, t: float) -> ReferenceSample:
         """Return the scheduled reference at time t [s], blended during transitions."""
