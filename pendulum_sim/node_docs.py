@@ -41,10 +41,31 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   (std_srvs/SetBool) and `~/reset_adaptation` (std_srvs/Trigger). See docs/rig.md.
 - **orbit_reference** (`upo_planner/reference_node.py`): windows of any OrbitReference
   (`reference_from_spec`) from the ROS clock rounded down to the sample grid, every
-  `publish_period` and whenever the clock passes the middle of the last window.
+  `publish_period` and whenever the clock passes the middle of the last window. The windows
+  never go back on a foreign /clock (another graph, a bag played, 10 Hz of t = 0): a /clock
+  behind the newest one taken is ignored and counted while the forward stream goes on; it is
+  taken as a restart (a plant restarted from t0) once no /clock was taken for
+  `clock_restart_after` s of wall time, which must exceed the longest gap of the plant's /clock
+  (`clock_period`, `lockstep_timeout`). Every reference is checked before it streams (at start
+  and on a live switch) against |phi_d| <= 20 rad, |phi_dot_d| <= 200 rad/s, |phi_ddot_d| <=
+  1e4 rad/s^2 over its blend and first window, and refused with the value and bound; a window
+  that still leaves them is not published, and the node goes back to the reference and
+  parameters before the last switch. No callback error ends it (counted and warned); its last
+  log line counts windows and /clock messages by kind.
 
 The controller and the reference run on the plant's /clock (use_sim_time true unless given);
-the plant runs on system time. SIGINT and SIGTERM end every node with status 0.
+the plant runs on system time.
+
+Exit status of every node: 0 after SIGINT or SIGTERM; 2 for a command line or start-up
+parameters it cannot run with, with one line on stderr that names the mistake, before the node
+publishes anything: a params file that is missing, not YAML, or mixes integers and doubles in
+one array (`[-2, -1.0]`: write `-2.0`); params files none of which has an entry for the node
+(entries are matched as rcl matches them: `/**`, `/pendulum/*`, `/pendulum/afsmc_controller`;
+a bare `afsmc_controller` means a node without namespace); a value of the wrong type, an empty
+array (`-p "centres:=[]"`, which ROS cannot type), a value outside the range below or refused by
+the node's own checks; 1 when the teardown hangs. Warned, not refused: a params file with no
+entry for the node beside another that has one, and a parameter the node does not declare set
+by `-p` or by an entry that names the node itself (a typo such as `surface_slop`).
 
 The defaults below are the `config/<node>.yaml` params files (`--ros-args --params-file`).
 """

@@ -27,6 +27,7 @@ def _check_finite(name: str, value: float) -> float:
 #: the latest time a ROS stamp holds [ns]: builtin_interfaces/Time has int32 seconds (2038-01-19
 #: as a Unix time); every sample of a run must be stamped no later
 LATEST_STAMP_NS = (2**31 - 1) * 1_000_000_000 + 999_999_999
+_LATEST = f"{LATEST_STAMP_NS // 1_000_000_000}.999999999 s"
 
 
 def time_from_nanoseconds(nanoseconds: int) -> float:
@@ -74,8 +75,8 @@ class Timing:
         object.__setattr__(self, "period_ns", _whole_nanoseconds("control_period", period))
         object.__setattr__(self, "t0_ns", _whole_nanoseconds("t0", t0))
         if self.t0_ns > LATEST_STAMP_NS:
-            raise ValueError(f"t0 must be at most {LATEST_STAMP_NS / 1e9:.0f} s (the latest time a ROS "
-                             f"stamp holds, int32 seconds), got {t0:g} s")
+            raise ValueError(f"t0 must be at most {_LATEST} (the latest time a ROS stamp holds, "
+                             f"int32 seconds), got {t0:g} s")
         if self.period_ns < 1:
             raise ValueError(f"control_period must be at least 1 ns, got {period}")
 
@@ -105,7 +106,7 @@ class Timing:
         steps = self.steps_for(duration)
         if self.stamp_ns(steps) > LATEST_STAMP_NS:
             raise ValueError(f"t0 + duration = {self.t0:g} s + {duration:g} s ends after the latest "
-                             f"time a ROS stamp holds ({LATEST_STAMP_NS / 1e9:.0f} s, int32 seconds)")
+                             f"time a ROS stamp holds ({_LATEST}, int32 seconds)")
         return steps
 
 

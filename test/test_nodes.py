@@ -494,6 +494,38 @@ def test_invalid_start_up_parameters_exit_with_reason(ros_env, tmp_path):
         assert "mode" in sim.output()
 
 
+@pytest.mark.parametrize("name, ros_args, words", [
+    ("afsmc_controller", ["-p", "centres:=[]"], "parameter centres takes a double_array, got an empty value"),
+    ("orbit_reference", ["-p", "window:=[]"], "parameter window takes a double, got an empty value"),
+    ("pendulum_sim", ["-p", "t0:=1e12"], "t0 must be at most 2147483647.999999999 s"),
+    ("pendulum_sim", ["-p", "use_sim_time:=notabool"], "'use_sim_time' to 'notabool' of type 'STRING', "
+                                                       "expecting type 'BOOL'"),
+    ("afsmc_controller", ["-p", "use_sim_time:=notabool"], "use_sim_time"),
+    ("orbit_reference", ["--params-file", "{tmp}/missing.yaml"], "missing.yaml does not exist"),
+    ("afsmc_controller", ["--params-file", "{tmp}/malformed.yaml"], "malformed.yaml is not YAML"),
+    ("pendulum_sim", ["--params-file", "{tmp}/other_node.yaml"],
+     "no entry for /pendulum/pendulum_sim in params file(s)"),
+    ("afsmc_controller", ["-p", "centres:=[-2,-1.0,0.0,1.0]"], "mixes integers and doubles"),
+    ("orbit_reference", ["-p", "amplitude:=1e308"],
+     "amplitude = 1e+308 rad is outside its range [-20.0, 20.0]"),
+    ("pendulum_sim", ["-p", "substeps:=ten"], "parameter substeps takes an int, got 'ten' (a string)"),
+])
+def test_a_bad_command_line_ends_the_node_with_one_line_and_status_2(ros_env, tmp_path, name, ros_args,
+                                                                    words):
+    """Each start-up mistake is one line on stderr naming it and exit status 2, before the node
+    publishes anything (no traceback)."""
+    (tmp_path / "malformed.yaml").write_text("/**:\n  ros__parameters: [1\n")
+    (tmp_path / "other_node.yaml").write_text("/pendulum/other_node:\n  ros__parameters:\n    t0: 3.0\n")
+    ros_args = [arg.format(tmp=tmp_path) for arg in ros_args]
+    with NodeProcess(name, ros_env, tmp_path, ros_args) as node, Probe(ros_env) as probe:
+        heard = probe.listen(JointState, "/pendulum/joint_states", STREAM_QOS)
+        assert node.process.wait(timeout=30.0) == 2
+        lines = [line for line in node.stderr().splitlines() if line.strip()]
+        assert len(lines) == 1 and words in lines[0], lines
+        assert "Traceback" not in node.output()
+        assert heard == []
+
+
 def test_namespace_remap_and_params_file(ros_env, tmp_path):
     """-r __ns:= moves the node and its relative topics; --params-file sets parameters."""
     params = tmp_path / "ctl.yaml"
@@ -568,6 +600,109 @@ def test_reference_switches_live_and_continuously(ros_env, tmp_path):
         results = probe.set_parameters("/pendulum/orbit_reference", [Parameter("orbit", value="nope")])
         assert not results[0].successful and "nope" in results[0].reason
         assert ref.stop(signal.SIGTERM) == 0
+
+
+def _clock_counts(log: str) -> dict[str, int]:
+    """The /clock counts of the reference node's last log line ("/clock: 5 taken, 0 restarts, ...")."""
+    import re
+    line = [text for text in log.splitlines() if "/clock:" in text][-1]
+    return {kind: int(count) for count, kind in re.findall(r"(\d+) (taken|restarts|backwards|late|"
+                                                          r"out of range|malformed)", line)}
+
+
+def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
+    """A forward /clock (5 ms steps) with a foreign /clock of t = 0 at about 10 Hz interleaved:
+    every window the node publishes starts at or after the one before, it follows the forward
+    clock to its end, and it counts each foreign message as backwards (no restart: the forward
+    stream never paused)."""
+    ros_args = ["-p", "window:=0.5", "-p", "publish_period:=0.1"]
+    with NodeProcess("orbit_reference", ros_env, tmp_path, ros_args) as ref, \
+            Probe(ros_env) as probe:
+        windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
+        plant_clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
+        foreign_clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
+        probe.spin_until(lambda: plant_clock.get_subscription_count() >= 2
+                         and foreign_clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+        foreign = 0
+        last_ns = 0
+        for k in range(400):  # about 2 s of wall time
+            now = Clock()
+            last_ns = k * 5 * MS
+            set_stamp(now.clock, last_ns)
+            plant_clock.publish(now)
+            if k >= 10 and k % 20 == 0:
+                foreign_clock.publish(Clock())  # t = 0
+                foreign += 1
+            probe.spin_for(0.005)
+        last_start = last_ns - last_ns % MS
+        probe.spin_until(lambda: windows and max(_stamps(windows)) >= last_start - 250 * MS, 20.0,
+                         "the windows of the forward clock's end")
+        probe.spin_for(0.5)
+        assert ref.process.poll() is None
+        assert ref.stop(signal.SIGTERM) == 0
+        log, errors = ref.output(), ref.stderr()
+    stamps = _stamps(windows)
+    assert stamps == sorted(stamps), "a window went back"
+    assert stamps.count(0) == 1  # only the first window starts at t = 0
+    counts = _clock_counts(log)
+    print(f"{len(stamps)} windows from 0 to {stamps[-1] / 1e9} s; /clock counts {counts}")
+    assert counts["backwards"] == foreign and counts["restarts"] == 0
+    assert counts["taken"] == 400
+    assert "Traceback" not in errors
+
+
+def test_reference_parameters_are_bounded_and_a_failing_window_goes_back(ros_env, tmp_path):
+    """amplitude = 1e308 is refused with its range, a reference beyond the bounds (f = 20 Hz:
+    phi_ddot_d 3.6e4 rad/s^2) with the bound, and the node streams on; a schedule whose 22nd
+    entry (beyond the ones checked at once) leaves the bounds is taken, and when the clock
+    reaches that entry the node goes back to the reference and parameters before the switch:
+    the window from there is the generic orbit's, exactly."""
+    entries = [{"at": 0.0, "reference": {"type": "generic_orbit"}}]
+    entries += [{"at": float(k), "reference": {"type": "generic_orbit", "amplitude": 2.0 + 0.01 * k}}
+                for k in range(1, 22)]
+    entries.append({"at": 30.0, "reference": {"type": "generic_orbit", "amplitude": 20.0, "frequency": 20.0}})
+    schedule = yaml.safe_dump({"transition": 0.5, "schedule": entries})
+    with NodeProcess("orbit_reference", ros_env, tmp_path,
+                     ["-p", "window:=0.5", "-p", "publish_period:=0.1"]) as ref, Probe(ros_env) as probe:
+        windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
+        clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
+        probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+
+        def tick(t_ns: int) -> None:
+            now = Clock()
+            set_stamp(now.clock, t_ns)
+            clock.publish(now)
+            probe.spin_for(0.3)
+
+        tick(0)
+        probe.spin_until(lambda: windows, 20.0, "the first window")
+        node = "/pendulum/orbit_reference"
+        results = probe.set_parameters(node, [Parameter("amplitude", value=1e308)])
+        assert not results[0].successful and "out of range" in results[0].reason, results[0].reason
+        results = probe.set_parameters(node, [Parameter("frequency", value=20.0)])
+        assert not results[0].successful and "phi_ddot_d" in results[0].reason, results[0].reason
+        assert probe.get_parameters(node, ["amplitude", "frequency"]) == [2.3, 1.0]
+        from rcl_interfaces.srv import SetParametersAtomically
+        client = probe.node.create_client(SetParametersAtomically, f"{node}/set_parameters_atomically")
+        probe.spin_until(client.service_is_ready, 20.0, "set_parameters_atomically")
+        future = client.call_async(SetParametersAtomically.Request(parameters=[
+            Parameter("reference_type", value="switching").to_parameter_msg(),
+            Parameter("options", value=schedule).to_parameter_msg()]))
+        probe.spin_until(future.done, 20.0, "set_parameters_atomically to answer")
+        assert future.result().result.successful, future.result().result.reason
+        count = len(windows)
+        tick(30_000 * MS)
+        probe.spin_until(lambda: 30_000 * MS in _stamps(windows[count:]), 20.0, "the window from 30 s")
+        window = windows[count:][_stamps(windows[count:]).index(30_000 * MS)]
+        orbit = GenericOrbit()
+        for j, point in enumerate(window.points):
+            assert (point.positions[0], point.velocities[0], point.accelerations[0]) == \
+                orbit.sample(time_from_nanoseconds(30_000 * MS + j * MS))
+        assert probe.get_parameters(node, ["reference_type", "options"]) == ["generic_orbit", ""]
+        assert ref.process.poll() is None
+        assert ref.stop(signal.SIGTERM) == 0
+        errors = ref.stderr()
+    assert "left the bounds" in errors and "Traceback" not in errors
 
 
 def test_offline_bag_offers_the_nodes_qos():

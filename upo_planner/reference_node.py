@@ -383,9 +383,9 @@ class OrbitReferenceNode(Node):
                 f"the clock went back to t = {time_from_nanoseconds(now_ns)} s and nothing newer came "
                 f"for {self.clock_supervisor.restart_after_ns / 1e9:g} s: a restart, streaming from there")
         elif verdict is ClockVerdict.BACKWARDS:
+            newest = time_from_nanoseconds(self.clock_supervisor.newest_ns)
             self._warn("backwards", f"ignoring /clock t = {time_from_nanoseconds(now_ns)} s, behind "
-                       f"the newest t = {time_from_nanoseconds(self.clock_supervisor.newest_ns)} s (a foreign "
-                       "clock?): the windows do not go back")
+                       f"the newest t = {newest} s (a foreign clock?): the windows do not go back")
         elif verdict is ClockVerdict.OUT_OF_RANGE:
             self._warn("out_of_range", f"ignoring /clock t = {time_from_nanoseconds(now_ns)} s: "
                        "no window from there can be stamped")
