@@ -54,7 +54,9 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   log line counts windows and /clock messages by kind.
 
 The controller and the reference run on the plant's /clock (use_sim_time true unless given);
-the plant runs on system time.
+the plant runs on system time. A callback that raises does not end a node: the error is logged
+in one line (then at most every 5 s, with the count) and the node goes on; rclpy's own /clock
+subscription raises on a /clock before t = 0, which would otherwise end every node on sim time.
 
 Exit status of every node: 0 after SIGINT or SIGTERM; 2 for a command line or start-up
 parameters it cannot run with, with one line on stderr that names the mistake, before the node

@@ -17,6 +17,7 @@ import os
 import re
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -398,15 +399,38 @@ class StopSignals:
             signal.signal(sig, signal.SIG_IGN)
 
 
+#: wall time between two log lines about callbacks that raised [s]
+CALLBACK_ERROR_LOG_PERIOD = 5.0
+
+
 def spin_until_stopped(spinner: rclpy.executors.Executor, node: Node, stop: StopSignals,
-                       until: Callable[[], bool] | None = None) -> None:
+                       until: Callable[[], bool] | None = None) -> int:
     """Spin until a stop is requested, the context shuts down or `until()` is true (within
-    0.1 s of either).
+    0.1 s of either); return how many callbacks raised.
+
+    A callback that raises does not end the node: the error is logged in one line (the first
+    at once, then at most every CALLBACK_ERROR_LOG_PERIOD s with the count) and spinning goes
+    on. rclpy's own /clock subscription of a node on sim time raises on a /clock before t = 0
+    ("Seconds value must not be negative"): one such message on the domain would otherwise end
+    every node on sim time.
 
     EventsExecutor.spin() of the Jazzy wheels neither fires timers nor returns on a signal;
     spin_once in a loop does both."""
+    errors = 0
+    logged = -math.inf
     while not stop and node.context.ok() and not (until is not None and until()):
-        spinner.spin_once(timeout_sec=0.1)
+        try:
+            spinner.spin_once(timeout_sec=0.1)
+        except ExternalShutdownException:
+            raise
+        except Exception as error:  # noqa: BLE001 - no callback's error ends the node
+            errors += 1
+            now = time.monotonic()
+            if now - logged >= CALLBACK_ERROR_LOG_PERIOD:
+                logged = now
+                node.get_logger().error(f"a callback raised {type(error).__name__}: {one_line(error)} "
+                                        f"({errors} so far); going on")
+    return errors
 
 
 def shut_down(spinner: rclpy.executors.Executor, node: Node,

@@ -614,8 +614,9 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
     """A forward /clock (5 ms steps) with a foreign /clock of t = 0 at about 10 Hz interleaved:
     every window the node publishes starts at or after the one before, it follows the forward
     clock to its end, and it counts each foreign message as backwards (no restart: the forward
-    stream never paused)."""
-    ros_args = ["-p", "window:=0.5", "-p", "publish_period:=0.1"]
+    stream never paused; clock_restart_after is raised from 2 s to 10 s so that a stall of this
+    busy machine cannot pass for one). A /clock before t = 0 is dropped too."""
+    ros_args = ["-p", "window:=0.5", "-p", "publish_period:=0.1", "-p", "clock_restart_after:=10.0"]
     with NodeProcess("orbit_reference", ros_env, tmp_path, ros_args) as ref, \
             Probe(ros_env) as probe:
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
@@ -633,6 +634,10 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
             if k >= 10 and k % 20 == 0:
                 foreign_clock.publish(Clock())  # t = 0
                 foreign += 1
+            if k == 200:
+                late = Clock()
+                late.clock.sec = -5  # before the epoch: no window can start there
+                foreign_clock.publish(late)
             probe.spin_for(0.005)
         last_start = last_ns - last_ns % MS
         probe.spin_until(lambda: windows and max(_stamps(windows)) >= last_start - 250 * MS, 20.0,
@@ -647,8 +652,28 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
     counts = _clock_counts(log)
     print(f"{len(stamps)} windows from 0 to {stamps[-1] / 1e9} s; /clock counts {counts}")
     assert counts["backwards"] == foreign and counts["restarts"] == 0
-    assert counts["taken"] == 400
+    assert counts["taken"] == 400 and counts["out of range"] == 1
     assert "Traceback" not in errors
+
+
+def test_a_clock_before_zero_ends_no_node_on_sim_time(ros_env, tmp_path):
+    """rclpy's own /clock subscription raises on a negative time; the nodes on sim time log it in
+    one line and go on (before, one such message on the domain ended controller and reference)."""
+    with NodeProcess("afsmc_controller", ros_env, tmp_path) as ctl, \
+            NodeProcess("orbit_reference", ros_env, tmp_path) as ref, Probe(ros_env) as probe:
+        clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
+        probe.spin_until(lambda: clock.get_subscription_count() >= 3, 30.0, "the /clock subscriptions")
+        negative = Clock()
+        negative.clock.sec = -1
+        for _ in range(3):
+            clock.publish(negative)
+            probe.spin_for(0.2)
+        probe.spin_for(1.0)
+        for node in (ctl, ref):
+            assert node.process.poll() is None, node.stderr()
+            assert "a callback raised ValueError: Seconds value must not be negative" in node.stderr()
+            assert node.stop(signal.SIGTERM) == 0
+            assert "Traceback" not in node.stderr()
 
 
 def test_reference_parameters_are_bounded_and_a_failing_window_goes_back(ros_env, tmp_path):
