@@ -24,7 +24,7 @@
     projection_bound: 20.0
     # false gives the baseline SMC (p_hat = 0, no adaptation)
     fuzzy_enabled: true
-    # step of the adaptation law's integration (> 0) [s], range [0.0, inf]
+    # step of the adaptation law's integration (> 0, at most half of watchdog_timeout) [s], range [0.0, inf]
     control_period: 0.001
     # range of the command, |delta_l| <= output_limit (> 0) [m], range [0.0, inf]
     output_limit: 1.0
@@ -59,8 +59,14 @@
     joint_name: "pendulum"
     # actuator named in command, read-only after start
     actuator_name: "string_actuator"
-    # longest wall (steady-clock) time without an answered measurement before delta_l = 0 is commanded at the control rate and the state is stale (> 0; checked every tenth of it) [s], range [0.0, inf], read-only after start
+    # longest wall (steady-clock) time without an answered measurement before delta_l = 0 is commanded at the control rate and the state is stale (at least 2 control periods; checked every tenth of it); also how long a silent joint_states publisher keeps its latch, and how far ahead of the last sample a stamp may be on one time base [s], range [0.01, 30.0], read-only after start
     watchdog_timeout: 0.05
+    # a reference window with |phi_d| beyond this is rejected (> 0) [rad], range [0.0, inf], read-only after start
+    reference_phi_bound: 100.0
+    # a reference window with |phi_dot_d| beyond this is rejected (> 0) [rad/s], range [0.0, inf], read-only after start
+    reference_phi_dot_bound: 1000.0
+    # a reference window with |phi_ddot_d| beyond this is rejected (> 0) [rad/s^2], range [0.0, inf], read-only after start
+    reference_phi_ddot_bound: 100000.0
     # SCHED_FIFO priority of every thread of the process (1..99; 0: normal scheduling); needs CAP_SYS_NICE, else a warning, range [0, 99], read-only after start
     realtime_priority: 0
     # CPU (0-based) that every thread of the process is pinned to (-1: any); plant and controller on one CPU spare a 1 kHz loop the cross-CPU wake-ups, range [-1, 4095], read-only after start

@@ -396,7 +396,17 @@ _WINDOW_STRIDE = 9
 
 
 class WindowError(ValueError):
-    """Bytes that are not a usable reference window; the message says why."""
+    """Bytes that are not a usable reference window; the message says why, `kind` what is wrong:
+    "malformed" (not a JointTrajectory of increasing times with a value at every point),
+    "joint" (the joint is missing) or "nonfinite" (a value is NaN or infinite)."""
+
+    def __init__(self, message: str, kind: str = "malformed") -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+class OutsideWindow(ValueError):
+    """A time the reference window does not cover: it has no reference there."""
 
 
 @dataclass(frozen=True)
@@ -418,16 +428,22 @@ class ReferenceWindow:
         return self.times_ns[-1]
 
     def covers(self, stamp_ns: int) -> bool:
+        """True when t_0 <= `stamp_ns` <= t_M: the window has a reference there."""
         return self.times_ns[0] <= stamp_ns <= self.times_ns[-1]
 
     def sample(self, stamp_ns: int) -> ReferenceSample:
-        """Return the reference at `stamp_ns` (which the window must cover).
+        """Return the reference at `stamp_ns`; OutsideWindow if the window does not cover it
+        (never an extrapolation, nor another time's values).
 
         On a sample time (exact ns) the sample's values are returned unchanged. Between samples
         t_j < t < t_j+1 (h = t_j+1 - t_j [s], x = (t - t_j) / h): phi_d is the cubic Hermite
         interpolant of (phi_d, phi_dot_d) at both ends, phi_dot_d and phi_ddot_d are linear.
         """
         times = self.times_ns
+        if not self.covers(stamp_ns):
+            raise OutsideWindow(f"t = {stamp_ns / NANOSECONDS_PER_SECOND} s is outside the "
+                                f"reference window [{times[0] / NANOSECONDS_PER_SECOND}, "
+                                f"{times[-1] / NANOSECONDS_PER_SECOND}] s")
         j = bisect_right(times, stamp_ns) - 1
         if times[j] == stamp_ns:
             return ReferenceSample(self.phi[j], self.phi_dot[j], self.phi_ddot[j])
@@ -502,9 +518,10 @@ def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> Re
     """Return the samples of `joint_name` (default: the first joint) of a CDR JointTrajectory.
 
     Point times are header.stamp + time_from_start. Any JointTrajectory is read (a general
-    walk when the one-joint layout does not fit). Raises WindowError when the bytes are not
-    a JointTrajectory, the joint is missing, a point lacks a value, a value is not finite, or
-    the times do not increase.
+    walk when the one-joint layout does not fit). Raises WindowError (and nothing else, for
+    any bytes) when the bytes are not a JointTrajectory (kind "malformed"), the joint is
+    missing ("joint"), a point lacks a value or has fewer than 2 points ("malformed"), a value
+    is not finite ("nonfinite"), or the times do not increase ("malformed").
     """
     try:
         if bytes(data[:2]) != ENCAPSULATION[:2]:
@@ -524,7 +541,7 @@ def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> Re
         elif joint_name in names:
             index = names.index(joint_name)
         else:
-            raise WindowError(f"the window has no joint {joint_name!r} (joints {list(names)})")
+            raise WindowError(f"the window has no joint {joint_name!r} (joints {list(names)})", "joint")
         (count,) = reader.take("I", 4, 4)
         if count < 2 or count > len(data):
             raise WindowError(f"a window needs at least 2 points, got {count}")
@@ -533,12 +550,14 @@ def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> Re
             columns = _walk_points(reader, count, index)
     except struct.error as error:
         raise WindowError(f"truncated window: {error}") from None
+    except UnicodeDecodeError as error:
+        raise WindowError(f"a name is not UTF-8: {error}") from None
     offsets, phi, phi_dot, phi_ddot = columns
     times = tuple(start_ns + offset for offset in offsets)
     if any(b <= a for a, b in zip(times, times[1:])):
         raise WindowError("window times must increase strictly")
     if not all(math.isfinite(v) for column in (phi, phi_dot, phi_ddot) for v in column):
-        raise WindowError("window values must be finite")
+        raise WindowError("window values must be finite", "nonfinite")
     return ReferenceWindow(start_ns, names, times, tuple(phi), tuple(phi_dot), tuple(phi_ddot))
 
 

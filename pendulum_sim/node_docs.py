@@ -32,13 +32,17 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   `sensor.*` and `actuator.*` parameters model the rig (encoder counts, noise, delay, angle
   only; actuator range, rate and lag); default ideal.
 - **afsmc_controller** (`afsmc_controller/node.py`): one command per measurement, against the
-  reference at the measurement's stamp (a window sample exactly, or interpolated between two);
-  nothing until a window covers the stamp; NaN/inf, other-joint, empty or mismatched and
-  backwards-stamped measurements are rejected and counted per kind; gains and output limits
-  change live (checked by building an AfsmcConfig; a refusal gives its reason). A watchdog
-  commands delta_l = 0 before `watchdog_timeout` (steady time) passes with nothing answered and
-  resumes on the next measurement, on its time base. Services `~/enable_output`
-  (std_srvs/SetBool) and `~/reset_adaptation` (std_srvs/Trigger). See docs/rig.md.
+  reference at the measurement's stamp (a window sample exactly, or interpolated between two)
+  from a window that covers it, never another; nothing until one does. It latches onto one
+  publisher of joint_states and one of reference (told apart by their messages' publication
+  sequence numbers); a time base opens on two samples that agree, so one stray message never
+  takes over. NaN/inf, other-joint, empty or mismatched, backwards, far-ahead and foreign
+  measurements, and malformed, out-of-bounds and foreign windows are rejected and counted per
+  kind on controller_state; gains and output limits change live (checked by building an
+  AfsmcConfig; a refusal gives its reason). A watchdog commands delta_l = 0 before
+  `watchdog_timeout` (steady time) passes with nothing answered and resumes on the next
+  measurement, on its time base. Services `~/enable_output` (std_srvs/SetBool) and
+  `~/reset_adaptation` (std_srvs/Trigger). See docs/rig.md.
 - **orbit_reference** (`upo_planner/reference_node.py`): windows of any OrbitReference
   (`reference_from_spec`) from the ROS clock rounded down to the sample grid, every
   `publish_period` and whenever the clock passes the middle of the last window.
@@ -65,7 +69,10 @@ TOPICS = (
      "names, position = values (phi_ref, phi_dot_ref, phi_ddot_ref, error, error_rate, s, p_hat, "
      "gain, u_hat, u, delta_l_raw, delta_l, f_hat, rejected_measurements, rejected_nonfinite, "
      "rejected_joint, rejected_layout, rejected_backwards, stale, watchdog_trips, output_enabled, "
-     "P_hat_0..P_hat_{N-1})",
+     "rejected_ahead, rejected_foreign, rejected_lone, rejected_law, rejected_windows, "
+     "rejected_window_malformed, rejected_window_joint, rejected_window_bounds, "
+     "rejected_window_foreign, uncovered_measurements, window_fallbacks, P_hat_0..P_hat_{N-1}; "
+     "docs/bags.md says what each is)",
      "afsmc_controller -> recorder", _STREAM),
     ("true_state", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity [phi_dot] "
      "rad/s, the true state at every sample, stamp = t_k; only with publish_true_state "

@@ -130,7 +130,7 @@ def test_arbitrary_messages_never_escape_and_commands_stay_within_limits(control
     rclpy message and the raw bytes): no exception, every command finite, |delta_l| within
     output_limit and each step within output_rate_limit * control_period of the one before."""
     from rclpy.serialization import serialize_message
-    node = controller_factory(output_limit=0.03, output_rate_limit=0.5, watchdog_timeout=1000.0)
+    node = controller_factory(output_limit=0.03, output_rate_limit=0.5, watchdog_timeout=30.0)
     node._on_reference(_window_bytes())
     for stamp_ns, names, position, velocity, as_bytes in sequence:
         msg = _joint_state(stamp_ns, names, position, velocity)
@@ -183,9 +183,10 @@ def test_watchdog_reaction_reads_the_send_times():
 
 
 def test_each_bad_measurement_is_rejected_and_counted_by_kind(controller_factory):
-    node = controller_factory(watchdog_timeout=1000.0)
+    node = controller_factory(watchdog_timeout=30.0)
     node._on_reference(_window_bytes())
-    node._on_measurement(_joint_state(5 * MS, [JOINT], [0.1], [0.0]))
+    for _ in range(2):  # a time base opens on two samples that agree: the first one re-sent
+        node._on_measurement(_joint_state(5 * MS, [JOINT], [0.1], [0.0]))
     bad = [
         ("nonfinite", _joint_state(6 * MS, [JOINT], [math.nan], [0.0])),
         ("nonfinite", _joint_state(6 * MS, [JOINT], [0.1], [math.inf])),
@@ -208,9 +209,10 @@ def test_each_bad_measurement_is_rejected_and_counted_by_kind(controller_factory
 
 def test_angle_only_measurements_use_the_observer(controller_factory):
     from pendulum_sim.cdr import JointStateLayout
-    node = controller_factory(watchdog_timeout=1000.0)
+    node = controller_factory(watchdog_timeout=30.0)
     node._on_reference(_window_bytes())
     layout = JointStateLayout([JOINT], positions=1)  # what an angle-only plant publishes
+    node._on_measurement_bytes(layout.encode(0, (0.0,)))  # the first sample, re-sent below
     for k in range(50):
         node._on_measurement_bytes(layout.encode(k * MS, (0.01 * k,)))
     assert len(_commands(node)) == 50
@@ -221,11 +223,12 @@ def test_output_limits_act_live_and_services_disable_and_reset(controller_factor
     from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - the callback's answer type
     from rclpy.parameter import Parameter
     from std_srvs.srv import SetBool, Trigger
-    node = controller_factory(watchdog_timeout=1000.0)
+    node = controller_factory(watchdog_timeout=30.0)
     node._on_reference(_window_bytes())
     results = node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, -1.0)])
     assert not results[0].successful and "output_limit" in results[0].reason
     assert node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, 1e-3)])[0].successful
+    node._on_measurement(_joint_state(0, [JOINT], [0.5], [0.0]))  # the first sample, re-sent below
     for k in range(20):
         node._on_measurement(_joint_state(k * MS, [JOINT], [0.5], [0.0]))  # far off the orbit
     values = [v for _, v in _commands(node)]
@@ -256,96 +259,41 @@ def test_output_limits_act_live_and_services_disable_and_reset(controller_factor
     assert node.controller.adaptive_vector == [0.0] * node.controller.partition.size
 
 
-def test_watchdog_goes_stale_then_takes_the_new_time_base(controller_factory):
+def test_watchdog_zeros_are_published_and_a_sample_on_the_time_base_ends_them(controller_factory):
+    """The node's side of the watchdog (the rules are test_timebase.py's): stale, each tick
+    publishes delta_l = 0 stamped with the last answered stamp and controller_state with
+    stale = 1; the last answered stamp re-sent gets delta_l = 0, no adaptation step; the next
+    sample of the time base is answered by the law, with its state kept."""
     node = controller_factory(watchdog_timeout=0.05)
     node._on_reference(_window_bytes())
-    node._on_watchdog()
-    assert not node.stale, "not armed before a first answer"
-    for k in range(5):
+    for k in (0, 0, 1, 2, 3):
         node._on_measurement(_joint_state((1000 + k) * MS, [JOINT], [0.1], [0.0]))
-    # stale from 0.7 of the timeout on (checks every tenth of it): the first zero leaves
-    # within the timeout, not a check period after it
-    node._last_answer_wall = time.monotonic() - 0.030
-    node._on_watchdog()
-    assert not node.stale, "30 ms of silence: not yet"
-    node._last_answer_wall = time.monotonic() - 0.0355
-    node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 1, "35.5 ms of silence: stale"
-    node._on_measurement(_joint_state(1005 * MS, [JOINT], [0.1], [0.0]))  # back, in step
-    assert not node.stale
-    node._last_answer_wall -= 0.06  # 60 ms of silence
-    node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 2
+    assert [stamp for stamp, _ in _commands(node)] == [(1000 + k) * MS for k in range(4)]
+    assert not node.timebase.check(time.monotonic()), "just answered: not stale"
+    assert node.timebase.check(time.monotonic() + 0.036), "0.72 of the timeout later: stale"
     node._on_stale_tick()
-    assert [v for _, v in _commands(node)[-2:]] == [0.0, 0.0]
+    assert _commands(node)[-1] == (1003 * MS, 0.0)
     signals = _last_signals(node)
     assert signals["stale"] == 1.0 and signals["delta_l"] == 0.0 and math.isnan(signals["s"])
-    # the samples went on (a stalled graph): the law's state is kept, nothing restarts
-    observer = (node.controller.observer.phi, node.controller.observer.initialised)
-    node._on_measurement(_joint_state(1006 * MS, [JOINT], [0.1], [0.0]))
-    assert not node.stale and _commands(node)[-1][0] == 1006 * MS
-    assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
-    # stale again: a lone stray sample (an old stamp, then one far ahead) is held, never
-    # answered, and rejected once the old time base goes on
-    node._last_answer_wall -= 0.06
-    node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 3
-    sent = len(_commands(node))
-    node._on_measurement(_joint_state(500 * MS, [JOINT], [0.1], [0.0]))
-    node._on_measurement(_joint_state(9000 * MS, [JOINT], [0.1], [0.0]))
-    assert node.stale and len(_commands(node)) == sent, "a lone sample is not answered"
-    assert node.rejected["backwards"] == 1 and node.rejected_measurements == 1
-    node._on_measurement(_joint_state(1007 * MS, [JOINT], [0.1], [0.0]))  # the plant goes on
-    assert not node.stale and _commands(node)[-1][0] == 1007 * MS
-    assert node.rejected["backwards"] == 1 and node.rejected_measurements == 2, "9 s: lone, total only"
-    assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
-    node._last_answer_wall -= 0.06
-    node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 4
-    # a restarted plant: stamps from t0 again, its first sample re-sent until answered, are
-    # taken on the second (not rejected as backwards)
-    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
-    assert node.stale and _commands(node)[-1][0] != 0, "held: a new time base takes two samples"
-    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
-    assert not node.stale and _commands(node)[-1][0] == 0
-    signals = _last_signals(node)
-    assert signals["stale"] == 0.0 and signals["rejected_backwards"] == 1.0
-    assert signals["watchdog_trips"] == 4.0 and node.controller.last_command == _commands(node)[-1][1]
-    node._on_measurement(_joint_state(1 * MS, [JOINT], [0.1], [0.0]))  # armed: two answered
-    # stale, the last answered stamp re-sent (a driver that missed its answer) gets delta_l = 0
-    # for it, no second adaptation step, and opens no time base however often it comes
-    node._last_answer_wall -= 0.06
-    node._on_watchdog()
-    assert node.stale and node.watchdog_trips == 5
+    assert signals["watchdog_trips"] == 1.0
     learnt = list(node.controller.adaptive_vector)
-    for _ in range(3):
-        node._on_measurement(_joint_state(1 * MS, [JOINT], [0.1], [0.0]))
-    assert node.stale and _commands(node)[-3:] == [(1 * MS, 0.0)] * 3
-    assert node.repeated_measurements == 3 and node.controller.adaptive_vector == learnt
-    # a streaming driver back after a long gap: its first sample held, the second answered
-    node._on_measurement(_joint_state(1500 * MS, [JOINT], [0.1], [0.0]))
-    assert node.stale and _commands(node)[-1] == (1 * MS, 0.0), "held"
-    node._on_measurement(_joint_state(1501 * MS, [JOINT], [0.1], [0.0]))
-    assert not node.stale and _commands(node)[-1][0] == 1501 * MS
-    assert node.rejected_measurements == 2
-    node._on_measurement(_joint_state(1502 * MS, [JOINT], [0.1], [0.0]))  # armed again
-    node._on_measurement(_joint_state(1000 * MS, [JOINT], [0.1], [0.0]))  # not stale: an old stamp
-    assert node.rejected["backwards"] == 2
-    # stale until a sample is answered: one on the old time base that waits for a reference
-    # window keeps it stale, and a restarted plant is still taken meanwhile
-    node._on_measurement(_joint_state(1999 * MS, [JOINT], [0.1], [0.0]))  # the window's end
-    node._last_answer_wall -= 0.06
-    node._on_watchdog()
-    sent = len(_commands(node))
-    node._on_measurement(_joint_state(2001 * MS, [JOINT], [0.1], [0.0]))  # no window covers it
-    assert node.stale and len(_commands(node)) == sent, "waiting for the reference: still stale"
-    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
-    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
-    assert not node.stale and _commands(node)[-1][0] == 0, "a restarted plant is taken"
+    node._on_measurement(_joint_state(1003 * MS, [JOINT], [0.1], [0.0]))  # re-sent while stale
+    assert _commands(node)[-1] == (1003 * MS, 0.0) and node.controller.adaptive_vector == learnt
+    observer = (node.controller.observer.phi, node.controller.observer.initialised)
+    node._on_measurement(_joint_state(1004 * MS, [JOINT], [0.1], [0.0]))
+    assert _commands(node)[-1][0] == 1004 * MS and _last_signals(node)["stale"] == 0.0
+    assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
+    node._on_stale_tick()  # a tick after the stale period: nothing
+    assert _commands(node)[-1][0] == 1004 * MS and _commands(node)[-1][1] != 0.0
 
 
 @pytest.mark.parametrize("overrides, reason", [
     ({"watchdog_timeout": 0.0}, "watchdog_timeout"),
+    ({"watchdog_timeout": 1e-6}, "watchdog_timeout"),  # checks at 10 MHz: 100 % CPU
+    ({"watchdog_timeout": 1e9}, "watchdog_timeout"),
+    ({"watchdog_timeout": 0.015, "control_period": 0.008, "observer_bandwidth": 10.0},
+     "2 control periods"),
+    ({"reference_phi_bound": 0.0}, "reference_phi_bound"),
     ({"output_limit": 0.0}, "output_limit"),
     ({"output_rate_limit": -1.0}, "output_rate_limit"),
     ({"observer_bandwidth": 2000.0}, "observer_bandwidth"),
@@ -565,10 +513,11 @@ def _signal_series(topics, name: str) -> list[tuple[int, float]]:
 
 
 def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tmp_path):
-    """A realtime rig_rehearsal loop while NaN, wrong-joint, empty and backwards-stamped
-    measurements come at 1 kHz for a second (250 of each): the loop keeps running (no trip of
-    a 0.5 s watchdog, no gap in the plant's samples, each answered), every bad one is rejected and counted
-    by kind, and the bag shows the counters rising during the injection."""
+    """A realtime rig_rehearsal loop while NaN, wrong-joint, empty and valid but old-stamped
+    measurements (of another publisher: foreign) come at 1 kHz for a second (250 of each): the
+    loop keeps running (no trip of a 0.5 s watchdog, no gap in the plant's samples, each
+    answered), every bad one is rejected and counted by kind, and the bag shows the counters
+    rising during the injection."""
     from contextlib import ExitStack
 
     from sensor_msgs.msg import JointState
@@ -578,9 +527,8 @@ def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tm
     # a watchdog_timeout of 0.5 s, not the default 50 ms: a busy 2-core host stalls the loop's
     # processes for more than 40 ms now and then (that the watchdog catches such a stall is
     # test_plant_killed_then_restarted's); here the watchdog must show that no flood of bad
-    # measurements stands in for the good ones. (Stale, two valid samples that agree open a new
-    # time base, as a restarted plant's re-sent first sample does: two injected backwards ones
-    # in a row would, by design.)
+    # measurements stands in for the good ones. (The injected ones come from another publisher
+    # than the plant's, which is alive: none can open a time base.)
     files = _params_files(tmp_path, "rig_rehearsal", "realtime", 600.0, watchdog_timeout=0.5)
     bag = tmp_path / "faults.mcap"
     per_kind = 250
@@ -589,11 +537,13 @@ def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tm
         injector = probe.node.create_publisher(JointState, "/pendulum/joint_states", STREAM_QOS)
         recorder = _start_graph(ros_env, tmp_path, files, probe, stack, bag)
         probe.spin_until(lambda: len(answered) > 1000, 90.0, "a second of control")
+        # the content is checked first; a valid sample (here: an old stamp) of another
+        # publisher than the plant's is rejected as foreign, whatever its stamp
         kinds = {
             "nonfinite": lambda: _joint_state(BAD_STAMP, [JOINT], [math.nan], []),
             "joint": lambda: _joint_state(BAD_STAMP, ["motor"], [0.1], []),
             "layout": lambda: _joint_state(BAD_STAMP, [JOINT], [], []),
-            "backwards": lambda: _joint_state(BAD_STAMP, [JOINT], [0.1], []),
+            "foreign": lambda: _joint_state(BAD_STAMP, [JOINT], [0.1], []),
         }
         injection_start = time.time_ns()
         start = time.monotonic()

@@ -49,7 +49,10 @@ TABLES = {"pendulum_sim": plant_node.PARAMETERS, "afsmc_controller": controller_
 SIGNALS = ["phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s", "p_hat", "gain",
            "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements",
            "rejected_nonfinite", "rejected_joint", "rejected_layout", "rejected_backwards", "stale",
-           "watchdog_trips", "output_enabled"]
+           "watchdog_trips", "output_enabled", "rejected_ahead", "rejected_foreign", "rejected_lone",
+           "rejected_law", "rejected_windows", "rejected_window_malformed", "rejected_window_joint",
+           "rejected_window_bounds", "rejected_window_foreign", "uncovered_measurements",
+           "window_fallbacks"]
 
 
 def _measurement(stamp_ns: int, phi: float, phi_dot: float, name: str = "pendulum") -> JointState:
@@ -286,7 +289,7 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
     measurements cause no adaptation step; invalid gains are refused with the AfsmcConfig
     reason, valid ones act in the next step."""
     # a watchdog that never trips at this test's pace (test_faults.py tests it)
-    with NodeProcess("afsmc_controller", ros_env, tmp_path, ["-p", "watchdog_timeout:=1000.0"]) as ctl, \
+    with NodeProcess("afsmc_controller", ros_env, tmp_path, ["-p", "watchdog_timeout:=30.0"]) as ctl, \
             Probe(ros_env) as probe:
         commands = probe.listen(JointState, "/pendulum/command", STREAM_QOS)
         signals = probe.listen(JointState, "/pendulum/controller_state", STREAM_QOS)
@@ -318,7 +321,9 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
             assert [values[f"P_hat_{r}"] for r in range(7)] == list(out.adaptive_vector)
             return state
 
-        # no window yet: the measurement waits, nothing is published
+        # no window yet: the measurement waits, nothing is published (sent twice, as a plant
+        # re-sends its first sample until answered: a time base opens on two that agree)
+        measurements.publish(_measurement(0, 0.1, 0.0))
         measurements.publish(_measurement(0, 0.1, 0.0))
         probe.spin_for(1.0)
         assert commands == [] and signals == []
