@@ -10,7 +10,11 @@ phi_dot [rad/s], |phi_ddot_d| <= phi_ddot [rad/s^2]. Anything else is rejected a
 Publisher: rclpy on Jazzy hands a subscription no publisher GID; every message carries its
 publisher's DDS publication sequence number instead, counted 1, 2, 3, ... by each publisher on
 its own. A window continues the latched publisher when its number is above the last one taken
-from it by at most `WINDOW_GAP` (windows the depth-1 subscription dropped). The controller
+from it by at most `WINDOW_GAP` (windows the depth-1 subscription dropped) and no other
+publisher's last window (of the last `OTHER_STREAMS` kept) has a number it continues more
+closely (or as closely, and came since ours); only an accepted window moves that number on.
+So a flood of junk whose numbers sweep past ours takes no latch, and another reference node's
+windows are known by the one before. The controller
 latches onto the publisher of the first accepted window that covers a measurement: before any
 measurement needs one, the newest valid window of every publisher is kept. Latched, a window of
 another publisher is rejected as "window_foreign" (counted without being decoded: a flood of
@@ -35,7 +39,7 @@ from dataclasses import dataclass
 from pendulum_sim.cdr import ReferenceWindow, WindowError, decode_window
 
 from .rejections import Rejections
-from .timebase import NS, continues
+from .timebase import NS, continues, nearest
 
 #: why a reference window is rejected, in controller_state's order (rejected_<kind>)
 WINDOW_KINDS = ("window_malformed", "window_joint", "window_bounds", "window_foreign")
@@ -101,7 +105,8 @@ class ReferenceSupervisor:
         self._latched = False
         self._seq: int | None = None
         self._others: list[_Stream] = []
-        self._order = 0
+        self._order = 0           # counts the windows heard (a stream's `order`: when)
+        self._latched_order = 0   # ... when the latched publisher's last accepted came
         self.windows_accepted = 0
         self.fallbacks = 0    # stamps answered from an older window: the newest did not cover
         self.handovers = 0    # another publisher taken once the latched one no longer covered
@@ -109,11 +114,12 @@ class ReferenceSupervisor:
     # windows ------------------------------------------------------------------------------
     def offer(self, data: bytes, seq: int | None) -> None:
         """A window's CDR bytes from the publisher numbering it `seq` (None: unknown)."""
-        if self._latched and continues(self._seq, seq, WINDOW_GAP):
-            if seq is not None:
-                self._seq = seq
+        if self._latched and continues(self._seq, seq, WINDOW_GAP) and self._closest_is_ours(seq):
             window = self._accept(data)
-            if window is not None:
+            if window is not None:  # (a rejected one moves nothing: junk sweeping through the
+                self._seq = seq if seq is not None else self._seq  # numbers steals no latch)
+                self._order += 1
+                self._latched_order = self._order
                 self._history.append(window)
             return
         if self._latched:
@@ -125,6 +131,15 @@ class ReferenceSupervisor:
             window = self._accept(data)
             if window is not None:
                 self._remember(seq, window=window)
+
+    def _closest_is_ours(self, seq: int | None) -> bool:
+        """No other publisher's last window has a number `seq` continues more closely than
+        ours (or as closely, and came since ours)."""
+        heard = sorted([(self._latched_order, self._seq, True),
+                        *((stream.order, stream.seq, False) for stream in self._others)],
+                       key=lambda entry: -entry[0])
+        index = nearest(seq, [last for _, last, _ in heard], WINDOW_GAP)
+        return index is None or heard[index][2]
 
     def _accept(self, data: bytes) -> ReferenceWindow | None:
         """Decode and check a window; count and return None if it is not usable."""
@@ -147,11 +162,12 @@ class ReferenceSupervisor:
         """Keep another publisher's newest window: the stream it continues, else a new one
         (the least recent forgotten)."""
         self._order += 1
-        for stream in sorted(self._others, key=lambda s: -s.order):
-            if seq is not None and stream.seq is not None and continues(stream.seq, seq, WINDOW_GAP):
-                stream.seq, stream.count, stream.order = seq, stream.count + 1, self._order
-                stream.data, stream.window = data, window
-                return
+        index = nearest(seq, [stream.seq for stream in self._others], WINDOW_GAP)
+        if index is not None:
+            stream = self._others[index]
+            stream.seq, stream.count, stream.order = seq, stream.count + 1, self._order
+            stream.data, stream.window = data, window
+            return
         if len(self._others) >= OTHER_STREAMS:
             self._others.remove(min(self._others, key=lambda s: s.order))
         self._others.append(_Stream(seq, 1, data, window, self._order))
@@ -189,7 +205,7 @@ class ReferenceSupervisor:
             self._others.remove(stream)
             self._history.clear()
             self._history.append(window)
-            self._latched, self._seq = True, stream.seq
+            self._latched, self._seq, self._latched_order = True, stream.seq, stream.order
             if was_latched:
                 self.handovers += 1
                 self._inform(f"the reference's publisher covers t = {stamp_ns / NS} s no more: "

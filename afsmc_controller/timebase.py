@@ -10,7 +10,11 @@ A sample passes three checks, in this order, and the first it fails names its re
    on Jazzy hands a subscription no publisher GID, but every message carries its publisher's
    DDS publication sequence number, which each publisher counts 1, 2, 3, ... on its own: a
    sample continues the latched publisher when its number is above the last one taken from it
-   by at most `gap` (messages lost on the way). Any other is "foreign" while the latched
+   by at most `gap` (messages lost on the way), and no other publisher heard of late (the
+   last `OTHER_PUBLISHERS` whose samples were rejected as foreign) has a last number it
+   continues more closely (or as closely, and was heard since): a foreign publisher whose
+   count sweeps past ours is known by its previous message. Any other is "foreign" while the
+   latched
    publisher is alive, i.e. heard within the last `timeout` seconds. Once it has been silent
    that long it is gone (a killed driver), and any publisher may open a new time base (a
    restarted one). Without sequence numbers (an rmw that gives none: None) every sample counts
@@ -57,6 +61,8 @@ WATCHDOG_MARGIN = 3
 #: the way: a reliable stream loses none). Small, so that another publisher's count seldom
 #: fits: two publishers at 1 kHz must have started within 10 ms of each other for that.
 MEASUREMENT_GAP = 10
+#: foreign publishers whose last number is remembered (see the module docstring)
+OTHER_PUBLISHERS = 4
 NS = 1_000_000_000
 
 
@@ -66,6 +72,20 @@ def continues(last_seq: int | None, seq: int | None, gap: int) -> bool:
     if last_seq is None or seq is None:
         return True
     return 0 < seq - last_seq <= gap
+
+
+def nearest(seq: int | None, lasts: Sequence[int | None], gap: int) -> int | None:
+    """The index of the number in `lasts` that `seq` continues by the smallest step (1 ..
+    `gap`; the first of equals: list the most recently heard first), or None: which known
+    publisher a message is most likely of (each publisher numbers its messages one by one, so
+    the publisher that sent the one before is the closest)."""
+    if seq is None:
+        return None
+    best, step = None, gap + 1
+    for index, last in enumerate(lasts):
+        if last is not None and 0 < seq - last < step:
+            best, step = index, seq - last
+    return best
 
 
 def sequence_number(info: dict | None) -> int | None:
@@ -144,6 +164,8 @@ class TimeBase:
         self._heard = -math.inf    # steady time the latched publisher was last heard [s]
         self._answered_wall = 0.0  # steady time of the last answer [s]
         self._candidate: _Candidate | None = None
+        #: (last number, steady time heard) of the foreign publishers heard of late
+        self._others: list[tuple[int, float]] = []
 
     def alive(self, now: float) -> bool:
         """True while the latched publisher has been heard within the last `timeout` s."""
@@ -153,8 +175,9 @@ class TimeBase:
         """Decide on a sample of valid content stamped `stamp_ns` from the publisher numbering
         it `seq` (None: unknown), heard at steady time `now` [s]."""
         alive = self.alive(now)
-        ours = self._latched and continues(self._seq, seq, self.gap)
+        ours = self._latched and continues(self._seq, seq, self.gap) and self._closest_is_ours(seq)
         if not ours and alive:
+            self._note_other(seq, now)
             self.rejections.reject("foreign", lambda: (
                 f"t = {stamp_ns / NS} s from another publisher of joint_states (sequence number "
                 f"{seq}, the controller's publisher is at {self._seq})"))
@@ -185,8 +208,33 @@ class TimeBase:
         self._candidate = _Candidate(stamp_ns, seq)
         return Admission(Verdict.HOLD)
 
+    def _closest_is_ours(self, seq: int | None) -> bool:
+        """No foreign publisher heard of late continues to `seq` more closely than ours (or as
+        closely, heard since ours was)."""
+        if not self._others:
+            return True
+        heard = sorted([(self._heard, self._seq, True), *((t, last, False) for last, t in self._others)],
+                       key=lambda entry: -entry[0])
+        index = nearest(seq, [last for _, last, _ in heard], self.gap)
+        return index is None or heard[index][2]
+
+    def _note_other(self, seq: int | None, now: float) -> None:
+        """Remember the last number of a foreign publisher (the one it continues, else a new
+        one in place of the least recent)."""
+        if seq is None:
+            return
+        index = nearest(seq, [last for last, _ in self._others], self.gap)
+        if index is not None:
+            del self._others[index]
+        self._others.append((seq, now))
+        del self._others[:-OTHER_PUBLISHERS]
+
     def _open(self, stamp_ns: int, seq: int | None, now: float) -> None:
-        """A new time base from `stamp_ns`, latched onto the publisher numbering it `seq`."""
+        """A new time base from `stamp_ns`, latched onto the publisher numbering it `seq` (the
+        one latched before is remembered as another)."""
+        if self._latched and self._seq is not None:
+            self._note_other(self._seq, self._heard)
+        self._others = [(last, t) for last, t in self._others if last != seq]
         self.last_ns = stamp_ns
         self.answered_ns = -1
         self.armed = False

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from afsmc_controller.reference_supervisor import (
     HISTORY,
+    WINDOW_GAP,
     WINDOW_KINDS,
     ReferenceBounds,
     ReferenceSupervisor,
@@ -385,19 +386,28 @@ def test_windows_are_checked_and_rejections_counted_by_kind():
     reference = Reference(supervisor)
     reference.send(_window_bytes(0))  # latched once used
     assert supervisor.window_for(50 * MS) is not None
-    reference.send(b"\x00\x01\x00\x00\x01")                        # truncated
-    reference.send(_window_bytes(0, points=1))                      # one point
-    reference.send(_window_bytes(0, joint="elbow"))                 # another joint
-    reference.send(_window_bytes(0, phi=math.nan))                  # NaN
-    reference.send(_window_bytes(0, phi=1e300))                     # beyond the bound
-    reference.send(_window_bytes(0, phi=10.5))                      # beyond the bound
     bad_times = joint_trajectory(0, ["pendulum"], [TrajectoryPoint([0.0], [0.0], [0.0], t)
                                                    for t in (0, 2 * MS, MS)])
-    reference.send(bad_times)
+    for bad in (b"\x00\x01\x00\x00\x01",                           # truncated
+                _window_bytes(0, points=1),                         # one point
+                _window_bytes(0, joint="elbow"),                    # another joint
+                _window_bytes(0, phi=math.nan),                     # NaN
+                _window_bytes(0, phi=1e300),                        # beyond the bound
+                _window_bytes(0, phi=10.5),                         # beyond the bound
+                bad_times):                                         # times not increasing
+        reference.send(bad)
+        reference.send(_window_bytes(0))
     assert rejections.counts == {"window_malformed": 3, "window_joint": 1, "window_bounds": 3,
                                  "window_foreign": 0}
     window = supervisor.window_for(50 * MS)
     assert window is not None and window.sample(50 * MS).phi == math.sin(0.05)
+    # a rejected window moves the publisher's number on no further: after more than WINDOW_GAP
+    # bad ones in a row, the next count as another publisher's (a flood of junk whose numbers
+    # sweep past ours takes no latch)
+    for _ in range(WINDOW_GAP + 2):
+        reference.send(b"")
+    assert rejections.counts["window_malformed"] == 3 + WINDOW_GAP
+    assert rejections.counts["window_foreign"] == 2
 
 
 def test_only_a_covering_window_is_returned_and_the_newest_wins():
@@ -456,3 +466,28 @@ def test_window_bounds_must_be_positive_and_finite():
     for bad in (0.0, -1.0, math.inf, math.nan):
         with pytest.raises(ValueError, match="reference_phi_bound"):
             ReferenceBounds(phi=bad)
+
+
+def test_a_foreign_publisher_whose_numbers_sweep_past_the_plants_is_known_by_its_last_one():
+    """The plant (numbers from 1000) pauses; a stray publisher counts from 990 to 1010 with
+    valid samples on the time base: every one is foreign, also where its number is the plant's
+    next (it continues the stray's own last number, heard since), and the plant goes on."""
+    timebase, rejections = _timebase()
+    plant = Plant(timebase, first_seq=1000)
+    for k in (0, 0, 1, 2):
+        plant.send(k * MS, 0.0)
+    verdicts = [timebase.admit(3 * MS, seq, 0.001) for seq in range(990, 1011)]
+    assert all(v.verdict is REJECT for v in verdicts) and rejections.counts["foreign"] == 21
+    assert plant.send(3 * MS, 0.002) is ANSWER
+
+
+def test_junk_whose_numbers_sweep_past_the_references_takes_no_latch():
+    supervisor, rejections, _ = _supervisor()
+    ours = Reference(supervisor, first_seq=10)
+    ours.send(_window_bytes(0))
+    assert supervisor.window_for(0) is not None
+    for seq in range(1, 31):  # faster than ours: junk, then valid windows of another orbit
+        supervisor.offer(b"\x00\x01" if seq % 2 else _window_bytes(0, scale=2.0), seq)
+    assert rejections.counts["window_foreign"] == 30 and rejections.total == 30
+    ours.send(_window_bytes(50 * MS))
+    assert supervisor.window_for(120 * MS).phi[0] == math.sin(0.05), "ours, still latched"
