@@ -12,9 +12,14 @@ publisher's DDS publication sequence number instead, counted 1, 2, 3, ... by eac
 its own. A window continues the latched publisher when its number is above the last one taken
 from it by at most `WINDOW_GAP` (windows the depth-1 subscription dropped) and no other
 publisher's last window (of the last `OTHER_STREAMS` kept) has a number it continues more
-closely (or as closely, and came since ours); only an accepted window moves that number on.
-So a flood of junk whose numbers sweep past ours takes no latch, and another reference node's
-windows are known by the one before. The controller
+closely; only an accepted window moves that number on. So a flood of junk whose numbers sweep
+past ours takes no latch, and another reference node's windows are known by the one before.
+And a window by those numbers must agree with the latched publisher's newest one where both
+have a sample (phi_d and phi_dot_d to 1e-9 relative: consecutive windows of one orbit_reference
+repeat their samples exactly, a live switch included, which starts at the new window's first
+sample): another reference node whose count matches ours, with other parameters, is told
+apart by its values (where they do not overlap, by which was heard last), and one with the
+same parameters gives the same reference. The controller
 latches onto the publisher of the first accepted window that covers a measurement: before any
 measurement needs one, the newest valid window of every publisher is kept. Latched, a window of
 another publisher is rejected as "window_foreign" (counted without being decoded: a flood of
@@ -32,6 +37,7 @@ watchdog commands delta_l = 0).
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,6 +59,13 @@ WINDOW_GAP = 3
 OTHER_STREAMS = 4
 #: windows in a row another publisher must have sent before it may take over
 STREAM_WINDOWS = 2
+#: `ReferenceSupervisor._claim`'s answers
+NOT_OURS, OURS, SAME_NUMBER, SAME_NUMBER_SINCE = 0, 1, 2, 3
+#: a window of the latched publisher's numbers must agree with its newest one where both have
+#: a sample: |phi_d|, |phi_dot_d| differences at most this times (1 + |value|)
+AGREEMENT = 1e-9
+#: sample times of a window tried for one that the newest window has too
+COMMON_TRIES = 16
 
 
 @dataclass(frozen=True)
@@ -107,20 +120,34 @@ class ReferenceSupervisor:
         self._others: list[_Stream] = []
         self._order = 0           # counts the windows heard (a stream's `order`: when)
         self._latched_order = 0   # ... when the latched publisher's last accepted came
-        self.windows_accepted = 0
         self.fallbacks = 0    # stamps answered from an older window: the newest did not cover
         self.handovers = 0    # another publisher taken once the latched one no longer covered
 
     # windows ------------------------------------------------------------------------------
     def offer(self, data: bytes, seq: int | None) -> None:
         """A window's CDR bytes from the publisher numbering it `seq` (None: unknown)."""
-        if self._latched and continues(self._seq, seq, WINDOW_GAP) and self._closest_is_ours(seq):
-            window = self._accept(data)
-            if window is not None:  # (a rejected one moves nothing: junk sweeping through the
-                self._seq = seq if seq is not None else self._seq  # numbers steals no latch)
+        claim = self._claim(seq) if self._latched and continues(self._seq, seq, WINDOW_GAP) else 0
+        if claim:
+            window = self._accept(data, count=claim != SAME_NUMBER_SINCE)
+            if window is None:  # (a rejected one moves nothing: junk sweeping through the
+                if claim == SAME_NUMBER_SINCE:  # numbers steals no latch)
+                    self.rejections.reject("window_foreign", lambda: (
+                        f"unusable, numbered {seq} like another publisher's next"))
+                    self._remember(seq, data=data)
+                return
+            parted = self._parts_from_ours(window)
+            if parted is False or (parted is None and claim != SAME_NUMBER_SINCE):
+                self._seq = seq if seq is not None else self._seq
                 self._order += 1
                 self._latched_order = self._order
                 self._history.append(window)
+                return
+            where = ("nowhere overlaps the reference's to tell" if parted is None else
+                     f"its values part from the reference's at t = {parted / NS} s")
+            self.rejections.reject("window_foreign", lambda: (
+                f"another publisher's window with numbers like ours: {where} (sequence number "
+                f"{seq}, the controller's publisher is at {self._seq})"))
+            self._remember(seq, window=window)
             return
         if self._latched:
             self.rejections.reject("window_foreign", lambda: (
@@ -132,29 +159,63 @@ class ReferenceSupervisor:
             if window is not None:
                 self._remember(seq, window=window)
 
-    def _closest_is_ours(self, seq: int | None) -> bool:
-        """No other publisher's last window has a number `seq` continues more closely than
-        ours (or as closely, and came since ours)."""
-        heard = sorted([(self._latched_order, self._seq, True),
-                        *((stream.order, stream.seq, False) for stream in self._others)],
-                       key=lambda entry: -entry[0])
-        index = nearest(seq, [last for _, last, _ in heard], WINDOW_GAP)
-        return index is None or heard[index][2]
+    def _claim(self, seq: int | None) -> int:
+        """Whether a window numbered `seq`, which continues ours, is ours: OURS when no other
+        publisher's last window has a number it continues as closely; NOT_OURS when one's
+        continues it more closely; SAME_NUMBER when one's does as closely but ours came since,
+        SAME_NUMBER_SINCE when it came since ours (two nodes counting alike: the window is ours
+        if it agrees with our newest where they overlap, and, when they do not overlap, in the
+        first case only)."""
+        if seq is None or self._seq is None:
+            return OURS
+        step = seq - self._seq
+        alike = [stream for stream in self._others
+                 if stream.seq is not None and 0 < seq - stream.seq <= step]
+        if not alike:
+            return OURS
+        if any(seq - stream.seq < step for stream in alike):
+            return NOT_OURS
+        return SAME_NUMBER if all(s.order < self._latched_order for s in alike) else SAME_NUMBER_SINCE
 
-    def _accept(self, data: bytes) -> ReferenceWindow | None:
-        """Decode and check a window; count and return None if it is not usable."""
+    def _parts_from_ours(self, window: ReferenceWindow) -> int | bool | None:
+        """The first time [ns] where `window` and the latched publisher's newest window both
+        have a sample, if their phi_d or phi_dot_d differ there (by more than
+        AGREEMENT * (1 + |value|)); False if they agree there; None if there is no such time
+        (e.g. the reference's clock went back)."""
+        if not self._history:
+            return None
+        ours = self._history[-1]
+        start, end = max(window.times_ns[0], ours.times_ns[0]), min(window.end_ns, ours.end_ns)
+        times, our_times = window.times_ns, ours.times_ns
+        first = bisect_left(times, start)
+        for i in range(first, min(first + COMMON_TRIES, len(times))):
+            t = times[i]
+            if t > end:
+                break
+            k = bisect_left(our_times, t)
+            if k < len(our_times) and our_times[k] == t:
+                for theirs, mine in ((window.phi[i], ours.phi[k]), (window.phi_dot[i], ours.phi_dot[k])):
+                    if abs(theirs - mine) > AGREEMENT * (1.0 + abs(mine)):
+                        return t
+                return False
+        return None
+
+    def _accept(self, data: bytes, count: bool = True) -> ReferenceWindow | None:
+        """Decode and check a window; return None (counted by kind if `count`) if it is not
+        usable."""
         try:
             window = decode_window(data, self.joint_name)
         except WindowError as error:
-            kind = {"joint": "window_joint", "nonfinite": "window_bounds"}.get(error.kind,
-                                                                              "window_malformed")
-            self.rejections.reject(kind, str(error))
+            if count:
+                kind = {"joint": "window_joint", "nonfinite": "window_bounds"}.get(
+                    error.kind, "window_malformed")
+                self.rejections.reject(kind, str(error))
             return None
         violation = self.bounds.violation(window)
         if violation is not None:
-            self.rejections.reject("window_bounds", violation)
+            if count:
+                self.rejections.reject("window_bounds", violation)
             return None
-        self.windows_accepted += 1
         return window
 
     def _remember(self, seq: int | None, data: bytes | None = None,

@@ -200,13 +200,24 @@ def _params_files(tmp_path: Path) -> dict[str, Path]:
 
 
 def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
-    """Hostile class -> (set up its schedule, the counters that must rise)."""
+    """Hostile class -> (what starts with the graph, what starts once its loop runs (with a
+    schedule of messages), the counters that must rise)."""
     def foreign_clock(schedule: Schedule) -> None:
         clock = hostile.publisher("clock")
         schedule.every("clock t = 0", 0.1, lambda: hostile.raw(clock, clock_message(0)))
 
+    def second_reference_before() -> None:
+        # another orbit_reference with other parameters, started with the graph, that sends
+        # its first window (and every later one, covering the graph's time) once a second
+        # subscription meets it: the harness's, made once the loop runs
+        start_node("orbit_reference", ["-r", "__node:=orbit_reference_2", "-p", "amplitude:=1.0",
+                                       "-p", "wait_for_subscribers:=2"])
+
     def second_reference(schedule: Schedule) -> None:
-        start_node("orbit_reference", ["-r", "__node:=orbit_reference_2", "-p", "amplitude:=1.0"])
+        from trajectory_msgs.msg import JointTrajectory
+
+        from pendulum_sim.ros_interface import REFERENCE_QOS
+        hostile.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS, raw=True)
 
     def stray_joint_states(schedule: Schedule) -> None:
         stray = hostile.publisher("joint_states")
@@ -246,11 +257,14 @@ def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
             return True
         schedule.every("bad windows", 0.05, one)
 
-    return {"foreign_clock": (foreign_clock, ()),
-            "second_reference": (second_reference, ("rejected_window_foreign",)),
-            "stray_joint_states": (stray_joint_states, ("rejected_foreign",)),
-            "raw_bytes": (raw_bytes, ("rejected_layout", "rejected_windows")),
-            "bad_windows": (bad_windows, ("rejected_windows",))}
+    def nothing() -> None:
+        pass
+    return {"foreign_clock": (nothing, foreign_clock, ()),
+            "second_reference": (second_reference_before, second_reference,
+                                 ("rejected_window_foreign",)),
+            "stray_joint_states": (nothing, stray_joint_states, ("rejected_foreign",)),
+            "raw_bytes": (nothing, raw_bytes, ("rejected_layout", "rejected_windows")),
+            "bad_windows": (nothing, bad_windows, ("rejected_windows",))}
 
 
 @pytest.mark.parametrize("hostile_class", ["foreign_clock", "second_reference", "stray_joint_states",
@@ -276,8 +290,10 @@ def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_pat
                                                    ["--params-file", str(files[name]), *extra]))
             nodes[name + ("_2" if name in nodes else "")] = node
             return node
+        before, setup, rising = _classes(hostile, start_node)[hostile_class]
         start_node("pendulum_sim")
         start_node("afsmc_controller")
+        before()
         hostile.spin_until(lambda: hostile.node.count_publishers("/pendulum/command") > 0
                            and hostile.node.count_publishers("/pendulum/controller_state") > 0,
                            60.0, "the controller's publishers")
@@ -286,7 +302,6 @@ def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_pat
         # the loop running for a while: the graph's publishers have counted past a newcomer's
         hostile.spin_until(lambda: len(commands) > 500, 60.0, "the loop running")
         schedule = Schedule()
-        setup, rising = _classes(hostile, start_node)[hostile_class]
         setup(schedule)
         last = (steps - 1) * MS
         schedule.run(hostile, 120.0, until=lambda: any(_stamp(d) == last for d in commands[-20:]))

@@ -491,3 +491,24 @@ def test_junk_whose_numbers_sweep_past_the_references_takes_no_latch():
     assert rejections.counts["window_foreign"] == 30 and rejections.total == 30
     ours.send(_window_bytes(50 * MS))
     assert supervisor.window_for(120 * MS).phi[0] == math.sin(0.05), "ours, still latched"
+
+
+def test_a_second_reference_node_counting_like_ours_is_told_apart_by_its_values():
+    """Two reference nodes numbering their windows alike (started together, one faster):
+    windows of the other orbit that its numbers would pass for ours part from our newest
+    window where both have samples, and are rejected; one with our orbit's values would give
+    the same reference; a window that overlaps nothing (the clock went back) is ours by number."""
+    supervisor, rejections, _ = _supervisor()
+    ours, other = Reference(supervisor, first_seq=1), Reference(supervisor, first_seq=1)
+    ours.send(_window_bytes(0))
+    assert supervisor.window_for(0) is not None
+    for k in range(1, 6):  # interleaved, same numbers: the other's land on ours' next
+        other.send(_window_bytes(k * 10 * MS, scale=2.0))
+        ours.send(_window_bytes(k * 10 * MS))
+    assert rejections.counts["window_foreign"] == 5
+    assert supervisor.window_for(60 * MS).sample(60 * MS).phi == math.sin(0.06), "ours throughout"
+    same = Reference(supervisor, first_seq=ours.seq)  # our orbit from another node: harmless
+    same.send(_window_bytes(55 * MS))
+    assert supervisor.window_for(60 * MS).sample(60 * MS).phi == math.sin(0.06)
+    ours.send(_window_bytes(3000 * MS))  # overlaps nothing: ours by its number
+    assert supervisor.window_for(3050 * MS) is not None
