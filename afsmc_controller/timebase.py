@@ -4,8 +4,9 @@ seconds).
 
 A sample passes three checks, in this order, and the first it fails names its rejection kind:
 
-1. Content (`read_joint`, `check_finite`): the joint `joint_name` is named (or no joint is, and
-   the first entry is taken), the arrays are consistent, phi and phi_dot are finite.
+1. Content (`read_joint`, then the node's finiteness check): the joint `joint_name` is named
+   (or no joint is, and the first entry is taken), the arrays are consistent, phi and phi_dot
+   are finite.
 2. Publisher (`TimeBase.admit`): the controller latches onto one publisher of joint_states. rclpy
    on Jazzy hands a subscription no publisher GID, but every message carries its publisher's
    DDS publication sequence number, which each publisher counts 1, 2, 3, ... on its own: a
@@ -14,8 +15,7 @@ A sample passes three checks, in this order, and the first it fails names its re
    last `OTHER_PUBLISHERS` whose samples were rejected as foreign) has a last number it
    continues more closely (or as closely, and was heard since): a foreign publisher whose
    count sweeps past ours is known by its previous message. Any other is "foreign" while the
-   latched
-   publisher is alive, i.e. heard within the last `timeout` seconds. Once it has been silent
+   latched publisher is alive, i.e. heard within the last `timeout` seconds. Once it has been silent
    that long it is gone (a killed driver), and any publisher may open a new time base (a
    restarted one). Without sequence numbers (an rmw that gives none: None) every sample counts
    as the latched publisher's, and only the stamps below decide.
