@@ -303,6 +303,14 @@ def test_invalid_controller_parameters_are_refused_with_a_reason(controller_fact
         controller_factory(**overrides)
 
 
+def test_a_live_control_period_beyond_half_the_watchdog_is_refused(controller_factory):
+    from rclpy.parameter import Parameter
+    node = controller_factory(watchdog_timeout=0.05, observer_bandwidth=10.0)
+    result = node.set_parameters([Parameter("control_period", Parameter.Type.DOUBLE, 0.03)])[0]
+    assert not result.successful and "2 control periods" in result.reason
+    assert node.set_parameters([Parameter("control_period", Parameter.Type.DOUBLE, 0.02)])[0].successful
+
+
 @pytest.mark.parametrize("overrides, reason", [
     ({"sensor.counts_per_revolution": -1}, "sensor.counts_per_revolution"),
     ({"sensor.angle_noise": -0.1}, "sensor.angle_noise"),
