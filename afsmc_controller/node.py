@@ -146,19 +146,11 @@ from pendulum_sim.ros_interface import (
 from .law import AfsmcConfig, AfsmcController
 from .reference_supervisor import WINDOW_KINDS, ReferenceBounds, ReferenceSupervisor
 from .rejections import Rejections
+from .signals import REJECTION_KINDS, SIGNALS
 from .timebase import MEASUREMENT_KINDS, TimeBase, Verdict, read_joint, sequence_number
 
 NODE_NAME = "afsmc_controller"
 
-#: the measurement kinds of the first counters (the others follow output_enabled)
-REJECTION_KINDS = ("nonfinite", "joint", "layout", "backwards")
-SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s", "p_hat", "gain",
-           "u_hat", "u", "delta_l_raw", "delta_l", "f_hat", "rejected_measurements",
-           *(f"rejected_{kind}" for kind in REJECTION_KINDS), "stale", "watchdog_trips",
-           "output_enabled",
-           *(f"rejected_{kind}" for kind in MEASUREMENT_KINDS if kind not in REJECTION_KINDS),
-           "rejected_windows", *(f"rejected_{kind}" for kind in WINDOW_KINDS),
-           "uncovered_measurements", "window_fallbacks")
 #: the watchdog_timeout range [s]: its checks run at ten times its rate (at most 1 kHz), and a
 #: controller that waits longer than this for a sample is no safeguard
 WATCHDOG_RANGE = (0.01, 30.0)

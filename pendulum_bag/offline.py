@@ -30,6 +30,7 @@ from collections.abc import Mapping
 
 import yaml
 
+from afsmc_controller.signals import COUNTERS, SIGNALS
 from pendulum_sim import cdr
 from pendulum_sim.closed_loop import MEASURED_COLUMNS, RunResult
 
@@ -41,11 +42,7 @@ NAMESPACE = "/pendulum"
 JOINT_NAME = "pendulum"
 ACTUATOR_NAME = "string_actuator"
 #: the signal order of controller_state, followed by P_hat_0 .. P_hat_{N-1}
-CONTROLLER_SIGNALS = ("phi_ref", "phi_dot_ref", "phi_ddot_ref", "error", "error_rate", "s", "p_hat",
-                      "gain", "u_hat", "u", "delta_l_raw", "delta_l", "f_hat",
-                      "rejected_measurements", "rejected_nonfinite", "rejected_joint",
-                      "rejected_layout", "rejected_backwards", "stale", "watchdog_trips",
-                      "output_enabled")
+CONTROLLER_SIGNALS = SIGNALS
 
 TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
@@ -111,9 +108,8 @@ def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float
         "delta_l_raw": signals.get("delta_l_raw", delta_l),  # before the output limits
         "delta_l": delta_l,
         "f_hat": signals.get("f_hat"),
-        **{name: [0.0] * rows for name in CONTROLLER_SIGNALS if name.startswith("rejected_")},
+        **{name: [0.0] * rows for name in COUNTERS},
         "stale": [0.0] * rows,
-        "watchdog_trips": [0.0] * rows,
         "output_enabled": [1.0] * rows,
     }
     table = [columns[name] if columns[name] is not None else [nan] * rows
