@@ -568,6 +568,11 @@ def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tm
         injector = probe.node.create_publisher(JointState, "/pendulum/joint_states", STREAM_QOS)
         recorder = _start_graph(ros_env, tmp_path, files, probe, stack, bag)
         probe.spin_until(lambda: len(answered) > 1000, 90.0, "a second of control")
+        # the injector must have met the controller and the recorder first (on a loaded host
+        # discovery takes seconds: once, the bag held none of the injected messages)
+        probe.spin_until(lambda: injector.get_subscription_count() >= 2, 60.0,
+                         "the injector matched by controller and recorder")
+        probe.spin_for(0.5)
         # the content is checked first; a valid sample (here: an old stamp) of another
         # publisher than the plant's is rejected as foreign, whatever its stamp
         kinds = {

@@ -195,8 +195,14 @@ def _params_files(tmp_path: Path) -> dict[str, Path]:
     from pendulum_sim.scenario import load_scenario
     options = RunOptions(mode="lockstep", real_time_factor=1.0, bag=False, record=False)
     params = node_parameters(load_scenario("generic_orbit"), DURATION, options)
-    return {name: write_params_file(tmp_path / f"{name}.params.yaml", name, "/pendulum", values)
-            for name, values in params.items()}
+    files = {name: write_params_file(tmp_path / f"{name}.params.yaml", name, "/pendulum", values)
+             for name, values in params.items()}
+    # a second reference is its own node: a params file keyed by its own name (a node refuses
+    # a file that names no entry for it)
+    files["orbit_reference_2"] = write_params_file(tmp_path / "orbit_reference_2.params.yaml",
+                                                   "orbit_reference_2", "/pendulum",
+                                                   params["orbit_reference"])
+    return files
 
 
 def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
@@ -286,9 +292,10 @@ def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_pat
         nodes: dict[str, NodeProcess] = {}
 
         def start_node(name: str, extra: list[str] = ()) -> NodeProcess:
+            key = next((a.split(":=", 1)[1] for a in extra if a.startswith("__node:=")), name)
             node = stack.enter_context(NodeProcess(name, ros_env, tmp_path,
-                                                   ["--params-file", str(files[name]), *extra]))
-            nodes[name + ("_2" if name in nodes else "")] = node
+                                                   ["--params-file", str(files[key]), *extra]))
+            nodes[key] = node
             return node
         before, setup, rising = _classes(hostile, start_node)[hostile_class]
         start_node("pendulum_sim")
