@@ -22,8 +22,12 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- PyPI foxglove-sdk (0.30.x): the live view's WebSocket server -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- PyPI websockets: the tests' independent Foxglove client -->
+  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

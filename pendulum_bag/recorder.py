@@ -1,7 +1,9 @@
 """`recorder`: record a run's topics, as published (raw CDR), to a rosbag2-compatible MCAP file.
 
     recorder [--out run.mcap] [--namespace /pendulum] [--topics T ...] [--metadata FILE]
-             [--ros-args ...]
+             [--foxglove PORT [--foxglove-host HOST]] [--ros-args ...]
+
+`--foxglove PORT` also serves what is recorded live to Foxglove (pendulum_bag.live_view).
 
 Topics: by default every topic under the namespace (/pendulum) plus /clock, discovered from the
 ROS graph every `--discovery-period` s, so that topics appearing later are picked up; with
@@ -46,6 +48,7 @@ from rclpy.utilities import remove_ros_args
 
 from pendulum_sim.ros_interface import StopSignals, shut_down, spin_until_stopped
 
+from . import live_view
 from .mcap_writer import Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
 from .run_info import RUN_RECORD, MetadataFileError, as_record, load_metadata_file, run_record
@@ -273,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "controller_state, reference under the namespace, and /clock) with "
                              "their contract types and QoS, before any publisher exists, so that "
                              "a run started after the recorder loses not even its first messages")
+    live_view.add_arguments(parser)  # --foxglove PORT, --foxglove-host HOST: the live view
     return parser
 
 
@@ -291,9 +295,13 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
         records = load_metadata_file(options.metadata) if options.metadata else {}
         if options.out.parent != Path("."):
             options.out.parent.mkdir(parents=True, exist_ok=True)
+        live = live_view.start_from_options(options)  # before the bag: a busy port leaves no file
         writer = Ros2McapWriter(options.out, chunk_interval_ns=round(options.chunk_interval * 1e9),
                                 custom_data=records.get("run"))
-    except (MetadataFileError, ValueError, OSError) as error:
+        if live is not None:  # the bag's topics and messages also go to the live view
+            writer = live_view.ServedBag(writer, live)
+            print(f"recorder: serving the live view on {live.url}", file=sys.stderr, flush=True)
+    except (MetadataFileError, ValueError, OSError, live_view.LiveViewError) as error:
         print(f"recorder: {error}", file=sys.stderr)
         return 2
     counts: dict[str, int] = {}

@@ -20,6 +20,7 @@ Recording: unless --no-bag, the `recorder` executable starts before the nodes, s
 topic of the contract (`recorder --contract`), and writes DIR/run.mcap (rosbag2-compatible MCAP
 with the scenario, bringup's settings and every node's parameters as metadata); it is stopped
 last, once the nodes are quiet, so the bag holds the whole run. `report DIR/run.mcap` draws it.
+With `--foxglove PORT` the recorder also serves the run live to Foxglove (docs/live_view.md).
 
 Start order: the recorder; then the plant and the controller; the reference last, once the recorder's
 subscriptions are matched to them (true_state, found by the recorder's discovery, too). The
@@ -139,6 +140,7 @@ class RunOptions:
     loop_cpu: int = -1  # the CPU plant and controller are pinned to (-1: any)
     bag: bool = True  # record every topic to DIR/run.mcap with the `recorder` executable
     record: bool = True  # bringup records joint_states and controller_state itself
+    recorder_args: tuple[str, ...] = ()  # more options of the `recorder` (the live view's)
 
 
 REQUIRED = object()  # marks a parameter every node of the contract must declare
@@ -811,8 +813,8 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             sort_keys=False))
         bag_process = NodeProcess(BAG_RECORDER, [
             str(find_executable(EXECUTABLES[BAG_RECORDER])), "--out", str(out / "run.mcap"),
-            "--namespace", options.namespace, "--contract", "--metadata", str(run_info)],
-            out / "logs" / "recorder.log")
+            "--namespace", options.namespace, "--contract", "--metadata", str(run_info),
+            *options.recorder_args], out / "logs" / "recorder.log")
         processes[BAG_RECORDER] = bag_process
 
     first_nodes = [n for n in (PLANT, CONTROLLER) if n in processes]
@@ -1149,7 +1151,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-bag", dest="bag", action="store_false",
                         help="do not record the run to DIR/run.mcap (the recorder is not started)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    parser.add_argument("--foxglove", type=int, default=None, metavar="PORT",
+                        help="the recorder also serves the run live to Foxglove on this port "
+                             "(docs/live_view.md; 0: any free port, named in DIR/logs/recorder.log)")
+    parser.add_argument("--foxglove-host", default=None, metavar="HOST",
+                        help="address the live view binds to (default 127.0.0.1)")
     return parser
+
+
+def live_view_arguments(args: argparse.Namespace) -> tuple[str, ...]:
+    """Return the recorder's options for --foxglove / --foxglove-host; ValueError if they are wrong."""
+    if args.foxglove is None:
+        if args.foxglove_host is not None:
+            raise ValueError("--foxglove-host needs --foxglove PORT")
+        return ()
+    if not 0 <= args.foxglove <= 65535:
+        raise ValueError(f"--foxglove must be a port in 0..65535, got {args.foxglove}")
+    if not args.bag:
+        raise ValueError("--foxglove serves what the recorder records: it cannot go with --no-bag")
+    host = () if args.foxglove_host is None else ("--foxglove-host", args.foxglove_host)
+    return ("--foxglove", str(args.foxglove), *host)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1181,10 +1202,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bringup: --loop-cpu must be -1 or one of the CPUs this process may use {cpus}, "
               f"got {args.loop_cpu}", file=sys.stderr)
         return EXIT_USAGE
+    try:
+        live_view = live_view_arguments(args)
+    except ValueError as error:
+        print(f"bringup: {error}", file=sys.stderr)
+        return EXIT_USAGE
     options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
                          real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
                          stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority,
-                         loop_cpu=args.loop_cpu, bag=args.bag)
+                         loop_cpu=args.loop_cpu, bag=args.bag, recorder_args=live_view)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     try:
         record = run_graph(scenario, duration, out, options, log=log, progress=not quiet)
