@@ -145,8 +145,7 @@ class Side:
                            "network_namespace": self.network_namespaces.get(name)}
                     for name, p in self.processes.items()}
         manifest["environment"] = {k: self.env.get(k) for k in (
-            "ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "RMW_IMPLEMENTATION",
-            "FASTDDS_BUILTIN_TRANSPORTS")}
+            "ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "RMW_IMPLEMENTATION")}
         (self.out / "nodes.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
     def check(self, what: str) -> None:

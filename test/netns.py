@@ -59,15 +59,37 @@ class VethLink:
             for namespace, device, address in zip(link.namespaces, link.devices, link.addresses):
                 _ip("-n", namespace, "addr", "add", f"{address}/{link.prefix_length}", "dev", device)
                 _ip("-n", namespace, "link", "set", device, "up")
-        except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as error:
+            link.wait_until_up()
+        except (subprocess.CalledProcessError, subprocess.TimeoutExpired, TimeoutError) as error:
             link.remove()
             detail = getattr(error, "stderr", "") or ""
             raise RuntimeError(f"cannot make the namespaces: {error} {detail.strip()}") from None
         return link
 
+    def wait_until_up(self, timeout: float = 10.0) -> None:
+        """Wait until both ends are operationally up (carrier: the kernel reports it up to a
+        second after `link set up`): DDS lists the interfaces it announces when a participant
+        starts, and one that is not running yet would be left out of its locators."""
+        deadline = time.monotonic() + timeout
+        while True:
+            states = []
+            for namespace, device in zip(self.namespaces, self.devices):
+                out = _ip("-n", namespace, "-j", "link", "show", "dev", device)
+                states.append(json.loads(out.stdout)[0].get("operstate"))
+            if all(state == "UP" for state in states):
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the veth pair is not up after {timeout} s: {states}")
+            time.sleep(0.05)
+
     def exec_prefix(self, host: int) -> list[str]:
-        """The command prefix that runs a command on host 0 or 1 (inside its namespace)."""
-        return ["ip", "netns", "exec", self.namespaces[host]]
+        """The command prefix that runs a command on host 0 or 1: inside its network namespace,
+        with a /dev/shm of its own (a tmpfs mounted in the mount namespace that `ip netns exec`
+        makes for the command), as two machines have: DDS's shared-memory transport then cannot
+        reach the other "host" (nor meet its segments) and the samples cross the veth pair."""
+        return ["ip", "netns", "exec", self.namespaces[host], "unshare", "--uts", "sh", "-c",
+                f'hostname {self.namespaces[host].replace("_", "-")} && '
+                'mount -t tmpfs -o mode=1777,size=1g afsmc_shm /dev/shm && exec "$@"', "sh"]
 
     def pids(self, host: int) -> list[int]:
         out = _ip("netns", "pids", self.namespaces[host], check=False)

@@ -1,9 +1,9 @@
 """The loop across two hosts (scripts/two_hosts.py), the hosts being two network namespaces the
-test makes itself, joined by a veth pair (10.231.0.1/24 - 10.231.0.2/24), loopback up in each.
+test makes itself, joined by a veth pair (10.231.0.1/24 - 10.231.0.2/24), loopback up in each,
+each side with a /dev/shm and a host name of its own (test/netns.py), as two machines have.
 
 - the plant side (plant + bag) in one namespace, the controller side (controller + reference) in
-  the other, discovery limited to the link (LOCALHOST + ROS_STATIC_PEERS = the other's address),
-  Fast DDS on UDPv4 only (the namespaces share /dev/shm: shared memory would bypass the link):
+  the other, discovery limited to the link (LOCALHOST + ROS_STATIC_PEERS = the other's address):
   in lockstep the trajectory equals `simulate` bit for bit, and the metrics too;
 - the loop did cross the link (each veth end sent at least 50 bytes per sample), every node ran
   in its side's namespace and none in the root namespace, and nothing is left running;
@@ -53,7 +53,6 @@ def link(request):
 
 def side_environment(ros_env: dict[str, str]) -> dict[str, str]:
     env = dict(ros_env)
-    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
     return env
 
