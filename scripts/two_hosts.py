@@ -378,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # the checkout's build, as the Makefile sets it, unless a sourced workspace says otherwise
+    os.environ.setdefault("AMENT_PREFIX_PATH", os.pathsep.join(
+        [str(ROOT / "install" / "afsmc_pendulum"), sys.prefix]))
     name = f"two_hosts {args.side}"
 
     def log(text: str) -> None:
