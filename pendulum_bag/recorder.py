@@ -1,7 +1,9 @@
 """`recorder`: record a run's topics, as published (raw CDR), to a rosbag2-compatible MCAP file.
 
     recorder [--out run.mcap] [--namespace /pendulum] [--topics T ...] [--metadata FILE]
-             [--ros-args ...]
+             [--foxglove PORT [--foxglove-host HOST]] [--ros-args ...]
+
+`--foxglove PORT` also serves what is recorded live to Foxglove (pendulum_bag.live_view).
 
 Topics: by default every topic under the namespace (/pendulum) plus /clock, discovered from the
 ROS graph every `--discovery-period` s, so that topics appearing later are picked up; with
@@ -57,6 +59,7 @@ from rclpy.utilities import remove_ros_args
 from pendulum_sim.ros_arguments import ArgumentError
 from pendulum_sim.ros_interface import StopSignals, init_rclpy, shut_down, spin_until_stopped
 
+from . import live_view
 from .mcap_writer import BagWriteError, Ros2McapWriter
 from .ros2_format import DefinitionNotFoundError, QosProfile
 from .run_info import RUN_RECORD, MetadataFileError, as_record, load_metadata_file, run_record
@@ -309,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "controller_state, reference under the namespace, and /clock) with "
                              "their contract types and QoS, before any publisher exists, so that "
                              "a run started after the recorder loses not even its first messages")
+    live_view.add_arguments(parser)  # --foxglove PORT, --foxglove-host HOST: the live view
     return parser
 
 
@@ -327,7 +331,8 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
         records = load_metadata_file(options.metadata) if options.metadata else {}
         if options.out.parent != Path("."):
             options.out.parent.mkdir(parents=True, exist_ok=True)
-    except (MetadataFileError, ValueError, OSError) as error:
+        live = live_view.start_from_options(options)  # before the bag: a busy port leaves no file
+    except (MetadataFileError, ValueError, OSError, live_view.LiveViewError) as error:
         print(f"recorder: {error}", file=sys.stderr)
         return 2
     try:
@@ -339,6 +344,12 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
     except BagWriteError as error:
         print(f"recorder: {error}", file=sys.stderr)
         return 1
+    finally:
+        if live is not None and "writer" not in locals():  # no bag: no live view either
+            live.close()
+    if live is not None:  # the bag's topics and messages also go to the live view
+        writer = live_view.ServedBag(writer, live)
+        print(f"recorder: serving the live view on {live.url}", file=sys.stderr, flush=True)
     counts: dict[str, int] = {}
     node = None
     try:
