@@ -338,15 +338,14 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
     try:
         writer = Ros2McapWriter(options.out, chunk_interval_ns=round(options.chunk_interval * 1e9),
                                 custom_data=records.get("run"))
-    except OSError as error:
+    except (OSError, BagWriteError) as error:
+        if live is not None:  # no bag, no live view
+            live.close()
+        if isinstance(error, BagWriteError):
+            print(f"recorder: {error}", file=sys.stderr)
+            return 1
         print(f"recorder: cannot write {options.out}: {error.strerror or error}", file=sys.stderr)
         return 2
-    except BagWriteError as error:
-        print(f"recorder: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if live is not None and "writer" not in locals():  # no bag: no live view either
-            live.close()
     if live is not None:  # the bag's topics and messages also go to the live view
         writer = live_view.ServedBag(writer, live)
         print(f"recorder: serving the live view on {live.url}", file=sys.stderr, flush=True)
