@@ -54,9 +54,19 @@ _UINT32 = struct.Struct("<I")
 _CLOCK = struct.Struct("<4siI")
 
 
+#: bytes a message needs for header.stamp: the 4-byte encapsulation header, int32 sec, uint32 nanosec
+HEADER_STAMP_END = 4 + _STAMP.size
+
+
 def header_stamp_ns(data: bytes | memoryview) -> int:
     """Return header.stamp [ns] of a serialized message that starts with std_msgs/Header
-    (either byte order, as the encapsulation header says)."""
+    (either byte order, as the encapsulation header says).
+
+    Raises ValueError for data shorter than HEADER_STAMP_END (12) bytes: no stamp to read.
+    """
+    if len(data) < HEADER_STAMP_END:
+        raise ValueError(f"a {len(data)}-byte message has no header stamp "
+                         f"(it needs {HEADER_STAMP_END} bytes)")
     little = data[1] & 1
     sec, nanosec = struct.unpack_from("<iI" if little else ">iI", data, 4)
     return sec * NANOSECONDS_PER_SECOND + nanosec
