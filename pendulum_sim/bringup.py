@@ -1,6 +1,6 @@
 """`bringup`: run a scenario on the ROS 2 graph and write what `simulate` writes.
 
-    bringup --scenario NAME|FILE --duration S --mode lockstep|realtime --out DIR
+    bringup --scenario NAME|FILE --duration S --mode lockstep|realtime --out DIR [--domain-id ID|auto]
 
 Starts the plant, controller and reference nodes as separate processes (the executables that
 `ros2 run afsmc_pendulum <exe>` starts), each with a parameters file made from the scenario, waits
@@ -39,11 +39,31 @@ A node that dies once the loop runs (a killed plant, say) ends the run with stat
 a bag recording not at once: the others stay up BAG_DRAIN_TIME s more, as they would beside a
 rig whose driver died, so the bag records their reaction (the controller's watchdog commanding
 delta_l = 0) and is closed whole; no trajectory.csv is written for the cut run. Without a bag
-(--no-bag), or when the recorder itself died, bringup stops at once.
+(--no-bag), or when the recorder itself died, bringup stops at once. The nodes stop in the
+order of the loop's data (the controller first, then the others, the recorder last), and
+bringup then counts the commands: the controller's own count (its exit summary; the plant's
+count of commands received when the controller was killed) against the bag's. Its last line
+(and graph.json, "commands") says whether the bag holds them all or how many are not in it. A
+dead node is named with the one line that says why (what it printed under its own name, say
+"recorder: disk full ...", else its last ERROR/FATAL line, else the exception of a traceback).
+
+One graph per domain (pendulum_sim.graph_identity): bringup holds this machine's lock of its
+ROS domain for the whole run, so a second bringup on the same domain refuses at once (status 3)
+and names the first; `--domain-id auto` takes a free one of 1..100 instead. From before its
+first node starts, bringup's own node also watches the domain: a node in its namespace that it
+did not start, seen before the loop runs, makes it refuse (status 3, no results, no bag); a
+node of one of its nodes' names, or a foreign publisher of `command`, that appears while the
+loop runs marks the run corrupted (status 3, no trajectory.csv or metrics.json; graph.json and
+the bag say what happened). A publisher of the other loop topics from a node of another name
+(another namespace, say) is reported, not fatal: bringup's rows take only the run's own samples
+(GraphRecorder), and graph.json counts what it kept out. Messages too short for a header stamp
+are counted as malformed, never raised.
 
 Exit status: 0 done; 1 a node died, the graph did not come up, the run stalled or lost samples;
 2 bad arguments or a scenario the nodes cannot run (e.g. a sensor model the plant node lacks);
-128 + signal number when SIGINT / SIGTERM / SIGHUP stopped it (every node is stopped first).
+3 another graph on the ROS domain (refused before the loop ran, or corrupted while it ran);
+128 + signal number when SIGINT / SIGTERM / SIGHUP stopped it, also during the drain after the
+last sample (every node is stopped first, the bag closed whole, no results written).
 """
 
 from __future__ import annotations
@@ -70,6 +90,19 @@ import yaml
 
 from .cdr import header_stamp_ns
 from .closed_loop import COLUMNS, compute_metrics, write_metrics, write_trajectory
+from .graph_identity import (
+    AUTO_DOMAIN_IDS,
+    DomainBusy,
+    DomainLock,
+    Endpoint,
+    GraphCensus,
+    SampleStream,
+    claim_free_domain,
+    fully_qualified,
+    lock_domain,
+    owner_text,
+    parse_domain_id,
+)
 from .plant import time_from_nanoseconds
 from .scenario import PACKAGE, Scenario, ScenarioError, load_scenario
 from .simulate_cli import default_run_dir, format_summary
@@ -95,7 +128,15 @@ STATE_SIGNALS = {"phi_ref": "phi_ref", "phi_dot_ref": "phi_dot_ref", "phi_ddot_r
 #: second of plant time (its default 1 s / 0.1 s: 0.9 s for 10000)
 REFERENCE_WINDOW, REFERENCE_PUBLISH_PERIOD = 2.0, 0.25
 
-EXIT_ERROR, EXIT_USAGE = 1, 2
+#: the node name the graph gives an endpoint whose node it does not know yet (rmw's)
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
+#: wall time [s] between two reviews of the graph (GraphWatch) while bringup waits or runs
+CENSUS_PERIOD = 0.25
+
+EXIT_ERROR, EXIT_USAGE, EXIT_CONFLICT = 1, 2, 3
+#: what to do when another graph shares the domain (the end of bringup's conflict messages)
+CONFLICT_ADVICE = ("Give each graph a ROS domain of its own: set another ROS_DOMAIN_ID "
+                   "(e.g. ROS_DOMAIN_ID=42 bringup ...) or pass --domain-id auto")
 
 
 class BringupError(RuntimeError):
@@ -108,6 +149,19 @@ class NodeExited(BringupError):
     def __init__(self, message: str, node: str) -> None:
         super().__init__(message)
         self.node = node
+
+
+class NodeDiedInRun(NodeExited):
+    """A node died once the loop ran; the others ran on while the bag recorded their reaction."""
+
+
+class GraphConflict(BringupError):
+    """Another graph shares the ROS domain (exit status 3): seen before the loop ran (`running`
+    False: the run refused), or joined while it ran (the run is corrupted, no results)."""
+
+    def __init__(self, message: str, domain_id: int, running: bool) -> None:
+        super().__init__(message)
+        self.domain_id, self.running = domain_id, running
 
 
 class UnsupportedScenario(BringupError):
@@ -365,6 +419,27 @@ class NodeProcess:
         except ProcessLookupError:
             pass
 
+    def reason(self) -> str:
+        """The one line that says why the process ended, from its log: the last line it wrote
+        under its own name ("recorder: disk full ..."), else the last ERROR or FATAL log line,
+        else the exception of the last traceback, else the last line."""
+        try:
+            raw = [ln.rstrip() for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        command = self.command[self.command.index("--") + 1:] if "--" in self.command else self.command
+        executable = Path(command[0]).name if command else self.name
+        for prefixes in ((f"{executable}: ", f"{self.name}: "), ("[FATAL]", "[ERROR]")):
+            own = [ln for ln in raw if ln.startswith(prefixes)]
+            if own:
+                return own[-1]
+        tracebacks = [i for i, ln in enumerate(raw) if ln.startswith("Traceback (most recent call last)")]
+        if tracebacks:
+            after = [ln for ln in raw[tracebacks[-1] + 1:] if not ln[:1].isspace()]
+            if after:
+                return after[0] + " (traceback in the log)"
+        return raw[-1].strip() if raw else ""
+
     def last_log_line(self) -> str:
         try:
             lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
@@ -435,7 +510,8 @@ class SignalGuard:
 
 @dataclass
 class Recording:
-    """What the recorder received: serialized messages by stamp [ns], and wall receive times."""
+    """What the recorder received of the run's own streams: serialized messages by stamp [ns],
+    and wall receive times; what it kept out of them, counted by topic."""
 
     joint_states: dict[int, bytes] = field(default_factory=dict)
     #: the plant's true_state by stamp (runs with a sensor model: the rows' phi, phi_dot)
@@ -444,16 +520,50 @@ class Recording:
     commands: dict[int, bytes] = field(default_factory=dict)
     received_ns: dict[int, int] = field(default_factory=dict)
     command_received_ns: dict[int, int] = field(default_factory=dict)
+    #: reference windows that came while the run's reference node was the topic's one publisher
     references: list[bytes] = field(default_factory=list)
+    #: windows that came while another publisher was on the topic (whose they are is unknown)
+    shared_references: list[bytes] = field(default_factory=list)
     latest_stamp_ns: int | None = None
+    #: messages too short for a header stamp, by topic
+    malformed: dict[str, int] = field(default_factory=dict)
+    #: messages kept out of the run's streams (SampleStream: foreign), by topic
+    foreign: dict[str, int] = field(default_factory=dict)
+    #: sample times of the run that came twice with different values while another publisher
+    #: was on the topic, by topic: which copy is the run's cannot be told
+    ambiguous: dict[str, list[int]] = field(default_factory=dict)
+
+
+def stale_restatement(data: bytes) -> bool:
+    """True for a controller_state that the controller sent while stale (signal stale = 1): the
+    watchdog's re-send of the last answered stamp, not an answer."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    try:
+        msg = deserialize_message(data, JointState)
+        return "stale" in msg.name and msg.position[list(msg.name).index("stale")] == 1.0
+    except Exception:  # noqa: BLE001 - rclpy raises its own error types for malformed CDR
+        return False
 
 
 class GraphRecorder:
-    """bringup's own node: checks the graph, records its topics, drives a controller-less lockstep."""
+    """bringup's own node: checks the graph, records its topics, drives a controller-less lockstep.
+
+    Each recorded topic goes through a SampleStream over the run's sample times, so that only the
+    run's own stream enters the Recording: a topic counts as shared (only the stream's next
+    sample time is taken, and no other bytes for a sample time held) while it has more than one
+    publisher, or while the census has not confirmed (`set_owned`) that its one publisher is a
+    node of the run. The controller's answers (controller_state, command) are also taken in
+    order only while joint_states is shared (it may answer a foreign measurement).
+    """
+
+    #: the name of bringup's own node, in the run's namespace
+    NODE_NAME = "bringup_recorder"
 
     def __init__(self, namespace: str, nodes: Sequence[str], drive_commands: bool,
                  record_reference: bool, probe_commands: bool = False, record: bool = True,
-                 true_state: bool = False) -> None:
+                 true_state: bool = False, stamps: Sequence[int] = ()) -> None:
         import rclpy
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -462,7 +572,15 @@ class GraphRecorder:
         self.namespace = namespace.rstrip("/") or ""
         self.nodes = list(nodes)
         self.recording = Recording()
-        self.node = rclpy.create_node("bringup_recorder", namespace=namespace or "/")
+        rec = self.recording
+        self.streams = {"joint_states": SampleStream(stamps, rec.joint_states),
+                        "true_state": SampleStream(stamps, rec.true_state),
+                        "controller_state": SampleStream(stamps, rec.controller_state,
+                                                         restatement=stale_restatement),
+                        "command": SampleStream(stamps, rec.commands)}
+        #: topic key -> the census found only the run's own publishers on it
+        self.owned: dict[str, bool] = {}
+        self.node = rclpy.create_node(self.NODE_NAME, namespace=namespace or "/")
         # KEEP_ALL: a keep-last reader, however deep, lost samples here when it fell behind
         qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -496,31 +614,61 @@ class GraphRecorder:
                                   if drive_commands else None)
         self.driving = False
 
+    def set_owned(self, key: str, owned: bool) -> None:
+        """Record what the census found: only the run's own publishers are on topic `key`."""
+        self.owned[key] = owned
+
+    def shared(self, key: str) -> bool:
+        """True while topic `key` may carry messages of a publisher that is not the run's."""
+        subscription = self.subscriptions.get(key)
+        return not self.owned.get(key, False) or (
+            subscription is not None and subscription.get_publisher_count() > 1)
+
+    def _take(self, key: str, data: bytes, shared: bool,
+              ordered: bool | None = None) -> tuple[int | None, str]:
+        """File one message of topic `key` in its stream (SampleStream.offer); return (stamp,
+        what it was)."""
+        try:
+            stamp = header_stamp_ns(data)
+        except ValueError:
+            self.recording.malformed[key] = self.recording.malformed.get(key, 0) + 1
+            return None, "malformed"
+        stream = self.streams[key]
+        outcome = stream.offer(stamp, data, shared, ordered)
+        if outcome == "foreign":
+            self.recording.foreign[key] = stream.foreign
+            if stream.ambiguous:
+                self.recording.ambiguous[key] = stream.ambiguous
+        return stamp, outcome
+
     # callbacks: keep them short; messages are decoded after the run
     def _on_joint_states(self, data: bytes) -> None:
-        stamp = header_stamp_ns(data)
-        rec = self.recording
-        if stamp not in rec.joint_states:
-            rec.joint_states[stamp] = data
+        stamp, outcome = self._take("joint_states", data, self.shared("joint_states"))
+        if outcome == "sample":
+            rec = self.recording
             rec.received_ns[stamp] = time.monotonic_ns()
-        rec.latest_stamp_ns = stamp if rec.latest_stamp_ns is None else max(rec.latest_stamp_ns, stamp)
-        if self.driving:
+            rec.latest_stamp_ns = self.streams["joint_states"].newest
+        if self.driving and outcome in ("sample", "repeat"):
             self.send_zero_command(stamp)
 
     def _on_true_state(self, data: bytes) -> None:
-        self.recording.true_state.setdefault(header_stamp_ns(data), data)
+        self._take("true_state", data, self.shared("true_state"))
 
     def _on_controller_state(self, data: bytes) -> None:
-        self.recording.controller_state.setdefault(header_stamp_ns(data), data)
+        shared = self.shared("controller_state")
+        self._take("controller_state", data, shared, shared or self.shared("joint_states"))
 
     def _on_command(self, data: bytes) -> None:
-        stamp = header_stamp_ns(data)
-        if stamp not in self.recording.commands:
-            self.recording.commands[stamp] = data
+        shared = self.shared("command")
+        stamp, outcome = self._take("command", data, shared, shared or self.shared("joint_states"))
+        if outcome == "sample":
             self.recording.command_received_ns[stamp] = time.monotonic_ns()
 
     def _on_reference(self, data: bytes) -> None:
-        self.recording.references.append(data)
+        if self.shared("reference"):
+            self.recording.shared_references.append(data)
+        else:
+            self.recording.references.append(data)
 
     def send_zero_command(self, stamp_ns: int) -> None:
         """Answer sample `stamp_ns` with delta_l = 0 (the uncontrolled plant of `simulate`)."""
@@ -536,6 +684,19 @@ class GraphRecorder:
             self.send_zero_command(self.recording.latest_stamp_ns)
 
     # graph checks
+    def snapshot(self) -> tuple[list[str], list[Endpoint]]:
+        """Return the graph as the census reads it: every node's fully qualified name (one entry
+        per node, so a name used twice is listed twice) and the publishers of the loop topics."""
+        nodes = [fully_qualified(ns, name) for name, ns in self.node.get_node_names_and_namespaces()]
+        endpoints = []
+        for topic in self.topic.values():
+            for info in self.node.get_publishers_info_by_topic(topic):
+                # DDS discovery knows an endpoint before the node that owns it is named
+                named = info.node_name and info.node_name != UNKNOWN_NODE_NAME
+                endpoints.append(Endpoint(topic, fully_qualified(info.node_namespace, info.node_name)
+                                          if named else "", bytes(info.endpoint_gid).hex()))
+        return nodes, endpoints
+
     def _topics_of(self, node_name: str) -> tuple[set[str], set[str]] | None:
         ns = self.namespace or "/"
         try:
@@ -592,21 +753,187 @@ class GraphRecorder:
         self.node.destroy_node()
 
 
+class GraphWatch:
+    """bringup's view of who else is on its domain: a GraphCensus fed with snapshots of the
+    graph from bringup's node, at most every CENSUS_PERIOD s (or at once with force=True).
+
+    Intruders (GraphCensus) end the run with GraphConflict; foreign publishers of the loop
+    topics and visitors in the namespace are logged once each and reported in graph.json. Each
+    review also tells the GraphRecorder which topics hold only the run's own publishers.
+    """
+
+    def __init__(self, recorder: GraphRecorder, namespace: str, domain_id: int,
+                 nodes: Sequence[str], log: Callable[[str], None]) -> None:
+        self.recorder, self.domain_id, self.log = recorder, domain_id, log
+        ns = recorder.namespace or "/"
+        own = [fully_qualified(ns, name) for name in nodes] + [fully_qualified(ns, GraphRecorder.NODE_NAME)]
+        self.census = GraphCensus(ns, own, recorder.topic.values(), exclusive=[recorder.topic["command"]])
+        self.census.mark_started(fully_qualified(ns, GraphRecorder.NODE_NAME))
+        self.visitors: list[str] = []
+        self.intruders: list[str] = []  # what ended the run, if anything did
+        self._last = -math.inf
+
+    def adopt(self) -> None:
+        """Take the publishers of the nodes started so far as the run's own, then review."""
+        self.census.adopt(*self.recorder.snapshot())
+        self.review(running=False, force=True)
+
+    def review(self, running: bool, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < CENSUS_PERIOD:
+            return
+        self._last = now
+        nodes, endpoints = self.recorder.snapshot()
+        found = self.census.review(nodes, endpoints, running)
+        for endpoint in found.new_foreign:
+            self.log(f"a publisher that is not of this run is on {endpoint.topic}: node {endpoint.node}; "
+                     "its messages are kept out of the run's rows")
+        for node in found.visitors:
+            if node not in self.visitors:
+                self.visitors.append(node)
+                self.log(f"node {node} joined the namespace (it publishes nothing on the loop's topics)")
+        for key, topic in self.recorder.topic.items():
+            gids = [e.gid for e in endpoints if e.topic == topic]
+            self.recorder.set_owned(key, bool(gids) and all(g in self.census.own_gids for g in gids))
+        if found.intruders:
+            self.intruders = found.intruders
+            raise GraphConflict(self.conflict_text(found.intruders, running), self.domain_id, running)
+
+    def conflict_text(self, intruders: Sequence[str], running: bool) -> str:
+        listed = "; ".join(intruders)
+        if not running:
+            return (f"another graph is on ROS_DOMAIN_ID {self.domain_id}: {listed}. This run would mix "
+                    "with it, so it stopped before its loop ran and wrote no results. Stop those nodes, "
+                    f"or {CONFLICT_ADVICE[0].lower()}{CONFLICT_ADVICE[1:]}")
+        return (f"the run is corrupted: {listed} joined ROS_DOMAIN_ID {self.domain_id} while it ran, "
+                "so its messages may have mixed with the run's; no results are written. "
+                f"{CONFLICT_ADVICE}")
+
+    def foreign_text(self) -> str:
+        publishers = sorted({f"{e.node} on {e.topic}" for e in self.census.foreign.values()})
+        return "foreign publishers: " + (", ".join(publishers) if publishers else "none seen")
+
+    def report(self, recording: Recording) -> dict:
+        """The graph.json entries: the domain, foreign publishers and what was kept out."""
+        return {"domain_id": self.domain_id,
+                "intruders": list(self.intruders),
+                "foreign": {"publishers": [dataclasses.asdict(e) for e in self.census.foreign.values()],
+                            "visitors": list(self.visitors),
+                            "messages": dict(recording.foreign)},
+                "malformed": dict(recording.malformed)}
+
+    def summary_lines(self, recording: Recording) -> list[str]:
+        lines = []
+        if recording.foreign or self.census.foreign:
+            counts = ", ".join(f"{self.recorder.topic[k]} {n}" for k, n in sorted(recording.foreign.items()))
+            lines.append(f"kept {sum(recording.foreign.values())} messages that are not the run's out of "
+                         f"its rows ({counts or 'none'}; {self.foreign_text()})")
+        if recording.malformed:
+            counts = ", ".join(f"{self.recorder.topic[k]} {n}"
+                               for k, n in sorted(recording.malformed.items()))
+            lines.append(f"ignored {sum(recording.malformed.values())} malformed messages ({counts})")
+        return lines
+
+
+def write_graph_report(path: Path, report: dict) -> None:
+    path.write_text(json.dumps(report, indent=2) + "\n")
+
+
+_CONTROLLER_PUBLISHED = re.compile(r"published (\d+) commands")
+_PLANT_RECEIVED = re.compile(r"received (\d+) commands")
+
+
+def _last_count(path: Path, pattern: re.Pattern) -> int | None:
+    try:
+        matches = pattern.findall(path.read_text(errors="replace"))
+    except OSError:
+        return None
+    return int(matches[-1]) if matches else None
+
+
+def bag_message_count(path: Path, topic: str) -> int | None:
+    """Messages on `topic` in the MCAP file at `path` (its summary's statistics, or a scan of a
+    file without one), None if it cannot be read."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as handle:
+            reader = make_reader(handle)
+            summary = reader.get_summary()
+            if summary is not None and summary.statistics is not None:
+                ids = [cid for cid, channel in summary.channels.items() if channel.topic == topic]
+                return sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in ids)
+            handle.seek(0)
+            return sum(1 for _ in make_reader(handle).iter_messages(topics=[topic]))
+    except Exception:  # noqa: BLE001 - an unreadable bag is reported as such, not raised
+        return None
+
+
+def command_accounting(processes: dict[str, NodeProcess], bag: Path | None, namespace: str) -> dict:
+    """Compare the commands the controller published (its exit summary; the plant's count of
+    commands received when the controller did not stop cleanly) with those in the bag.
+
+    Returns {"published", "received_by_plant", "in_bag", "missing"} (None where unknown):
+    missing = (published, else received_by_plant) - in_bag, at least 0.
+    """
+    published = (_last_count(processes[CONTROLLER].log_path, _CONTROLLER_PUBLISHED)
+                 if CONTROLLER in processes else None)
+    received = _last_count(processes[PLANT].log_path, _PLANT_RECEIVED) if PLANT in processes else None
+    topic = f"{namespace.rstrip('/')}/command"
+    in_bag = bag_message_count(bag, topic) if bag is not None and bag.is_file() else None
+    sent = published if published is not None else received
+    missing = max(0, sent - in_bag) if sent is not None and in_bag is not None else None
+    return {"published": published, "received_by_plant": received, "in_bag": in_bag, "missing": missing}
+
+
+def format_commands(commands: dict) -> str:
+    """One clause on whether the bag holds every command (see `command_accounting`)."""
+    in_bag, published, received = commands["in_bag"], commands["published"], commands["received_by_plant"]
+    if in_bag is None:
+        return "the bag's command count is unknown (no readable bag)"
+    if published is not None:
+        source = f"the {published} commands the controller published"
+    elif received is not None:
+        source = f"the {received} commands the plant received (the controller left no count)"
+    else:
+        return f"the bag holds {in_bag} commands (neither the controller nor the plant left a count)"
+    if not commands["missing"]:
+        return f"the bag holds all {source}"
+    return f"the bag holds {in_bag} of {source}: {commands['missing']} are not in it"
+
+
 # --- turning the recording into the run's rows ----------------------------------------------------
 
 def reference_table(references: Sequence[bytes]) -> dict[int, tuple[float, float, float]]:
-    """Return {sample time [ns]: (phi_d, phi_dot_d, phi_ddot_d)} from streamed reference windows."""
+    """Return {sample time [ns]: (phi_d, phi_dot_d, phi_ddot_d)} from streamed reference windows
+    (a window that cannot be decoded is left out)."""
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import JointTrajectory
 
     table: dict[int, tuple[float, float, float]] = {}
     for data in references:
-        msg = deserialize_message(data, JointTrajectory)
-        start = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        for point in msg.points:
-            offset = point.time_from_start.sec * 1_000_000_000 + point.time_from_start.nanosec
-            table[start + offset] = (point.positions[0], point.velocities[0], point.accelerations[0])
+        try:
+            msg = deserialize_message(data, JointTrajectory)
+            start = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            points = {start + point.time_from_start.sec * 1_000_000_000 + point.time_from_start.nanosec:
+                      (point.positions[0], point.velocities[0], point.accelerations[0])
+                      for point in msg.points}
+        except Exception:  # noqa: BLE001 - a malformed window is none of the run's
+            continue
+        table.update(points)
     return table
+
+
+def agreed_references(references: Sequence[bytes]) -> dict[int, tuple[float, float, float]]:
+    """Return the sample times on which every one of `references` that holds them agrees
+    (windows of unknown origin: only what no window contradicts is taken)."""
+    agreed: dict[int, tuple[float, float, float]] = {}
+    contradicted: set[int] = set()
+    for data in references:
+        for stamp, value in reference_table([data]).items():
+            if agreed.setdefault(stamp, value) != value:
+                contradicted.add(stamp)
+    return {stamp: value for stamp, value in agreed.items() if stamp not in contradicted}
 
 
 @dataclass
@@ -636,16 +963,22 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
 
     nan = math.nan
     rows, missing_states, missing_controller, missing_reference = [], [], [], []
-    index: dict[str, int] | None = None
+    indexes: dict[tuple[str, ...], dict[str, int]] = {}  # signal index by signal names
     windows = reference and (not controller or delay_periods > 0)
-    table = reference_table(recording.references) if windows else {}
+    table = {}
+    if windows:  # the run's own windows first, then what the windows of unknown origin agree on
+        table = agreed_references(recording.shared_references)
+        table.update(reference_table(recording.references))
     states = recording.true_state if true_state else recording.joint_states
     for k, stamp in enumerate(stamps):
         data = states.get(stamp)
         if data is None:
             missing_states.append(stamp)
             continue
-        state = deserialize_message(data, JointState)
+        state = _joint_state(data, deserialize_message, JointState)
+        if state is None:  # not decodable, or no position: a row without its state
+            missing_states.append(stamp)
+            continue
         t = time_from_nanoseconds(stamp)
         phi, phi_dot = state.position[0], (state.velocity[0] if len(state.velocity) else nan)
         if windows and stamp not in table:
@@ -659,12 +992,20 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
             if cs_data is None:
                 missing_controller.append(answered)
                 continue
-            cs = deserialize_message(cs_data, JointState)
-            if index is None:
-                index = {name: i for i, name in enumerate(cs.name)}
-                absent = sorted(set(STATE_SIGNALS.values()) - set(index))
+            cs = _joint_state(cs_data, deserialize_message, JointState)
+            if cs is None:
+                missing_controller.append(answered)
+                continue
+            names = tuple(cs.name)
+            if names not in indexes:
+                indexes[names] = {name: i for i, name in enumerate(names)}
+                absent = sorted(set(STATE_SIGNALS.values()) - set(indexes[names]))
                 if absent:
                     raise BringupError(f"controller_state lacks the signals {absent}; has {list(cs.name)}")
+            if len(cs.position) != len(names):  # not the controller's: a row without its signals
+                missing_controller.append(answered)
+                continue
+            index = indexes[names]
             signals = {col: cs.position[index[sig]] for col, sig in STATE_SIGNALS.items()}
             ref = (table[stamp] if windows else
                    (signals["phi_ref"], signals["phi_dot_ref"], signals["phi_ddot_ref"]))
@@ -674,6 +1015,15 @@ def assemble_rows(recording: Recording, stamps: Sequence[int], controller: bool,
             rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
     data = np.array(rows, dtype=float).reshape(-1, len(COLUMNS))
     return Rows(data, missing_states, missing_controller, missing_reference)
+
+
+def _joint_state(data: bytes, deserialize_message, message_type):
+    """The JointState in `data`, or None if it cannot be decoded or has no position."""
+    try:
+        msg = deserialize_message(data, message_type)
+    except Exception:  # noqa: BLE001 - rclpy raises its own error types for malformed CDR
+        return None
+    return msg if len(msg.position) else None
 
 
 def latency_figures(recording: Recording, stamps: Sequence[int], control_period: float) -> dict:
@@ -752,26 +1102,65 @@ class RunRecord:
     plant_report: dict | None = None
 
 
+def current_domain_id() -> int:
+    """The ROS domain id this process (and every node it starts) uses: ROS_DOMAIN_ID, else 0."""
+    text = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    try:
+        return parse_domain_id(text) if text else 0
+    except ValueError as error:
+        raise UnsupportedScenario(f"ROS_DOMAIN_ID: {error}") from None
+
+
+def lock_run_domain(domain_id: int, options: RunOptions, out: Path) -> DomainLock:
+    """Take this machine's lock of `domain_id` for one run; GraphConflict naming the holder if
+    another bringup has it."""
+    try:
+        return lock_domain(domain_id, owner_text(os.getpid(), options.namespace, str(out)))
+    except DomainBusy as error:
+        raise GraphConflict(f"ROS_DOMAIN_ID {domain_id} is in use by {error}: two graphs on one domain "
+                            f"would mix their topics and /clock. {CONFLICT_ADVICE}", domain_id,
+                            running=False) from None
+
+
 def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptions,
               log: Callable[[str], None] = lambda text: None, progress: bool = True,
-              write: bool = True, record: bool = True) -> RunRecord:
+              write: bool = True, record: bool = True,
+              domain_lock: DomainLock | None = None) -> RunRecord:
     """Start the scenario's nodes, run them for `duration` s of plant time and return the run.
 
     record=False (the benchmark's graph alone): bringup subscribes to nothing once the graph is
     up, waits for the plant to log that it reached the duration, and returns the plant's own
     steps/s; no rows, no metrics, nothing written.
+
+    The run holds this machine's lock of its ROS domain (`domain_lock` if given, e.g. from
+    `claim_free_domain`, else the lock of ROS_DOMAIN_ID, taken before anything is written) and
+    watches the graph from before its first process starts (GraphCensus): another graph on the
+    domain ends it with GraphConflict, before its loop runs if it is seen by then.
     """
+
+    if not record:
+        options = dataclasses.replace(options, bag=False, record=False)  # nothing recorded, no bag
+    domain_id = current_domain_id()
+    params = node_parameters(scenario, duration, options)
+    lock = domain_lock if domain_lock is not None else lock_run_domain(domain_id, options, out)
+    try:
+        return _run_graph(scenario, duration, out, options, params, domain_id, log, progress, write, record)
+    finally:
+        if domain_lock is None:
+            lock.release()
+
+
+def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptions, params: dict,
+               domain_id: int, log: Callable[[str], None], progress: bool, write: bool,
+               record: bool) -> RunRecord:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    if not record:
-        options = dataclasses.replace(options, bag=False, record=False)  # nothing recorded, no bag
     timing = scenario.timing
     steps = timing.steps_for(duration)
     stamps = [timing.stamp_ns(k) for k in range(steps + 1)]
     t_end = time_from_nanoseconds(stamps[-1])
-    params = node_parameters(scenario, duration, options)
     # a sensor model: the rows' state from the plant's true_state, commands d periods behind
     true_state = bool(params[PLANT].get("publish_true_state", False))
     delay_periods = int(params[PLANT].get("sensor.delay_periods", 0))
@@ -779,6 +1168,7 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
     (out / "logs").mkdir(exist_ok=True)
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.spec, sort_keys=False))
     env = child_environment()
+    env["ROS_DOMAIN_ID"] = str(domain_id)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
     processes: dict[str, NodeProcess] = {}
     for name, values in params.items():
@@ -798,9 +1188,9 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
         for p in processes.values():
             code = p.returncode()
             if code is not None:
-                last = p.last_log_line()
+                reason = p.reason()
                 raise NodeExited(f"node {p.name} exited with status {code} {what}"
-                                 f" (log {p.log_path}{': ' + last if last else ''})", p.name)
+                                 f" (log {p.log_path}{': ' + reason if reason else ''})", p.name)
 
     bag_process = None
     if options.bag and record:
@@ -814,150 +1204,227 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
             "--namespace", options.namespace, "--contract", "--metadata", str(run_info)],
             out / "logs" / "recorder.log")
         processes[BAG_RECORDER] = bag_process
+    bag_path = out / "run.mcap" if bag_process is not None else None
 
     first_nodes = [n for n in (PLANT, CONTROLLER) if n in processes]
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
     recorder = None
     executor = None
+    watch_graph: GraphWatch | None = None
     started = time.monotonic()
-    with SignalGuard() as guard:
-        try:
-            uncontrolled = CONTROLLER not in processes
-            recorder = GraphRecorder(options.namespace, list(processes), drive_commands=uncontrolled,
-                                     record_reference=REFERENCE in processes and (
-                                         uncontrolled or delay_periods > 0),
-                                     probe_commands=record and options.mode == "realtime",
-                                     record=record, true_state=true_state)
-            executor = EventsExecutor()
-            executor.add_node(recorder.node)
-
-            def wait_for_log(process: NodeProcess, lines: Sequence[str], what: str) -> None:
-                deadline = started + options.graph_timeout
-                while True:
-                    guard.check(f"while {what}")
-                    check_alive(f"while {what}")
-                    text = process.log_path.read_text(errors="replace")
-                    missing = [line for line in lines if not re.search(re.escape(line) + r"$", text,
-                                                                        re.MULTILINE)]
-                    if not missing:
-                        return
-                    if time.monotonic() > deadline:
-                        raise BringupError(f"the graph did not come up within {options.graph_timeout:g} s: "
-                                           f"{process.name} has not logged " + "; ".join(missing))
-                    executor.spin_once(timeout_sec=0.05)
-
-            def wait_for(nodes: Sequence[str], what: str) -> None:
-                deadline = started + options.graph_timeout
-                while True:
-                    guard.check(f"while {what}")
-                    check_alive(f"while {what}")
-                    missing = recorder.missing(nodes)
-                    if not missing:
-                        return
-                    if time.monotonic() > deadline:
-                        raise BringupError(f"the graph did not come up within {options.graph_timeout:g} s: "
-                                           + "; ".join(missing))
-                    executor.spin_once(timeout_sec=0.05)
-
-            if bag_process is not None:  # first, so that it hears the run from its first message
-                bag_process.start(env)
-                log(f"started {BAG_RECORDER} (pid {bag_process.pid}) writing {out / 'run.mcap'}")
-                write_manifest()
-                wait_for([BAG_RECORDER], "waiting for the recorder")
-            for name in first_nodes:
-                processes[name].start(env)
-                log(f"started {name} (pid {processes[name].pid})")
-            write_manifest()
-            wait_for(first_nodes, "waiting for the plant and the controller")
-            if bag_process is not None:  # the streams must reach the bag from their first sample
-                streams = [recorder.topic["joint_states"], recorder.topic["clock"]]
-                if true_state:
-                    streams.append(recorder.topic["true_state"])
-                if CONTROLLER in processes:
-                    streams += [recorder.topic["command"], recorder.topic["controller_state"]]
-                wait_for_log(bag_process, [f"matched {topic}" for topic in streams],
-                             "waiting for the recorder to meet the nodes")
-            if REFERENCE in processes:
-                processes[REFERENCE].start(env)
-                log(f"started {REFERENCE} (pid {processes[REFERENCE].pid})")
-                write_manifest()
-                wait_for(list(processes), "waiting for the reference")
-            graph_up = time.monotonic() - started
-            log(f"graph up after {graph_up:.1f} s; running {duration:g} s in {options.mode} mode")
-            if recorder.command_publisher is not None:
-                recorder.start_driving()
-            bar = Progress(sys.stderr, time_from_nanoseconds(stamps[0]), t_end, enabled=progress)
-            rec = recorder.recording
-            last_stamp, last_change = None, time.monotonic()
-            need_controller = CONTROLLER in processes
-            if not record:
-                _wait_for_plant_finish(processes[PLANT], steps, options, guard, check_alive,
-                                       lambda: spin_for(executor, 0.1))
-            watch = (LockstepWatch(rec, stamps, processes)
-                     if options.mode == "lockstep" and need_controller else None)
+    try:
+        with SignalGuard() as guard:
             try:
-                while record:
-                    spin_for(executor, 0.1)
-                    guard.check("during the run")
-                    check_alive("during the run")
-                    now = time.monotonic()
-                    if watch is not None:
-                        watch.check(now)
-                    if rec.latest_stamp_ns != last_stamp:
-                        last_stamp, last_change = rec.latest_stamp_ns, now
-                        rate = _rate(rec, stamps)
-                        bar.update(time_from_nanoseconds(last_stamp), rate)
-                    elif now - last_change > options.stall_timeout:
-                        at = ("no sample" if last_stamp is None
-                              else f"t = {time_from_nanoseconds(last_stamp):g} s")
-                        raise BringupError(f"the plant's time stopped at {at} "
-                                           f"for {options.stall_timeout:g} s")
-                    last_answered = stamps[max(0, len(stamps) - 1 - delay_periods)]
-                    if stamps[-1] in (rec.true_state if true_state else rec.joint_states) and (
-                            not need_controller or last_answered in rec.controller_state):
-                        break
-            finally:
-                bar.close()
-            # the last messages of the run may still be in flight on the other topics; a
-            # recorder that fell behind on a loaded machine drains what the nodes' writers still
-            # hold before they are stopped (a stopped writer takes its history with it)
-            spin_for(executor, BAG_DRAIN_TIME if bag_process is not None else 0.2)
-        except NodeExited as error:
-            running = recorder is not None and len(recorder.recording.joint_states) > 1
-            if not running or bag_process is None or error.node == BAG_RECORDER \
-                    or bag_process.returncode() is not None:
+                uncontrolled = CONTROLLER not in processes
+                recorder = GraphRecorder(options.namespace, list(processes), drive_commands=uncontrolled,
+                                         record_reference=REFERENCE in processes and (
+                                             uncontrolled or delay_periods > 0),
+                                         probe_commands=record and options.mode == "realtime",
+                                         record=record, true_state=true_state, stamps=stamps)
+                watch_graph = GraphWatch(recorder, options.namespace, domain_id,
+                                         [n for n in processes if n != BAG_RECORDER], log)
+                executor = EventsExecutor()
+                executor.add_node(recorder.node)
+
+                def start(name: str) -> None:
+                    watch_graph.census.mark_started(fully_qualified(options.namespace, name))
+                    processes[name].start(env)
+                    log(f"started {name} (pid {processes[name].pid})"
+                        + (f" writing {out / 'run.mcap'}" if name == BAG_RECORDER else ""))
+                    write_manifest()
+
+                def wait_for_log(process: NodeProcess, lines: Sequence[str], what: str) -> None:
+                    deadline = started + options.graph_timeout
+                    while True:
+                        guard.check(f"while {what}")
+                        check_alive(f"while {what}")
+                        watch_graph.review(running=False)
+                        text = process.log_path.read_text(errors="replace")
+                        missing = [line for line in lines if not re.search(re.escape(line) + r"$", text,
+                                                                            re.MULTILINE)]
+                        if not missing:
+                            return
+                        if time.monotonic() > deadline:
+                            raise BringupError(f"the graph did not come up within {options.graph_timeout:g} "
+                                               f"s: {process.name} has not logged " + "; ".join(missing))
+                        executor.spin_once(timeout_sec=0.05)
+
+                def wait_for(nodes: Sequence[str], what: str) -> None:
+                    deadline = started + options.graph_timeout
+                    while True:
+                        guard.check(f"while {what}")
+                        check_alive(f"while {what}")
+                        watch_graph.review(running=False)
+                        missing = recorder.missing(nodes)
+                        if not missing:
+                            return
+                        if time.monotonic() > deadline:
+                            raise BringupError(f"the graph did not come up within {options.graph_timeout:g} "
+                                               "s: " + "; ".join(missing))
+                        executor.spin_once(timeout_sec=0.05)
+
+                if bag_process is not None:  # first, so that it hears the run from its first message
+                    start(BAG_RECORDER)
+                    wait_for([BAG_RECORDER], "waiting for the recorder")
+                watch_graph.review(running=False, force=True)  # before anything can interact
+                for name in first_nodes:
+                    start(name)
+                wait_for(first_nodes, "waiting for the plant and the controller")
+                watch_graph.adopt()
+                if bag_process is not None:  # the streams must reach the bag from their first sample
+                    streams = [recorder.topic["joint_states"], recorder.topic["clock"]]
+                    if true_state:
+                        streams.append(recorder.topic["true_state"])
+                    if CONTROLLER in processes:
+                        streams += [recorder.topic["command"], recorder.topic["controller_state"]]
+                    wait_for_log(bag_process, [f"matched {topic}" for topic in streams],
+                                 "waiting for the recorder to meet the nodes")
+                if REFERENCE in processes:
+                    watch_graph.review(running=False, force=True)  # the loop runs once it streams
+                    start(REFERENCE)
+                    wait_for(list(processes), "waiting for the reference")
+                    watch_graph.adopt()
+                graph_up = time.monotonic() - started
+                log(f"graph up after {graph_up:.1f} s; running {duration:g} s in {options.mode} mode")
+                if recorder.command_publisher is not None:
+                    recorder.start_driving()
+                bar = Progress(sys.stderr, time_from_nanoseconds(stamps[0]), t_end, enabled=progress)
+                rec = recorder.recording
+                last_stamp, last_change = None, time.monotonic()
+                need_controller = CONTROLLER in processes
+                if not record:
+                    def spin_and_watch() -> None:
+                        spin_for(executor, 0.1)
+                        watch_graph.review(running=True)
+                    _wait_for_plant_finish(processes[PLANT], steps, options, guard, check_alive,
+                                           spin_and_watch)
+                watch = (LockstepWatch(rec, stamps, processes)
+                         if options.mode == "lockstep" and need_controller else None)
+                try:
+                    while record:
+                        spin_for(executor, 0.1)
+                        guard.check("during the run")
+                        check_alive("during the run")
+                        watch_graph.review(running=True)
+                        now = time.monotonic()
+                        try:
+                            if watch is not None:
+                                watch.check(now)
+                            if rec.latest_stamp_ns != last_stamp:
+                                last_stamp, last_change = rec.latest_stamp_ns, now
+                                rate = _rate(rec, stamps)
+                                bar.update(time_from_nanoseconds(last_stamp), rate)
+                            elif now - last_change > options.stall_timeout:
+                                at = ("no sample" if last_stamp is None
+                                      else f"t = {time_from_nanoseconds(last_stamp):g} s")
+                                raise BringupError(f"the plant's time stopped at {at} "
+                                                   f"for {options.stall_timeout:g} s")
+                        except BringupError:
+                            watch_graph.review(running=True, force=True)  # another graph, if that is why
+                            raise
+                        last_answered = stamps[max(0, len(stamps) - 1 - delay_periods)]
+                        if stamps[-1] in (rec.true_state if true_state else rec.joint_states) and (
+                                not need_controller or last_answered in rec.controller_state):
+                            break
+                finally:
+                    bar.close()
+                # the last messages of the run may still be in flight on the other topics; a
+                # recorder that fell behind on a loaded machine drains what the nodes' writers
+                # still hold before they are stopped (a stopped writer takes its history with it)
+                if record:
+                    log(f"all {len(stamps)} samples in; the recorders catch up for "
+                        f"{BAG_DRAIN_TIME if bag_process is not None else 0.2:g} s before the nodes stop")
+                drain_end = time.monotonic() + (BAG_DRAIN_TIME if bag_process is not None else 0.2)
+                while time.monotonic() < drain_end:
+                    spin_for(executor, min(0.1, max(0.0, drain_end - time.monotonic())))
+                    guard.check("while the recorders caught up after the run")
+            except GraphConflict as error:
+                if error.running and bag_process is not None and bag_process.returncode() is None:
+                    # the bag is the record of what happened: let it catch up before the stop
+                    log(f"{'; '.join(watch_graph.intruders) or 'another graph'} joined the domain: the "
+                        f"bag records {BAG_DRAIN_TIME:g} s more, then every node stops")
+                    drain_end = time.monotonic() + BAG_DRAIN_TIME
+                    while time.monotonic() < drain_end:
+                        spin_for(executor, 0.1)
+                        guard.check("while the bag caught up")
                 raise
-            # the loop ran (maybe before bringup saw the whole graph): as beside a rig whose
-            # driver died, the others go on (the controller's watchdog commands delta_l = 0)
-            # and the bag records how they react
-            log(f"{error}; keeping the other nodes up {BAG_DRAIN_TIME:g} s so that the bag records "
-                "how the graph reacts, then stopping")
-            drain_end = time.monotonic() + BAG_DRAIN_TIME
-            while time.monotonic() < drain_end:
-                spin_for(executor, 0.1)
-                guard.check("while the bag recorded the graph's reaction")
-            raise NodeExited(f"{error}; the bag {out / 'run.mcap'} holds the run up to it and the "
-                             "graph's reaction", error.node) from None
-        finally:
-            statuses = stop_processes([p for p in processes.values() if p is not bag_process],
-                                      options.stop_timeout)
-            if bag_process is not None:  # last: it finishes the bag once the nodes are quiet
-                statuses.update(stop_processes([bag_process], options.stop_timeout))
-            if executor is not None:
-                executor.shutdown()
-            if recorder is not None:
-                recorder.destroy()
-            rclpy.try_shutdown()
-            write_manifest()
-            for name, code in statuses.items():
-                if code not in (0, None) and guard.received is None:
-                    LOG.warning("%s exited with status %s when stopped", name, code)
+            except NodeExited as error:
+                running = recorder is not None and len(recorder.recording.joint_states) > 1
+                if not running or bag_process is None or error.node == BAG_RECORDER \
+                        or bag_process.returncode() is not None:
+                    raise
+                # the loop ran (maybe before bringup saw the whole graph): as beside a rig whose
+                # driver died, the others go on (the controller's watchdog commands delta_l = 0)
+                # and the bag records how they react
+                log(f"{error}; keeping the other nodes up {BAG_DRAIN_TIME:g} s so that the bag records "
+                    "how the graph reacts, then stopping")
+                drain_end = time.monotonic() + BAG_DRAIN_TIME
+                while time.monotonic() < drain_end:
+                    spin_for(executor, 0.1)
+                    guard.check("while the bag recorded the graph's reaction")
+                raise NodeDiedInRun(str(error), error.node) from None
+            finally:
+                # in the order of the loop's data: the controller first, while the plant and the
+                # recorder still listen, so that its last commands (stale zeros, the final
+                # delta_l = 0) reach both (stopped together, the bag lost the last ones); then the
+                # other nodes; the recorder last, once the nodes are quiet
+                statuses = stop_processes([p for p in processes.values() if p.name == CONTROLLER],
+                                          options.stop_timeout)
+                statuses.update(stop_processes([p for p in processes.values()
+                                                if p is not bag_process and p.name != CONTROLLER],
+                                               options.stop_timeout))
+                if bag_process is not None:
+                    statuses.update(stop_processes([bag_process], options.stop_timeout))
+                if executor is not None:
+                    executor.shutdown()
+                if recorder is not None:
+                    recorder.destroy()
+                rclpy.try_shutdown()
+                write_manifest()
+                for name, code in statuses.items():
+                    if code not in (0, None) and guard.received is None:
+                        LOG.warning("%s exited with status %s when stopped", name, code)
+    except NodeDiedInRun as error:
+        commands = command_accounting(processes, bag_path, options.namespace)
+        if write:
+            write_graph_report(out / "graph.json", {
+                "status": "node died", "reason": str(error), **watch_graph.report(recorder.recording),
+                "commands": commands})
+        raise NodeExited(f"{error}; the bag {bag_path} holds the run up to it and the graph's reaction, "
+                         f"{format_commands(commands)}", error.node) from None
+    except GraphConflict as error:
+        if not error.running:
+            if bag_path is not None and bag_path.exists():
+                bag_path.unlink()  # it holds the other graph's messages: no record of this run
+            raise
+        if write and watch_graph is not None and recorder is not None:
+            write_graph_report(out / "graph.json", {
+                "status": "corrupted", "reason": str(error), **watch_graph.report(recorder.recording),
+                "commands": command_accounting(processes, bag_path, options.namespace)})
+        if bag_path is not None and bag_path.exists():
+            raise GraphConflict(f"{error} The bag {bag_path} holds what its recorder heard of both.",
+                                error.domain_id, running=True) from None
+        raise
     if not record:
         plant_report = parse_plant_summary(processes[PLANT].log_path) or {}
         return RunRecord(scenario, duration, None, None, math.nan,
                          plant_report.get("steps_per_second", math.nan), None, out, graph_up, plant_report)
+    graph_report = watch_graph.report(rec)
     rows = assemble_rows(rec, stamps, need_controller, scenario.reference is not None,
                          delay_periods, true_state)
+    ambiguous = {topic: [s for s in times if s in set(stamps)] for topic, times in rec.ambiguous.items()}
+    ambiguous = {topic: times for topic, times in ambiguous.items() if times}
+    if ambiguous:
+        topic, times = next(iter(ambiguous.items()))
+        if write:
+            write_graph_report(out / "graph.json", {
+                "status": "corrupted", "ambiguous": {k: len(v) for k, v in ambiguous.items()},
+                **graph_report, "commands": command_accounting(processes, bag_path, options.namespace)})
+        raise GraphConflict(
+            f"the run is corrupted: {sum(map(len, ambiguous.values()))} of its samples came twice with "
+            f"different values while foreign publishers were on the topic (first {topic} at t = "
+            f"{time_from_nanoseconds(times[0]):g} s; {watch_graph.foreign_text()}): which copy is the "
+            f"run's cannot be told, so no results are written. {CONFLICT_ADVICE}", domain_id, running=True)
     # the loop runs from the first command on: time it from sample 1 (sample 0 waits for the graph)
     received = [s for s in stamps[1:] if s in rec.received_ns]
     wall = (rec.received_ns[received[-1]] - rec.received_ns[received[0]]) * 1e-9 if len(received) > 1 else 0.0
@@ -983,15 +1450,20 @@ def run_graph(scenario: Scenario, duration: float, out: Path, options: RunOption
     if options.mode == "lockstep" and plant_report and plant_report.get("lockstep_timeouts"):
         log(f"warning: the plant held its last command {plant_report['lockstep_timeouts']} times "
             "(lockstep timeouts): this run is not the deterministic one")
+    for line in watch_graph.summary_lines(rec):
+        log(line)
+    commands = command_accounting(processes, bag_path, options.namespace)
+    if commands.get("missing"):
+        log(f"warning: {format_commands(commands)}")
     metrics = compute_metrics(rows.data[:, 0], rows.data[:, 1], rows.data[:, 3], rows.data[:, 6],
                               scenario.window(duration), timing.control_period)
     graph = {"mode": options.mode, "steps_per_second": steps_per_second, "wall": wall,
              "graph_up": graph_up, "samples": len(stamps), "rows": int(rows.data.shape[0]),
-             "plant": plant_report}
+             "plant": plant_report, "status": "done", **graph_report, "commands": commands}
     if write:
         write_trajectory(out / "trajectory.csv", rows.data)
         write_metrics(out / "metrics.json", metrics)
-        (out / "graph.json").write_text(json.dumps(graph, indent=2) + "\n")
+        write_graph_report(out / "graph.json", graph)
         if latency is not None:
             (out / "latency.json").write_text(json.dumps(latency, indent=2) + "\n")
     return RunRecord(scenario, duration, rows, metrics, wall, steps_per_second, latency, out, graph_up,
@@ -1148,6 +1620,11 @@ def build_parser() -> argparse.ArgumentParser:
                              "so that the 1 kHz loop's wake-ups stay on one CPU")
     parser.add_argument("--no-bag", dest="bag", action="store_false",
                         help="do not record the run to DIR/run.mcap (the recorder is not started)")
+    parser.add_argument("--domain-id", default=None, metavar="ID|auto",
+                        help="ROS domain of the run's nodes (default: ROS_DOMAIN_ID, else 0); auto: the "
+                             f"first of {AUTO_DOMAIN_IDS.start}..{AUTO_DOMAIN_IDS.stop - 1} that no other "
+                             "bringup on this machine uses. bringup refuses (status 3) a domain that "
+                             "another graph uses")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return parser
 
@@ -1186,17 +1663,39 @@ def main(argv: list[str] | None = None) -> int:
                          stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority,
                          loop_cpu=args.loop_cpu, bag=args.bag)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
+    domain_lock = None
     try:
-        record = run_graph(scenario, duration, out, options, log=log, progress=not quiet)
+        if args.domain_id == "auto":
+            try:
+                owner = owner_text(os.getpid(), args.namespace, str(out))
+                domain_lock = claim_free_domain(AUTO_DOMAIN_IDS, owner,
+                                                start=os.getpid() % len(AUTO_DOMAIN_IDS))
+            except DomainBusy as error:
+                raise GraphConflict(f"--domain-id auto: {error}", -1, running=False) from None
+            os.environ["ROS_DOMAIN_ID"] = str(domain_lock.domain_id)
+            log(f"running on ROS_DOMAIN_ID {domain_lock.domain_id} (--domain-id auto)")
+        elif args.domain_id is not None:
+            try:
+                os.environ["ROS_DOMAIN_ID"] = str(parse_domain_id(args.domain_id))
+            except ValueError as error:
+                raise UnsupportedScenario(f"--domain-id: {error} (or auto)") from None
+        record = run_graph(scenario, duration, out, options, log=log, progress=not quiet,
+                           domain_lock=domain_lock)
     except Interrupted as error:
         print(f"bringup: {error}; stopped every node, wrote no results", file=sys.stderr)
         return 128 + error.signum
     except UnsupportedScenario as error:
         print(f"bringup: {error}", file=sys.stderr)
         return EXIT_USAGE
+    except GraphConflict as error:
+        print(f"bringup: {error}", file=sys.stderr)
+        return EXIT_CONFLICT
     except (BringupError, OSError) as error:
         print(f"bringup: {error}", file=sys.stderr)
         return EXIT_ERROR
+    finally:
+        if domain_lock is not None:
+            domain_lock.release()
     if not quiet:
         summary = format_summary(scenario.name, duration, record.metrics, record.wall, out).splitlines()
         written = ["trajectory.csv", "metrics.json", "graph.json"] + (

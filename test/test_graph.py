@@ -291,6 +291,10 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
         last = run.stderr.strip().splitlines()[-1]
         assert "node pendulum_sim exited with status -9" in last and "run.mcap" in last, last
         assert_no_process_left(run)
+    # every command the controller published (its own count, at its clean stop) is in the bag
+    commands = json.loads((run.out / "graph.json").read_text())["commands"]
+    assert commands["published"] is not None and commands["missing"] == 0, commands
+    assert "the bag holds all the" in last
     for node in ("pendulum_sim", "afsmc_controller"):  # FIFO asked for, and said how it went
         text = (run.out / "logs" / f"{node}.log").read_text(errors="replace")
         assert ("running with SCHED_FIFO priority 50" in text
