@@ -609,6 +609,7 @@ class GraphRecorder:
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.subscriptions["reference"] = self.node.create_subscription(
                 JointTrajectory, self.topic["reference"], self._on_reference, latched, raw=True)
+        self._publisher_count = {key: sub.get_publisher_count for key, sub in self.subscriptions.items()}
         self._JointState = JointState
         self.command_publisher = (self.node.create_publisher(JointState, self.topic["command"], stream_qos)
                                   if drive_commands else None)
@@ -620,9 +621,10 @@ class GraphRecorder:
 
     def shared(self, key: str) -> bool:
         """True while topic `key` may carry messages of a publisher that is not the run's."""
-        subscription = self.subscriptions.get(key)
-        return not self.owned.get(key, False) or (
-            subscription is not None and subscription.get_publisher_count() > 1)
+        if not self.owned.get(key, False):
+            return True
+        count = self._publisher_count.get(key)
+        return count is not None and count() > 1
 
     def _take(self, key: str, data: bytes, shared: bool,
               ordered: bool | None = None) -> tuple[int | None, str]:
@@ -811,7 +813,16 @@ class GraphWatch:
 
     def foreign_text(self) -> str:
         publishers = sorted({f"{e.node} on {e.topic}" for e in self.census.foreign.values()})
-        return "foreign publishers: " + (", ".join(publishers) if publishers else "none seen")
+        return "foreign publishers: " + (", ".join(publishers) if publishers
+                                         else "none seen (they left before bringup could name them)")
+
+    def foreign_hint(self, recording: Recording) -> str:
+        """A clause for an error message when messages of other publishers came ("" if none)."""
+        if not recording.foreign:
+            return ""
+        counts = ", ".join(f"{self.recorder.topic[k]} {n}" for k, n in sorted(recording.foreign.items()))
+        return (f" ({sum(recording.foreign.values())} messages of other publishers came meanwhile: {counts}; "
+                f"{self.foreign_text()}; another graph may share ROS_DOMAIN_ID {self.domain_id})")
 
     def report(self, recording: Recording) -> dict:
         """The graph.json entries: the domain, foreign publishers and what was kept out."""
@@ -1157,6 +1168,8 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from .node import EXIT_ANOTHER_PLANT
+
     timing = scenario.timing
     steps = timing.steps_for(duration)
     stamps = [timing.stamp_ns(k) for k in range(steps + 1)]
@@ -1189,6 +1202,11 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
             code = p.returncode()
             if code is not None:
                 reason = p.reason()
+                if watch_graph is not None:  # another graph, if that is why it ended
+                    watch_graph.review(running=loop_running, force=True)
+                if p.name == PLANT and code == EXIT_ANOTHER_PLANT and not loop_running:
+                    raise GraphConflict(f"node {p.name} refused to start: {reason} "
+                                        f"(log {p.log_path}). {CONFLICT_ADVICE}", domain_id, running=False)
                 raise NodeExited(f"node {p.name} exited with status {code} {what}"
                                  f" (log {p.log_path}{': ' + reason if reason else ''})", p.name)
 
@@ -1211,6 +1229,7 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
     recorder = None
     executor = None
     watch_graph: GraphWatch | None = None
+    loop_running = False  # from graph-up on
     started = time.monotonic()
     try:
         with SignalGuard() as guard:
@@ -1285,6 +1304,7 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
                     wait_for(list(processes), "waiting for the reference")
                     watch_graph.adopt()
                 graph_up = time.monotonic() - started
+                loop_running = True
                 log(f"graph up after {graph_up:.1f} s; running {duration:g} s in {options.mode} mode")
                 if recorder.command_publisher is not None:
                     recorder.start_driving()
@@ -1319,9 +1339,9 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
                                       else f"t = {time_from_nanoseconds(last_stamp):g} s")
                                 raise BringupError(f"the plant's time stopped at {at} "
                                                    f"for {options.stall_timeout:g} s")
-                        except BringupError:
+                        except BringupError as error:
                             watch_graph.review(running=True, force=True)  # another graph, if that is why
-                            raise
+                            raise BringupError(f"{error}{watch_graph.foreign_hint(rec)}") from None
                         last_answered = stamps[max(0, len(stamps) - 1 - delay_periods)]
                         if stamps[-1] in (rec.true_state if true_state else rec.joint_states) and (
                                 not need_controller or last_answered in rec.controller_state):

@@ -42,6 +42,13 @@ states of the periods the delay line took), so that the nodes can come up in any
 `duration` s of sim time (0: never) it publishes the last state, applies no more steps and
 idles.
 
+Until its first command the plant also looks for another node of its own fully qualified name
+on the domain (a second plant: the controller would answer both); if it finds one it logs why
+and exits with status 3 (EXIT_ANOTHER_PLANT) before it took a command, so that a plant started
+by hand next to a running graph goes away rather than re-publish t0 into it. This adds no wait
+to the start-up: the check runs on the re-publishing timer, and DDS discovery may take up to
+3 s to show a node that was there first. A plant that runs already keeps running.
+
 At exit (and on reaching the duration) the node logs one summary line that tools parse:
 "<steps> steps to t = <t> s; <n> lockstep timeouts, <n> ignored and <n> rejected commands;
 <rate> steps/s of wall time" (realtime adds "; command latency median <ms> ms, p99 <ms> ms,
@@ -98,6 +105,8 @@ NODE_NAME = "pendulum_sim"
 MODES = ("lockstep", "realtime")
 #: wall period of re-publishing t0 before the first command, and of the lockstep timeout check [s]
 WAIT_PERIOD = 0.1
+#: exit status of a plant that found another node of its name on the domain before it started
+EXIT_ANOTHER_PLANT = 3
 
 _MODEL_UNITS = {"a": "m", "b": "m", "d": "m", "D": "m", "m": "kg", "I": "kg m^2", "k": "N/m",
                 "zeta": "kg m^2/s", "mu": "N m", "g": "m/s^2", "omega": "rad/s"}
@@ -239,6 +248,7 @@ class PendulumSimNode(Node):
         self.commands_received = 0   # command messages received, whatever became of them
         self.started = False
         self.finished = False
+        self.refusal: str | None = None  # why the plant ended before its start, if it did
         self._start_wall = 0.0
         self._finish_wall = 0.0
         self._stamp_ns = self._timing.stamp_ns(0)  # the sample published last
@@ -469,6 +479,8 @@ class PendulumSimNode(Node):
         if self.finished:
             return
         if not self.started:
+            if self._another_plant():
+                return
             self._republish()  # the first sample again, until controller and reference are up
             return
         if self.mode == "lockstep" and not self._answered \
@@ -479,6 +491,20 @@ class PendulumSimNode(Node):
                 f"delta_l = {self.plant.delta_l} m ({self.timeouts} timeouts)",
                 throttle_duration_sec=5.0)
             self._step()
+
+    def _another_plant(self) -> bool:
+        """Before the start: if the graph lists this node's fully qualified name twice, log why
+        and end the node (status EXIT_ANOTHER_PLANT); return True then."""
+        me = (self.get_name(), self.get_namespace())
+        if sum(1 for node in self.get_node_names_and_namespaces() if node == me) < 2:
+            return False
+        name = f"{me[1].rstrip('/')}/{me[0]}"
+        self.refusal = (f"another node {name} is on ROS_DOMAIN_ID {self.context.get_domain_id()}: "
+                        "not starting (the controller would answer both plants); stop it, or run "
+                        "this one on a domain of its own (ROS_DOMAIN_ID)")
+        self.get_logger().fatal(self.refusal)
+        self.context.try_shutdown()  # run_node's spin loop ends; the node is torn down as on SIGINT
+        return True
 
     def summary(self) -> str:
         """Return the run's counters (and realtime latency figures) as one line."""
@@ -503,7 +529,14 @@ class PendulumSimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(PendulumSimNode, args)
+    made: list[PendulumSimNode] = []
+
+    def make() -> PendulumSimNode:
+        made.append(PendulumSimNode())
+        return made[-1]
+
+    status = run_node(make, args)
+    return EXIT_ANOTHER_PLANT if made and made[0].refusal else status
 
 
 if __name__ == "__main__":

@@ -28,7 +28,9 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   command stamped t_k, integrates one period, publishes t_k+1 (deterministic: the same numbers as
   `simulate`); realtime steps on a wall-clock timer with the newest command held. Before the
   first command it re-publishes t0 every 0.1 s, so the nodes can start in any order. A missing
-  lockstep command is held after `lockstep_timeout` (counted, warned): no deadlock. The
+  lockstep command is held after `lockstep_timeout` (counted, warned): no deadlock. A plant that
+  sees another node of its own name on the domain before its first command exits with status 3
+  (the controller would answer both). The
   `sensor.*` and `actuator.*` parameters model the rig (encoder counts, noise, delay, angle
   only; actuator range, rate and lag); default ideal.
 - **afsmc_controller** (`afsmc_controller/node.py`): one command per measurement, against the

@@ -267,7 +267,7 @@ def test_two_bringups_on_one_domain_never_both_claim_a_mixed_run(ros_env, tmp_pa
 def test_a_stray_plant_and_reference_make_bringup_refuse(ros_env, tmp_path):
     """A plant and a reference started by hand (in bringup's namespace) before bringup: bringup
     refuses with status 3 and names them and the domain, writes no results and leaves no
-    process behind (the stray nodes are the user's: they run on)."""
+    process behind (the stray nodes are the user's: bringup stops none of them)."""
     from node_harness import NodeProcess
 
     prefix = package_prefix(ros_env)
@@ -284,7 +284,9 @@ def test_a_stray_plant_and_reference_make_bringup_refuse(ros_env, tmp_path):
         with Bringup(ros_env, tmp_path / "run", "--duration", "20") as run:
             code = run.wait()
             assert_no_process_left(run)
-        assert plant.process.poll() is None and reference.process.poll() is None
+        # the stray reference runs on; the stray plant too, unless it saw bringup's own plant
+        # while it waited for a first command (then it refused: pendulum_sim's status 3)
+        assert reference.process.poll() is None and plant.process.poll() in (None, 3)
     assert code == 3, run.stderr[-3000:]
     line = run.stderr.strip().splitlines()[-1]
     domain = ros_env["ROS_DOMAIN_ID"]
@@ -319,7 +321,7 @@ def test_foreign_samples_stay_out_of_the_rows_of_a_lockstep_run(ros_env, tmp_pat
         states = probe.node.create_publisher(JointState, "/pendulum/controller_state", qos)
         measurements = probe.node.create_publisher(JointState, "/pendulum/joint_states", qos)
         heard = probe.listen(JointState, "/pendulum/joint_states", qos, raw=True)
-        sent = 0
+        sent, short_sent = 0, False
         deadline = time.monotonic() + RUN_TIMEOUT
         while run.process.poll() is None and time.monotonic() < deadline:
             probe.spin_for(0.2)
@@ -331,8 +333,9 @@ def test_foreign_samples_stay_out_of_the_rows_of_a_lockstep_run(ros_env, tmp_pat
                 if 0 <= stamp <= duration * 1e9:
                     states.publish(layout.encode(stamp, (9.0, 9.0, 9.0, 0.5, 9.0, 9.0), ()))
                     sent += 1
-            if sent == 2:
+            if not short_sent:
                 measurements.publish(b"\x00\x01\x00\x00")
+                short_sent = True
         code = run.wait()
         assert_no_process_left(run)
     assert code == 0, run.stderr[-3000:]
@@ -418,3 +421,85 @@ def test_a_killed_controller_says_how_many_of_its_commands_the_bag_holds(ros_env
     assert commands["received_by_plant"] == received and commands["in_bag"] == in_bag
     assert commands["missing"] == max(0, received - in_bag)
     assert in_bag > 1000
+
+
+def test_a_recorder_on_a_full_disk_is_reported_in_one_line(ros_env, tmp_path):
+    """The bag's file on a full device (run.mcap -> /dev/full): the recorder dies, and bringup
+    ends with status 1 and one line naming it and its reason, not a traceback fragment."""
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full on this machine")
+    package_prefix(ros_env)
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "run.mcap").symlink_to("/dev/full")
+    with Bringup(ros_env, out, "--duration", "5") as run:
+        code = run.wait()
+        assert_no_process_left(run)
+    assert code == 1, run.stderr[-2000:]
+    line = run.stderr.strip().splitlines()[-1]
+    assert line.startswith("bringup: node recorder exited with status"), line
+    assert "No space left on device" in line or "disk full" in line, line
+    assert "Traceback" not in run.stderr and "File \"" not in line
+    assert not (out / "trajectory.csv").exists()
+
+
+def test_a_second_plant_of_one_name_refuses_to_start(ros_env, tmp_path):
+    """Two plants /pendulum/pendulum_sim by hand, both waiting for a first command: one that
+    finds the other exits with status 3 and one line that says why (which one finds the other
+    first is up to discovery; a plant that runs already never checks)."""
+    from node_harness import NodeProcess
+
+    package_prefix(ros_env)
+    with NodeProcess("pendulum_sim", ros_env, tmp_path) as first:
+        deadline = time.monotonic() + 60
+        while "waiting for the first command" not in first.output() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        with NodeProcess("pendulum_sim", ros_env, tmp_path) as second:
+            deadline = time.monotonic() + 60
+            while first.process.poll() is None and second.process.poll() is None \
+                    and time.monotonic() < deadline:
+                time.sleep(0.1)
+            time.sleep(0.5)
+            ended = [p for p in (first, second) if p.process.poll() is not None]
+            texts = {p.name + str(id(p)): p.output() for p in ended}
+    assert ended, "neither plant refused within 60 s"
+    for plant in ended:
+        text = texts[plant.name + str(id(plant))]
+        assert plant.process.returncode == 3, text[-2000:]
+        fatal = [line for line in text.splitlines() if "[FATAL]" in line]
+        assert len(fatal) == 1 and ("another node /pendulum/pendulum_sim is on ROS_DOMAIN_ID "
+                                    f"{ros_env['ROS_DOMAIN_ID']}") in fatal[0], text[-2000:]
+        assert "Traceback" not in text and "received 0 commands" in text
+
+
+def test_a_reference_started_next_to_a_running_bringup_marks_the_run_corrupted(ros_env, tmp_path):
+    """A second /pendulum/orbit_reference started by hand while the loop runs: bringup ends with
+    status 3 saying what joined, writes no trajectory.csv or metrics.json, and closes the bag
+    whole; graph.json says so."""
+    from mcap.reader import make_reader
+    from node_harness import NodeProcess
+
+    package_prefix(ros_env)
+    with Bringup(ros_env, tmp_path / "run", "--duration", "600") as run:
+        plant_log = run.out / "logs" / "pendulum_sim.log"
+        deadline = time.monotonic() + RUN_TIMEOUT
+        while time.monotonic() < deadline and run.process.poll() is None and not (
+                plant_log.is_file() and "first command came" in plant_log.read_text(errors="replace")):
+            time.sleep(0.2)
+        assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+        time.sleep(1.0)
+        with NodeProcess("orbit_reference", ros_env, tmp_path, ["-p", "use_sim_time:=true"]):
+            code = run.wait()
+        assert_no_process_left(run)
+    assert code == 3, run.stderr[-2000:]
+    line = run.stderr.strip().splitlines()[-1]
+    assert ("the run is corrupted: a second node named /pendulum/orbit_reference joined "
+            f"ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}") in line, line
+    assert "run.mcap" in line
+    assert not (run.out / "trajectory.csv").exists() and not (run.out / "metrics.json").exists()
+    graph = json.loads((run.out / "graph.json").read_text())
+    assert graph["status"] == "corrupted"
+    assert graph["intruders"] == ["a second node named /pendulum/orbit_reference"]
+    with open(run.out / "run.mcap", "rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics.message_count > 1000  # closed whole
