@@ -563,7 +563,7 @@ class GraphRecorder:
 
     def __init__(self, namespace: str, nodes: Sequence[str], drive_commands: bool,
                  record_reference: bool, probe_commands: bool = False, record: bool = True,
-                 true_state: bool = False, stamps: Sequence[int] = ()) -> None:
+                 true_state: bool = False, *, stamps: Sequence[int]) -> None:
         import rclpy
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
