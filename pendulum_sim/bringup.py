@@ -1204,9 +1204,12 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
                 reason = p.reason()
                 if watch_graph is not None:  # another graph, if that is why it ended
                     watch_graph.review(running=loop_running, force=True)
-                if p.name == PLANT and code == EXIT_ANOTHER_PLANT and not loop_running:
-                    raise GraphConflict(f"node {p.name} refused to start: {reason} "
-                                        f"(log {p.log_path}). {CONFLICT_ADVICE}", domain_id, running=False)
+                if p.name == PLANT and code == EXIT_ANOTHER_PLANT and not loop_running \
+                        and watch_graph is not None:
+                    plant = fully_qualified(options.namespace, PLANT)
+                    raise GraphConflict(watch_graph.conflict_text(
+                        [f"{plant} (not started by this run: the run's own plant saw it and refused "
+                         f"to start, log {p.log_path})"], running=False), domain_id, running=False)
                 raise NodeExited(f"node {p.name} exited with status {code} {what}"
                                  f" (log {p.log_path}{': ' + reason if reason else ''})", p.name)
 
