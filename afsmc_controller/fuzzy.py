@@ -17,14 +17,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
+#: the largest |centre| [rad/s]: s stays within a few rad/s of 0 on any loop that tracks
+CENTRE_BOUND = 1.0e3
+
 
 def validate_centres(centres: Sequence[float]) -> tuple[float, ...]:
     """Return the rule centres [rad/s] as a tuple; raise ValueError unless finite and increasing."""
     values = tuple(float(c) for c in centres)
     if len(values) < 2:
         raise ValueError(f"need at least 2 fuzzy rule centres, got {len(values)}")
-    if not all(math.isfinite(c) for c in values):
-        raise ValueError(f"fuzzy rule centres must be finite, got {list(values)}")
+    if not all(math.isfinite(c) and abs(c) <= CENTRE_BOUND for c in values):
+        raise ValueError(f"fuzzy rule centres must be finite and within +-{CENTRE_BOUND} rad/s, "
+                         f"got {list(values)}")
     if any(b <= a for a, b in zip(values, values[1:])):
         raise ValueError(f"fuzzy rule centres must be strictly increasing, got {list(values)}")
     return values

@@ -112,6 +112,25 @@ class AfsmcConfig:
         "observer_bandwidth": (0.0, False),
     }
 
+    #: name -> the largest value that still means something on this loop (inclusive): far
+    #: beyond any tuning (lambda 1000 1/s is one control period's bandwidth at 1 kHz; bounds
+    #: of 1e4 rad/s^2 are about 100 times the pendulum's own drift along its orbits), so a
+    #: typo or a hostile live change is refused instead of saturating the output
+    UPPER_BOUNDS = {
+        "surface_slope": 1.0e3,
+        "reaching_rate": 1.0e4,
+        "adaptation_rate": 1.0e4,
+        "gain_margin": 100.0,
+        "boundary_layer": 1.0e3,
+        "uncertainty_bound": 1.0e4,
+        "disturbance_bound": 1.0e4,
+        "projection_bound": 1.0e4,
+        "control_period": 1.0,
+        "output_limit": 10.0,
+        "output_rate_limit": 1.0e3,
+        "observer_bandwidth": 1.0e5,
+    }
+
     def __post_init__(self) -> None:
         for name, (lower, inclusive) in self.BOUNDS.items():
             value = getattr(self, name)
@@ -122,6 +141,9 @@ class AfsmcConfig:
             if value < lower or (value == lower and not inclusive):
                 relation = ">=" if inclusive else ">"
                 raise ValueError(f"controller parameter {name} must be {relation} {lower}, got {value}")
+            if value > self.UPPER_BOUNDS[name]:
+                raise ValueError(f"controller parameter {name} must be <= "
+                                 f"{self.UPPER_BOUNDS[name]}, got {value}")
             object.__setattr__(self, name, float(value))
         if not isinstance(self.fuzzy_enabled, bool):
             raise TypeError(f"fuzzy_enabled must be true or false, got {self.fuzzy_enabled!r}")

@@ -188,7 +188,8 @@ def _gain_spec(name: str) -> ParameterSpec:
     if isinstance(default, bool):
         return ParameterSpec(name, "bool", default, unit, description)
     lower = AfsmcConfig.BOUNDS.get(name, (None, True))[0]
-    return ParameterSpec(name, "double", float(default), unit, description, minimum=lower)
+    return ParameterSpec(name, "double", float(default), unit, description, minimum=lower,
+                         maximum=AfsmcConfig.UPPER_BOUNDS.get(name))
 
 
 GAIN_NAMES = tuple(f.name for f in fields(AfsmcConfig))

@@ -4,33 +4,33 @@
 # test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
-    # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, inf]
+    # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, 1000.0]
     surface_slope: 10.0
-    # eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0) [rad/s^2], range [0.0, inf]
+    # eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0) [rad/s^2], range [0.0, 10000.0]
     reaching_rate: 0.5
-    # gamma of the adaptation law dP_hat/dt = gamma s Psi(s) (> 0) [1/s], range [0.0, inf]
+    # gamma of the adaptation law dP_hat/dt = gamma s Psi(s) (> 0) [1/s], range [0.0, 10000.0]
     adaptation_rate: 1.0
-    # H, bound of h_hat/h in [1/H, H] (>= 1), range [1.0, inf]
+    # H, bound of h_hat/h in [1/H, H] (>= 1), range [1.0, 100.0]
     gain_margin: 1.0
-    # thickness of the saturation sat(s / boundary_layer) (> 0) [rad/s], range [0.0, inf]
+    # thickness of the saturation sat(s / boundary_layer) (> 0) [rad/s], range [0.0, 1000.0]
     boundary_layer: 1.0
-    # F of |f_hat - f| <= F (>= 0) [rad/s^2], range [0.0, inf]
+    # F of |f_hat - f| <= F (>= 0) [rad/s^2], range [0.0, 10000.0]
     uncertainty_bound: 3.0
-    # P of |p| <= P (>= 0) [rad/s^2], range [0.0, inf]
+    # P of |p| <= P (>= 0) [rad/s^2], range [0.0, 10000.0]
     disturbance_bound: 2.5
     # centres of the fuzzy sets over s (at least 2, strictly increasing) [rad/s]
     centres: [-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0]
-    # bound of each |P_hat_r| (> 0) [rad/s^2], range [0.0, inf]
+    # bound of each |P_hat_r| (> 0) [rad/s^2], range [0.0, 10000.0]
     projection_bound: 20.0
     # false gives the baseline SMC (p_hat = 0, no adaptation)
     fuzzy_enabled: true
-    # step of the adaptation law's integration (> 0, at most half of watchdog_timeout) [s], range [0.0, inf]
+    # step of the adaptation law's integration (> 0, at most half of watchdog_timeout) [s], range [0.0, 1.0]
     control_period: 0.001
-    # range of the command, |delta_l| <= output_limit (> 0) [m], range [0.0, inf]
+    # range of the command, |delta_l| <= output_limit (> 0) [m], range [0.0, 10.0]
     output_limit: 1.0
-    # bound of |d delta_l / dt| (>= 0, 0: no rate limit) [m/s], range [0.0, inf]
+    # bound of |d delta_l / dt| (>= 0, 0: no rate limit) [m/s], range [0.0, 1000.0]
     output_rate_limit: 0.0
-    # bandwidth of the rate observer used when a measurement has no velocity (> 0, times control_period < 1) [rad/s], range [0.0, inf]
+    # bandwidth of the rate observer used when a measurement has no velocity (> 0, times control_period < 1) [rad/s], range [0.0, 100000.0]
     observer_bandwidth: 100.0
     nominal:
       # nominal model a of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start

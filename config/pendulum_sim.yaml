@@ -72,13 +72,13 @@
     publish_true_state: false
     # with publish_true_state, the run starts only once this many subscriptions have also met true_state (>= 0), range [0, inf], read-only after start
     wait_for_true_state_subscribers: 0
-    # wall time to wait for the command of a sample before holding the last one (> 0) [s], range [0.0, inf]
+    # wall time to wait for the command of a sample before holding the last one (> 0) [s], range [0.0, 3600.0]
     lockstep_timeout: 1.0
-    # lockstep pacing: sim seconds per wall second (0: as fast as possible), range [0.0, inf]
+    # lockstep pacing: sim seconds per wall second (0: as fast as possible), range [0.0, 1000.0]
     real_time_factor: 0.0
     # sim time after which the plant stops stepping and idles (0: forever) [s], range [0.0, inf]
     duration: 0.0
-    # sim time between two /clock messages (0: at every sample; the samples' own stamps never depend on it) [s], range [0.0, inf]
+    # sim time between two /clock messages (0: at every sample; the samples' own stamps never depend on it) [s], range [0.0, 3600.0]
     clock_period: 0.0
     # joint named in joint_states, read-only after start
     joint_name: "pendulum"

@@ -189,6 +189,14 @@ def drift(phi: Any, phi_dot: Any, t: Any, c: ModelCoefficients,
             - c.gravity * xp.sin(phi))
 
 
+#: the largest |bias| and |amplitude| of p(t) [rad/s^2]: about 100 times the pendulum's own
+#: drift along its orbits (~1e2 rad/s^2); the bound only stops absurd values
+DISTURBANCE_BOUND = 1.0e4
+#: the largest disturbance frequency [rad/s]: above the 1 kHz loop's Nyquist frequency
+#: (3142 rad/s), which no sampled loop can see anyway
+DISTURBANCE_FREQUENCY_BOUND = 1.0e4
+
+
 @dataclass(frozen=True)
 class Disturbance:
     """The disturbance p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2] of Eq. (2).
@@ -215,6 +223,12 @@ class Disturbance:
             object.__setattr__(self, f.name, float(value))
         if self.frequency < 0.0:
             raise ValueError(f"disturbance frequency must be >= 0 rad/s, got {self.frequency}")
+        for name, bound, unit in (("bias", DISTURBANCE_BOUND, "rad/s^2"),
+                                  ("amplitude", DISTURBANCE_BOUND, "rad/s^2"),
+                                  ("frequency", DISTURBANCE_FREQUENCY_BOUND, "rad/s")):
+            if abs(getattr(self, name)) > bound:
+                raise ValueError(f"disturbance {name} must be within +-{bound} {unit}, "
+                                 f"got {getattr(self, name)}")
 
     @property
     def bound(self) -> float:

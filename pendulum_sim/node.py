@@ -175,16 +175,16 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "also met true_state (>= 0)", minimum=0, read_only=True),
     ParameterSpec("lockstep_timeout", "double", 1.0, "s",
                   "wall time to wait for the command of a sample before holding the last one (> 0)",
-                  minimum=0.0),
+                  minimum=0.0, maximum=3600.0),
     ParameterSpec("real_time_factor", "double", 0.0, "",
                   "lockstep pacing: sim seconds per wall second (0: as fast as possible)",
-                  minimum=0.0),
+                  minimum=0.0, maximum=1000.0),
     ParameterSpec("duration", "double", 0.0, "s",
                   "sim time after which the plant stops stepping and idles (0: forever)",
                   minimum=0.0),
     ParameterSpec("clock_period", "double", 0.0, "s",
                   "sim time between two /clock messages (0: at every sample; the samples' own "
-                  "stamps never depend on it)", minimum=0.0),
+                  "stamps never depend on it)", minimum=0.0, maximum=3600.0),
     ParameterSpec("joint_name", "string", "pendulum", "", "joint named in joint_states",
                   read_only=True),
     ParameterSpec("actuator_name", "string", "string_actuator", "",
@@ -209,6 +209,11 @@ def plant_config_from(values: dict) -> PlantConfig:
         actuator=ActuatorConfig(**group(values, "actuator")))
 
 
+#: live parameter -> its largest value: an hour of wall time to wait for a command, a
+#: thousand sim seconds per wall second, an hour of sim time between two /clock messages
+_LIVE_MAXIMA = {"lockstep_timeout": 3600.0, "real_time_factor": 1000.0, "clock_period": 3600.0}
+
+
 def _check_live(values: dict) -> None:
     check_finite({name: values[name] for name in _LIVE})
     if values["lockstep_timeout"] <= 0.0:
@@ -216,6 +221,9 @@ def _check_live(values: dict) -> None:
     for name in ("real_time_factor", "duration", "clock_period"):
         if values[name] < 0.0:
             raise ValueError(f"{name} must be >= 0, got {values[name]}")
+    for name, maximum in _LIVE_MAXIMA.items():
+        if values[name] > maximum:
+            raise ValueError(f"{name} must be <= {maximum}, got {values[name]}")
 
 
 class PendulumSimNode(Node):

@@ -205,9 +205,10 @@ def _params_files(tmp_path: Path) -> dict[str, Path]:
     return files
 
 
-def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
+def _classes(hostile: Hostile, start_node, refusals: list) -> dict[str, tuple]:
     """Hostile class -> (what starts with the graph, what starts once its loop runs (with a
-    schedule of messages), the counters that must rise)."""
+    schedule of messages), the counters that must rise). Live parameter changes append
+    (node, name, value, accepted, reason) to `refusals`."""
     def foreign_clock(schedule: Schedule) -> None:
         clock = hostile.publisher("clock")
         schedule.every("clock t = 0", 0.1, lambda: hostile.raw(clock, clock_message(0)))
@@ -263,6 +264,30 @@ def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
             return True
         schedule.every("bad windows", 0.05, one)
 
+    def parameter_extremes(schedule: Schedule) -> None:
+        # a careless user's live changes of every node, each of which must be refused with a
+        # reason: then the loop takes nothing of them and still equals simulate
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+        extremes = {
+            "afsmc_controller": [("surface_slope", 1e300), ("reaching_rate", math.inf),
+                                 ("adaptation_rate", math.nan), ("boundary_layer", -1.0),
+                                 ("output_limit", 1e308), ("control_period", 1e6),
+                                 ("centres", [1e300, 1e301]), ("centres", [2.0, 1.0])],
+            "orbit_reference": [("amplitude", 1e308), ("frequency", 1e12)],
+            "pendulum_sim": [("disturbance.amplitude", 1e308), ("disturbance.frequency", 1e300),
+                             ("lockstep_timeout", 1e300), ("real_time_factor", -1.0)],
+        }
+        for node_name, changes in extremes.items():
+            client = AsyncParameterClient(hostile.node, f"/pendulum/{node_name}")
+            hostile.spin_until(client.services_are_ready, 30.0,
+                               f"{node_name}'s parameter services")
+            for name, value in changes:
+                future = client.set_parameters([Parameter(name, value=value)])
+                hostile.spin_until(future.done, 30.0, f"{node_name} answering {name}")
+                result = future.result().results[0]
+                refusals.append((node_name, name, value, result.successful, result.reason))
+
     def nothing() -> None:
         pass
     return {"foreign_clock": (nothing, foreign_clock, ()),
@@ -270,11 +295,12 @@ def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
                                  ("rejected_window_foreign",)),
             "stray_joint_states": (nothing, stray_joint_states, ("rejected_foreign",)),
             "raw_bytes": (nothing, raw_bytes, ("rejected_layout", "rejected_windows")),
-            "bad_windows": (nothing, bad_windows, ("rejected_windows",))}
+            "bad_windows": (nothing, bad_windows, ("rejected_windows",)),
+            "parameter_extremes": (nothing, parameter_extremes, ())}
 
 
 @pytest.mark.parametrize("hostile_class", ["foreign_clock", "second_reference", "stray_joint_states",
-                                           "raw_bytes", "bad_windows"])
+                                           "raw_bytes", "bad_windows", "parameter_extremes"])
 def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_path, hostile_class):
     from sensor_msgs.msg import JointState
 
@@ -297,7 +323,8 @@ def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_pat
                                                    ["--params-file", str(files[key]), *extra]))
             nodes[key] = node
             return node
-        before, setup, rising = _classes(hostile, start_node)[hostile_class]
+        refusals: list[tuple] = []
+        before, setup, rising = _classes(hostile, start_node, refusals)[hostile_class]
         start_node("pendulum_sim")
         start_node("afsmc_controller")
         before()
@@ -321,6 +348,9 @@ def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_pat
         print(f"{hostile_class}: sent {schedule.sent}; controller_state {counters}")
         for name in rising:
             assert final[name] > 0, (name, counters)
+        for node_name, name, value, accepted, reason in refusals:
+            print(f"  {node_name} {name} := {value}: {reason}")
+            assert not accepted and reason, (node_name, name, value)
         # the plant stepped on every sample's own answer (no timeout: no answer went missing)
         assert nodes["pendulum_sim"].stop(signal.SIGINT) == 0
         assert " 0 lockstep timeouts" in nodes["pendulum_sim"].output()
