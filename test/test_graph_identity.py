@@ -424,23 +424,23 @@ def test_a_killed_controller_says_how_many_of_its_commands_the_bag_holds(ros_env
 
 
 def test_a_recorder_on_a_full_disk_is_reported_in_one_line(ros_env, tmp_path):
-    """The bag's file on a full device (run.mcap -> /dev/full): the recorder dies, and bringup
-    ends with status 1 and one line naming it and its reason, not a traceback fragment."""
-    if not os.path.exists("/dev/full"):
-        pytest.skip("no /dev/full on this machine")
+    """The run's directory on a small disk (an 8 MiB tmpfs; root only) that a 20 s run fills:
+    the recorder stops on its own with the bag finished, and bringup ends with status 1 and one
+    line that names it and says disk full, not a traceback fragment."""
+    from test_bag_faults import _tmpfs
+
     package_prefix(ros_env)
-    out = tmp_path / "run"
-    out.mkdir()
-    (out / "run.mcap").symlink_to("/dev/full")
-    with Bringup(ros_env, out, "--duration", "5") as run:
-        code = run.wait()
-        assert_no_process_left(run)
-    assert code == 1, run.stderr[-2000:]
-    line = run.stderr.strip().splitlines()[-1]
-    assert line.startswith("bringup: node recorder exited with status"), line
-    assert "No space left on device" in line or "disk full" in line, line
-    assert "Traceback" not in run.stderr and "File \"" not in line
-    assert not (out / "trajectory.csv").exists()
+    with _tmpfs(tmp_path / "disk", "8m") as disk:
+        out = disk / "run"
+        with Bringup(ros_env, out, "--duration", "20") as run:
+            code = run.wait()
+            assert_no_process_left(run)
+        assert code == 1, run.stderr[-2000:]
+        line = run.stderr.strip().splitlines()[-1]
+        assert line.startswith("bringup: node recorder exited with status"), line
+        assert "disk full" in line, line
+        assert "Traceback" not in run.stderr and "File \"" not in line
+        assert not (out / "trajectory.csv").exists()
 
 
 def test_a_second_plant_of_one_name_refuses_to_start(ros_env, tmp_path):
