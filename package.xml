@@ -22,6 +22,12 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- ensemble: progress bar; members on a dask.distributed cluster (Debian/Ubuntu's package
+       python3-distributed; rosdep's base python.yaml has no key for it yet, pip installs it from
+       requirements.txt) -->
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

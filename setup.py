@@ -8,6 +8,7 @@ PACKAGE = "afsmc_pendulum"
 
 CONSOLE_SCRIPTS = [
     "simulate = pendulum_sim.simulate_cli:main",
+    "ensemble = pendulum_ensemble.cli:main",
     "pendulum_sim = pendulum_sim.node:main",
     "afsmc_controller = afsmc_controller.node:main",
     "orbit_reference = upo_planner.reference_node:main",
@@ -25,12 +26,13 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["pendulum_sim*", "afsmc_controller*", "upo_planner*",
-                                   "pendulum_bag*"]),
+                                   "pendulum_bag*", "pendulum_ensemble*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/config/ensembles", glob("config/ensembles/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
     ],
     install_requires=["setuptools"],

@@ -36,8 +36,9 @@ The defaults that the paper leaves open, and why:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields, replace
+from types import SimpleNamespace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -311,12 +312,35 @@ def limit_output(delta_l: float, previous: float, config: AfsmcConfig) -> float:
 
 
 class BatchAfsmcController:
-    """N AFSMC loops on numpy arrays of shape (N,), one nominal model and one config for all."""
+    """N AFSMC loops on numpy arrays of shape (N,), one nominal model for all.
 
-    def __init__(self, size: int, config: AfsmcConfig | None = None,
+    `config` is one AfsmcConfig for every loop or a sequence of N, one per loop (they may differ
+    in every setting but the rule centres and the control period). Each loop does what
+    `AfsmcController.step` does with ideal sensing, in the same arithmetic: a loop whose inputs
+    are not finite (or whose law overflows) holds its last command and is counted in `rejected`;
+    the output is limited in rate and range, and while it is limited the loop's adaptation is
+    frozen.
+    """
+
+    #: settings that may differ from loop to loop (the others must be shared)
+    PER_LOOP = ("surface_slope", "reaching_rate", "adaptation_rate", "gain_margin", "boundary_layer",
+                "uncertainty_bound", "disturbance_bound", "projection_bound", "fuzzy_enabled",
+                "output_limit", "output_rate_limit")
+
+    def __init__(self, size: int, config: AfsmcConfig | Sequence[AfsmcConfig] | None = None,
                  nominal: PendulumParameters | None = None) -> None:
         self.size = int(size)
-        self.config = config or AfsmcConfig()
+        configs = [config or AfsmcConfig()] if isinstance(config, (AfsmcConfig, type(None))) \
+            else list(config)
+        if len(configs) not in (1, self.size):
+            raise ValueError(f"need one controller config or {self.size}, got {len(configs)}")
+        self.config = configs[0]
+        for other in configs[1:]:
+            if (other.centres, other.control_period) != (self.config.centres, self.config.control_period):
+                raise ValueError("the loops of a batch must share the rule centres and the control period")
+        #: each PER_LOOP setting: a plain value where every loop has the same, else an array (N,)
+        self.settings = SimpleNamespace(**{
+            name: _shared_or_array([getattr(c, name) for c in configs]) for name in self.PER_LOOP})
         self.nominal = nominal or PendulumParameters()
         self._coefficients: ModelCoefficients = self.nominal.coefficients()
         self.h_hat = self._coefficients.input_gain
@@ -325,30 +349,75 @@ class BatchAfsmcController:
         self.reset()
 
     def reset(self) -> None:
+        """Restart every loop from P_hat = 0 and a zero command."""
         self.adaptive_vector = np.zeros((self.size, self.partition.size))
+        self.last_command = np.zeros(self.size)
+        self.rejected = np.zeros(self.size, dtype=np.int64)
 
     def step(self, t: float, phi: np.ndarray, phi_dot: np.ndarray,
              phi_d: Any, phi_dot_d: Any, phi_ddot_d: Any) -> dict[str, np.ndarray]:
-        """`AfsmcController.step` for N loops; returns the signals as a dict of arrays."""
-        config = self.config
+        """`AfsmcController.step` for N loops; returns the signals as a dict of arrays: delta_l,
+        u, u_hat, gain, s, p_hat, limited, accepted (NaN signals where a loop was rejected)."""
+        settings = self.settings
         xp: MathBackend = ARRAY_MATH
-        error = phi - phi_d
-        error_rate = phi_dot - phi_dot_d
-        s = sliding_surface(error, error_rate, config.surface_slope)
-        P_hat = self.adaptive_vector
-        if config.fuzzy_enabled:
-            r, w = self.partition.bracket_batch(s)
+        with np.errstate(all="ignore"):  # a diverging loop overflows; it is rejected below
+            inputs_finite = np.isfinite(t + phi + phi_dot + phi_d + phi_dot_d + phi_ddot_d)
+            error = phi - phi_d
+            error_rate = phi_dot - phi_dot_d
+            s = sliding_surface(error, error_rate, settings.surface_slope)
+            P_hat = self.adaptive_vector
+            fuzzy = settings.fuzzy_enabled
             rows = self._rows
-            p_hat = (1.0 - w) * P_hat[rows, r] + w * P_hat[rows, r + 1]
-        else:
-            p_hat = np.zeros(self.size)
-        f_hat = drift(phi, phi_dot, t, self._coefficients, xp)
-        u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, config.surface_slope, self.h_hat)
-        gain = switching_gain(p_hat, u_hat, config, self.h_hat)
-        u = u_hat - gain * np.clip(s / config.boundary_layer, -1.0, 1.0)
-        if config.fuzzy_enabled:
-            rate = config.adaptation_rate * s * config.control_period
-            bound = config.projection_bound
-            P_hat[rows, r] = np.clip(P_hat[rows, r] + rate * (1.0 - w), -bound, bound)
-            P_hat[rows, r + 1] = np.clip(P_hat[rows, r + 1] + rate * w, -bound, bound)
-        return {"delta_l": -u, "u": u, "u_hat": u_hat, "gain": gain, "s": s, "p_hat": p_hat}
+            if fuzzy is False:
+                p_hat = np.zeros(self.size)
+            else:
+                r, w = self.partition.bracket_batch(s)
+                p_hat = (1.0 - w) * P_hat[rows, r] + w * P_hat[rows, r + 1]
+                if fuzzy is not True:
+                    p_hat = np.where(fuzzy, p_hat, 0.0)
+            f_hat = drift(phi, phi_dot, t, self._coefficients, xp)
+            u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, settings.surface_slope,
+                                       self.h_hat)
+            gain = switching_gain(p_hat, u_hat, settings, self.h_hat)
+            u = u_hat - gain * np.clip(s / settings.boundary_layer, -1.0, 1.0)
+            accepted = inputs_finite & np.isfinite(s + u)
+            delta_l = np.where(accepted, limit_output_batch(-u, self.last_command, settings,
+                                                            self.config.control_period),
+                               self.last_command)
+        limited = accepted & (delta_l != -u)
+        if fuzzy is not False:
+            adapt = accepted & ~limited
+            if fuzzy is not True:
+                adapt &= fuzzy
+            rate = settings.adaptation_rate * s * self.config.control_period
+            bound = settings.projection_bound
+            low, high = P_hat[rows, r], P_hat[rows, r + 1]
+            P_hat[rows, r] = np.where(adapt, np.clip(low + rate * (1.0 - w), -bound, bound), low)
+            P_hat[rows, r + 1] = np.where(adapt, np.clip(high + rate * w, -bound, bound), high)
+        self.rejected += ~accepted
+        self.last_command = delta_l
+        if not accepted.all():
+            s, p_hat, u_hat, gain = (np.where(accepted, x, np.nan) for x in (s, p_hat, u_hat, gain))
+            u = np.where(accepted, u, -delta_l)
+        return {"delta_l": delta_l, "u": u, "u_hat": u_hat, "gain": gain, "s": s, "p_hat": p_hat,
+                "limited": limited, "accepted": accepted}
+
+
+def limit_output_batch(delta_l: np.ndarray, previous: np.ndarray, settings: Any,
+                       control_period: float) -> np.ndarray:
+    """`limit_output` for N loops: `settings.output_rate_limit` and `.output_limit` are plain
+    values or arrays (N,) (a rate limit of 0 means none)."""
+    rate_limit = settings.output_rate_limit
+    if np.any(rate_limit > 0.0):
+        step = rate_limit * control_period
+        clipped = np.clip(delta_l, previous - step, previous + step)
+        delta_l = clipped if np.all(rate_limit > 0.0) else np.where(rate_limit > 0.0, clipped, delta_l)
+    return np.clip(delta_l, -settings.output_limit, settings.output_limit)
+
+
+def _shared_or_array(values: list) -> Any:
+    """Return the value all loops share, or the values as an array (N,) where they differ."""
+    first = values[0]
+    if all(value == first for value in values):
+        return first
+    return np.array(values, dtype=bool if isinstance(first, bool) else float)

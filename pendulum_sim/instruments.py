@@ -22,9 +22,11 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any, NamedTuple
+
+import numpy as np
 
 
 def _number(owner: str, name: str, value: Any, minimum: float = 0.0) -> float:
@@ -178,3 +180,42 @@ class Actuator:
         move = self._gain * (target - self.position)
         self.position += min(max(move, -self._max_step), self._max_step)
         return self.position
+
+
+class BatchActuator:
+    """`Actuator` for N pendulums at once, each with its own ActuatorConfig (or one for all):
+    the same steps in the same arithmetic, on arrays of shape (N,)."""
+
+    def __init__(self, configs: ActuatorConfig | Sequence[ActuatorConfig], size: int,
+                 period: float) -> None:
+        configs = [configs] * size if isinstance(configs, ActuatorConfig) else list(configs)
+        if len(configs) != size:
+            raise ValueError(f"need {size} actuator configs, got {len(configs)}")
+        self.size = size
+        singles = [Actuator(config, period) for config in configs]
+        limits = np.array([config.range_limit for config in configs])
+        #: |delta_l| reachable per pendulum [m] (inf where unlimited)
+        self.range_limit = np.where(limits > 0.0, limits, np.inf)
+        self._gain = np.array([single._gain for single in singles])
+        self._max_step = np.array([single._max_step for single in singles])
+        #: pendulums whose actuator has no dynamics: the position is exactly the clipped command
+        self._ideal = (self._gain == 1.0) & (self._max_step == math.inf)
+        self._all_ideal = bool(self._ideal.all())
+        self.reset()
+
+    def reset(self) -> None:
+        self.position = np.zeros(self.size)
+
+    def advance(self, command: np.ndarray) -> np.ndarray:
+        """Move one control period towards `command` [m]; return the positions held next [m]."""
+        target = np.clip(command, -self.range_limit, self.range_limit)
+        if self._all_ideal:
+            self.position = target
+            return target
+        move = np.clip(self._gain * (target - self.position), -self._max_step, self._max_step)
+        self.position = np.where(self._ideal, target, self.position + move)
+        return self.position
+
+    def saturated(self, command: np.ndarray) -> np.ndarray:
+        """Return which pendulums' `command` [m] lies beyond their actuator's range."""
+        return np.abs(command) > self.range_limit

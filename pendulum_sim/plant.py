@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .instruments import Actuator, ActuatorConfig, Measurement, Sensor, SensorConfig
+from .instruments import Actuator, ActuatorConfig, BatchActuator, Measurement, Sensor, SensorConfig
 from .integrator import integrate_batch, integrate_scalar
 from .model import Disturbance, ModelCoefficients, PendulumParameters
 
@@ -169,7 +169,10 @@ class BatchPendulumPlant:
 
     def __init__(self, parameters: Sequence[PendulumParameters], initial_states: np.ndarray,
                  disturbances: Sequence[Disturbance] | None = None,
-                 timing: Timing | None = None) -> None:
+                 timing: Timing | None = None,
+                 actuators: ActuatorConfig | Sequence[ActuatorConfig] | None = None) -> None:
+        """`actuators`: the rig's actuator of every pendulum (one for all, or one each); None or
+        an ideal one: the command reaches the pendulum as it is."""
         states = np.asarray(initial_states, dtype=float)
         if states.ndim != 2 or states.shape[1] != 2 or states.shape[0] != len(parameters):
             raise ValueError(f"initial_states must have shape ({len(parameters)}, 2), got {states.shape}")
@@ -183,6 +186,10 @@ class BatchPendulumPlant:
         self._coefficients = ModelCoefficients.stack(list(parameters))
         self._disturbance = Disturbance.stack(disturbances)
         self._initial = states.copy()
+        if isinstance(actuators, ActuatorConfig) and actuators == ActuatorConfig():
+            actuators = None
+        self.actuator = (BatchActuator(actuators, self.size, self.timing.control_period)
+                         if actuators is not None else None)
         self.reset()
 
     def reset(self) -> None:
@@ -190,6 +197,9 @@ class BatchPendulumPlant:
         self.phi = self._initial[:, 0].copy()
         self.phi_dot = self._initial[:, 1].copy()
         self.delta_l = np.zeros(self.size)
+        self.applied = np.zeros(self.size)
+        if self.actuator is not None:
+            self.actuator.reset()
 
     @property
     def time(self) -> float:
@@ -203,9 +213,11 @@ class BatchPendulumPlant:
         self.delta_l = command.copy()
 
     def update(self) -> tuple[float, np.ndarray, np.ndarray]:
-        """Integrate one control period for every pendulum; return (t, phi, phi_dot)."""
+        """Move the actuators towards the held commands, integrate one control period for every
+        pendulum with their positions held; return (t, phi, phi_dot)."""
+        self.applied = self.actuator.advance(self.delta_l) if self.actuator is not None else self.delta_l
         self.phi, self.phi_dot = integrate_batch(
             self.phi, self.phi_dot, self.time, self.timing.integration_step, self.timing.substeps,
-            -self.delta_l, self._coefficients, self._disturbance)
+            -self.applied, self._coefficients, self._disturbance)
         self.step_index += 1
         return self.time, self.phi, self.phi_dot
