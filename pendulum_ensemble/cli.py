@@ -192,7 +192,8 @@ def _run(args, spec, scenarios, members, out, metric, threshold, bound, map_axes
 
     show = not (args.quiet or args.no_progress)
     bar = tqdm(total=len(members), unit="member", file=sys.stderr, disable=None if show else True,
-               smoothing=0.1, dynamic_ncols=True)
+               smoothing=0.1, bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} members "
+               "[{elapsed}<{remaining}, {rate_fmt}]")
     plan = {}
 
     def planned(chunks) -> None:
@@ -200,9 +201,11 @@ def _run(args, spec, scenarios, members, out, metric, threshold, bound, map_axes
 
     member_steps = sum(s.timing.steps_for(spec.duration or s.duration) + 1
                        for s in (scenarios[m.scenario] for m in members))
+    done = [0]
 
-    def progress(done: int) -> None:
-        bar.update(done * len(members) / member_steps)
+    def progress(steps: int) -> None:
+        done[0] += steps
+        bar.update(min(len(members), done[0] * len(members) / member_steps) - bar.n)
 
     how = (f"dask scheduler {args.scheduler}" if args.scheduler else
            f"{args.workers} local processes" if args.workers > 1 else "in-process")
@@ -243,8 +246,8 @@ def format_summary(summary: dict, out: Path) -> str:
                 f"{threshold:g}, {g['diverged']} diverged, {g['limited']} limited")
         if "largest_scale_factor_under_threshold" in g:
             factor = g["largest_scale_factor_under_threshold"]
-            line += ", every plant within a factor " + ("n/a" if factor is None else f"{factor:.3g}")
-            line += " kept under it"
+            line += (", no plant kept under it" if factor is None else
+                     f", every plant within a factor {factor:.3g} kept under it")
         lines.append(line)
     for pair in summary["afsmc_vs_smc"]:
         share = pair["share_afsmc_lower"]

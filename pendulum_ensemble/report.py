@@ -314,43 +314,82 @@ def robustness_map(plt, spec, scenarios, members, results, metric, threshold, ax
                 fig.colorbar(mesh, ax=ax, label=f"{metric} [{METRIC_UNITS[metric]}]")
             ax.set_xlabel(_label(axes[0]))
             ax.set_ylabel(_label(axes[1]))
-            if _log_axis(spec, axes[0]):
-                ax.set_xscale("log")
-            if _log_axis(spec, axes[1]):
-                ax.set_yscale("log")
+            own = _scenario_value(scenarios[scenario], axes[0]), _scenario_value(scenarios[scenario], axes[1])
+            if None not in own:
+                ax.plot(*own, "+", color="red", ms=12, mew=2)
+            _axis_scales(ax, spec, axes[0], axes[1])
+        grid_axes[r][0].annotate("+: the scenario's own plant", (0.02, 0.02), xycoords="axes fraction",
+                                 color="red", fontsize=8)
     return fig
 
 
+def _scenario_value(scenario: Scenario, name: str) -> float | None:
+    """The value of a scale quantity in the scenario itself (its parameter_scale, default 1)."""
+    q = quantity(name)
+    if q.kind != "scale":
+        return None
+    return float(((scenario.spec.get("plant") or {}).get("parameter_scale") or {}).get(q.target, 1.0))
+
+
+def _axis_scales(ax, spec: EnsembleSpec, x: str | None, y: str | None) -> None:
+    """Log scales where the grid is geometric, ticks as plain numbers."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    plain = FuncFormatter(lambda value, _: f"{value:g}")
+    for name, axis, set_scale in ((x, ax.xaxis, ax.set_xscale), (y, ax.yaxis, ax.set_yscale)):
+        if name is not None and _log_axis(spec, name):
+            set_scale("log")
+            values = next(a.values for a in spec.grid if a.name == name)
+            axis.set_major_formatter(plain)
+            axis.set_minor_formatter(plain if max(values) / min(values) < 20 else NullFormatter())
+            axis.set_tick_params(which="minor", labelsize=7)
+
+
+def _colours(plt, scenarios) -> dict[str, Any]:
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    return {name: cycle[k % len(cycle)] for k, name in enumerate(scenarios)}
+
+
+def _metric_values(results: MemberResults, metric: str) -> np.ndarray:
+    """The metric per member as written (a diverged member keeps its figure), +inf where null."""
+    values = results.columns[metric].astype(float)
+    return np.where(np.isnan(values), np.inf, values)
+
+
 def sweep(plt, spec, scenarios, members, results, metric, threshold, name):
-    """The metric and the rms command over one grid quantity, a line per scenario and law."""
-    score = _score(results, metric)
+    """The metric and the rms command over one grid quantity, a line per scenario and law
+    (medians over the members at each value; x: a median member that diverged)."""
+    values_of = _metric_values(results, metric)
+    diverged = results.columns["diverged"]
     command = results.columns["rms_command"].astype(float)
     values = next(a.values for a in spec.grid if a.name == name)
+    colours = _colours(plt, scenarios)
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 7.0), sharex=True, constrained_layout=True)
     for (scenario, controller), indices in _groups(scenarios, members).items():
         per_value: dict[float, list[int]] = defaultdict(list)
         for i in indices:
             per_value[members[i].settings[name]].append(i)
         xs = [v for v in values if v in per_value]
-        med = np.array([np.median(score[per_value[v]]) for v in xs])
+        med = np.array([np.median(values_of[per_value[v]]) for v in xs])
+        lost = np.array([np.median(diverged[per_value[v]]) > 0.5 for v in xs])
         cmd = np.array([np.median(command[per_value[v]]) for v in xs])
         style = "-" if controller == "AFSMC" else "--"
-        line, = top.plot(xs, np.where(np.isfinite(med), med, np.nan), style, marker="o", ms=3,
-                         label=f"{scenario} {controller}")
-        lost = [x for x, m in zip(xs, med) if not np.isfinite(m)]
-        if lost:
-            top.plot(lost, [threshold * 20] * len(lost), "x", color=line.get_color(), ms=8)
-        bottom.plot(xs, cmd * 1e3, style, marker="o", ms=3, color=line.get_color())
+        colour = colours[scenario]
+        top.plot(xs, np.where(np.isfinite(med), med, np.nan), style, marker="o", ms=3, color=colour,
+                 label=f"{scenario} {controller}")
+        if lost.any():
+            top.plot(np.array(xs)[lost], np.where(np.isfinite(med[lost]), med[lost], np.nan), "x",
+                     color=colour, ms=9)
+        bottom.plot(xs, cmd * 1e3, style, marker="o", ms=3, color=colour)
     top.axhline(threshold, color="grey", lw=0.8, ls=":")
     top.set_ylabel(f"{metric} [{METRIC_UNITS[metric]}]")
     top.set_yscale("log")
     top.legend(fontsize=7, ncol=2)
-    top.set_title(f"{metric} over {name} (x: diverged)")
+    top.set_title(f"{metric} over {name} (solid: AFSMC, dashed: SMC, x: diverged)")
     bottom.set_ylabel("rms command [mm]")
     bottom.set_yscale("log")
     bottom.set_xlabel(_label(name))
-    if _log_axis(spec, name):
-        bottom.set_xscale("log")
+    _axis_scales(bottom, spec, name, None)
     return fig
 
 
@@ -392,29 +431,32 @@ def comparison(plt, scenarios, members, results, metric, threshold):
 
 
 def distribution(plt, scenarios, members, results, metric, threshold):
-    """The empirical distribution of the metric per scenario and law; diverged members keep the
-    curve below 1 (they count, at infinity)."""
-    score = _score(results, metric)
+    """The empirical distribution of the metric per scenario and law; diverged members are on
+    their curve as x (with their figure; one with no figure keeps the curve below 1)."""
+    values_of = _metric_values(results, metric)
+    diverged = results.columns["diverged"]
+    colours = _colours(plt, scenarios)
     fig, ax = plt.subplots(figsize=(7.5, 4.6), constrained_layout=True)
     for (scenario, controller), indices in _groups(scenarios, members).items():
-        values = np.sort(score[indices])
+        idx = np.array(indices)
+        order = np.argsort(values_of[idx], kind="stable")
+        values, lost = values_of[idx][order], diverged[idx][order]
         share = np.arange(1, len(values) + 1) / len(values)
         finite = np.isfinite(values)
-        diverged = int((~finite).sum())
         label = f"{scenario} {controller} (n = {len(values)}"
-        label += f", {diverged} diverged)" if diverged else ")"
-        if finite.any():
-            ax.step(values[finite], share[finite], where="post",
-                    ls="-" if controller == "AFSMC" else "--", label=label)
-        else:
-            ax.plot([], [], label=label)
+        label += f", {int(lost.sum())} diverged)" if lost.any() else ")"
+        style = "-" if controller == "AFSMC" else "--"
+        ax.step(values[finite], share[finite], where="post", ls=style, color=colours[scenario], label=label)
+        marked = finite & lost
+        if marked.any():
+            ax.plot(values[marked], share[marked], "x", color=colours[scenario], ms=4)
     ax.axvline(threshold, color="grey", lw=0.8, ls=":")
     ax.set_xscale("log")
     ax.set_ylim(0.0, 1.02)
     ax.set_xlabel(f"{metric} [{METRIC_UNITS[metric]}]")
     ax.set_ylabel("share of members at or below")
     ax.legend(fontsize=7)
-    ax.set_title(f"distribution of {metric} ({len(members)} members)")
+    ax.set_title(f"distribution of {metric} ({len(members)} members; x: diverged; dotted: {threshold:g})")
     return fig
 
 
