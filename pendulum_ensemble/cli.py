@@ -182,8 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ensemble: interrupted, nothing written", file=sys.stderr)
         return 130
-    except OSError as error:
-        print(f"ensemble: {error}", file=sys.stderr)
+    except Exception as error:  # a worker or the cluster failed: say so in one line
+        print(f"ensemble: the run failed: {type(error).__name__}: {error}", file=sys.stderr)
         return 1
 
 
