@@ -114,11 +114,13 @@ class AfsmcConfig:
     }
 
     #: name -> the largest value that still means something on this loop (inclusive): far
-    #: beyond any tuning (lambda 1000 1/s is one control period's bandwidth at 1 kHz; bounds
-    #: of 1e4 rad/s^2 are about 100 times the pendulum's own drift along its orbits), so a
-    #: typo or a hostile live change is refused instead of saturating the output
+    #: beyond any tuning (lambda 1e4 1/s is ten times a 1 kHz loop's bandwidth, kept for
+    #: studies of where the sampled loop fails; bounds of 1e4 rad/s^2 are about 100 times the
+    #: pendulum's own drift along its orbits), so a typo or a hostile live change is refused
+    #: instead of saturating the output. output_limit has none: a limit beyond the actuator's
+    #: reach is no limit, which is what an unbounded study wants
     UPPER_BOUNDS = {
-        "surface_slope": 1.0e3,
+        "surface_slope": 1.0e4,
         "reaching_rate": 1.0e4,
         "adaptation_rate": 1.0e4,
         "gain_margin": 100.0,
@@ -127,7 +129,6 @@ class AfsmcConfig:
         "disturbance_bound": 1.0e4,
         "projection_bound": 1.0e4,
         "control_period": 1.0,
-        "output_limit": 10.0,
         "output_rate_limit": 1.0e3,
         "observer_bandwidth": 1.0e5,
     }
@@ -142,7 +143,7 @@ class AfsmcConfig:
             if value < lower or (value == lower and not inclusive):
                 relation = ">=" if inclusive else ">"
                 raise ValueError(f"controller parameter {name} must be {relation} {lower}, got {value}")
-            if value > self.UPPER_BOUNDS[name]:
+            if value > self.UPPER_BOUNDS.get(name, math.inf):
                 raise ValueError(f"controller parameter {name} must be <= "
                                  f"{self.UPPER_BOUNDS[name]}, got {value}")
             object.__setattr__(self, name, float(value))

@@ -4,7 +4,7 @@
 # test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:
-    # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, 1000.0]
+    # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, 10000.0]
     surface_slope: 10.0
     # eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0) [rad/s^2], range [0.0, 10000.0]
     reaching_rate: 0.5
@@ -26,7 +26,7 @@
     fuzzy_enabled: true
     # step of the adaptation law's integration (> 0, at most half of watchdog_timeout) [s], range [0.0, 1.0]
     control_period: 0.001
-    # range of the command, |delta_l| <= output_limit (> 0) [m], range [0.0, 10.0]
+    # range of the command, |delta_l| <= output_limit (> 0) [m], range [0.0, inf]
     output_limit: 1.0
     # bound of |d delta_l / dt| (>= 0, 0: no rate limit) [m/s], range [0.0, 1000.0]
     output_rate_limit: 0.0

@@ -272,7 +272,7 @@ def _classes(hostile: Hostile, start_node, refusals: list) -> dict[str, tuple]:
         extremes = {
             "afsmc_controller": [("surface_slope", 1e300), ("reaching_rate", math.inf),
                                  ("adaptation_rate", math.nan), ("boundary_layer", -1.0),
-                                 ("output_limit", 1e308), ("control_period", 1e6),
+                                 ("output_limit", 0.0), ("control_period", 1e6),
                                  ("centres", [1e300, 1e301]), ("centres", [2.0, 1.0])],
             "orbit_reference": [("amplitude", 1e308), ("frequency", 1e12)],
             "pendulum_sim": [("disturbance.amplitude", 1e308), ("disturbance.frequency", 1e300),
