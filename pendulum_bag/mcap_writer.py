@@ -7,7 +7,9 @@ The `mcap` library knows nothing of ROS; this adapter adds the ROS part:
   definition (`ros2_format.message_definition`);
 * one channel per topic: message encoding `cdr`, metadata `offered_qos_profiles` (rosbag2's
   version-9 YAML) and `topic_type_hash` (RIHS01);
-* messages with log_time = receive time and publish_time = source time [ns];
+* messages with log_time = receive time and publish_time = source time [ns], one by one
+  (`write`) or many at once (`write_batch`: the same bytes, without mcap's per-message Python
+  work, for messages known in advance such as an offline run's);
 * zstd chunks, each closed once it holds `chunk_interval_ns` of log time (default 1 s) or
   `chunk_size` bytes, and on `flush()`; every closed chunk is in the OS's hands at once, so the
   file is readable by a streaming MCAP reader up to its last closed chunk at every moment (a
@@ -38,7 +40,11 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
+from typing import NamedTuple
 
+import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from . import ros2_format
@@ -53,6 +59,57 @@ _INT64_MAX = 2**63 - 1
 SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 #: metadata record of a file that holds less than was written to it (see the module docstring)
 INCOMPLETE_RECORD = "incomplete"
+
+
+#: an MCAP Message record before its data: opcode, record length, channel id, sequence,
+#: log_time, publish_time (little endian, unaligned)
+_MESSAGE_HEAD = np.dtype({"names": ["opcode", "length", "channel", "sequence", "log_time", "publish_time"],
+                          "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
+                          "offsets": [0, 1, 9, 11, 15, 23], "itemsize": 31})
+
+
+class MessageBatch(NamedTuple):
+    """n messages of one topic: row i of `messages` (uint8, shape (n, size)) is the CDR bytes
+    of message i, logged at log_times_ns[i] and published at publish_times_ns[i] [ns]."""
+
+    topic: str
+    log_times_ns: np.ndarray
+    publish_times_ns: np.ndarray
+    messages: np.ndarray
+
+
+class _PackedMessageIndex(MessageIndex):
+    """mcap's MessageIndex with entries (log_time, offset) held as packed bytes as well."""
+
+    def __init__(self, channel_id: int, packed: list[bytes]) -> None:
+        super().__init__(channel_id=channel_id, records=[])
+        self.packed = packed
+
+    def write(self, stream) -> None:
+        entries = b"".join(self.packed)
+        if self.records:  # entries mcap's own add_message appended since
+            entries += np.array(self.records, dtype="<u8").tobytes()
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(entries))
+        stream.write(entries)
+        stream.finish_record()
+
+
+def _open_chunk(writer: Writer):
+    """(chunk builder, statistics, chunk size) of mcap-python's Writer, whose open chunk
+    `write_batch` appends to; None for a Writer that does not have them (another mcap
+    version: `write_batch` then writes message by message)."""
+    builder = getattr(writer, "_Writer__chunk_builder", None)
+    statistics = getattr(writer, "_Writer__statistics", None)
+    chunk_size = getattr(writer, "_Writer__chunk_size", None)
+    needed = ("record_writer", "message_indices", "num_messages", "message_start_time",
+              "message_end_time")
+    if (builder is None or statistics is None or not isinstance(chunk_size, int)
+            or not all(hasattr(builder, name) for name in needed)
+            or not hasattr(writer, "_Writer__maybe_finalize_chunk")):
+        return None
+    return builder, statistics, chunk_size
 
 
 class BagWriteError(Exception):
@@ -286,6 +343,127 @@ class Ros2McapWriter:
             self._first_log_ns = int(log_time_ns)
         if self._last_log_ns is None or log_time_ns > self._last_log_ns:
             self._last_log_ns = int(log_time_ns)
+
+    def write_batch(self, batches: Sequence[MessageBatch]) -> None:
+        """Append the messages of `batches` in log-time order, those of equal log time in the
+        order of the batches (each batch's in its own order): the file `write` would give
+        called message by message in that order, chunks closed at the same messages.
+
+        BagWriteError as from `write`; the messages not in the file are counted as refused."""
+        batches = [batch for batch in batches if len(batch.log_times_ns)]
+        total = sum(len(batch.log_times_ns) for batch in batches)
+        if not total:
+            return
+        if self._failure is not None:
+            self.messages_refused += total
+            raise self._failure
+        internals = _open_chunk(self._writer)
+        log = np.concatenate([np.asarray(b.log_times_ns, dtype=np.int64) for b in batches])
+        group = np.concatenate([np.full(len(b.log_times_ns), g) for g, b in enumerate(batches)])
+        order = np.lexsort((group, log))
+        if internals is None:
+            rows = [(b.topic, b.log_times_ns, b.publish_times_ns, b.messages) for b in batches]
+            for g, i in zip(group[order].tolist(), (order - np.searchsorted(group, group[order])).tolist()):
+                topic, log_times, publish_times, messages = rows[g]
+                self.write(topic, messages[i].tobytes(), int(log_times[i]), int(publish_times[i]))
+            return
+        builder, statistics, chunk_size = internals
+        # every message as its whole MCAP record, in file order
+        pieces: list = []
+        sizes, channels = [], []
+        for batch in batches:
+            count, size = batch.messages.shape
+            channel = self._channels[batch.topic]
+            head = np.zeros(count, dtype=_MESSAGE_HEAD)
+            head["opcode"] = int(Opcode.MESSAGE)
+            head["length"] = 22 + size
+            head["channel"] = channel
+            head["log_time"] = batch.log_times_ns
+            head["publish_time"] = batch.publish_times_ns
+            records = np.concatenate([head.view(np.uint8).reshape(count, 31), batch.messages], axis=1)
+            blob = memoryview(records.tobytes())
+            stride = 31 + size
+            pieces += [blob[i * stride:(i + 1) * stride] for i in range(count)]
+            sizes.append(np.full(count, stride, dtype=np.int64))
+            channels.append(np.full(count, channel, dtype=np.int64))
+            self._largest_message = max(self._largest_message, size)
+        order_list = order.tolist()
+        pieces = [pieces[i] for i in order_list]
+        log = log[order]
+        channel_of = np.concatenate(channels)[order]
+        ends = np.cumsum(np.concatenate(sizes)[order])
+        starts = ends - np.concatenate(sizes)[order]
+        i = 0
+        while i < total:
+            if self._chunk_start_ns is not None:
+                stop = int(np.searchsorted(log, self._chunk_start_ns + self.chunk_interval_ns, "left"))
+                if stop <= i:  # the open chunk spans chunk_interval_ns: close it (as `write` does)
+                    try:
+                        self.flush()
+                    except BagWriteError:
+                        self.messages_refused += total - i
+                        raise
+                    continue
+            else:
+                stop = int(np.searchsorted(log, int(log[i]) + self.chunk_interval_ns, "left"))
+            # mcap closes the chunk after the message that takes it beyond chunk_size bytes
+            full = int(np.searchsorted(ends, chunk_size - builder.count + starts[i], "right")) + 1
+            end = min(stop, full, total)
+            self._append(builder, statistics, pieces[i:end], log[i:end], channel_of[i:end],
+                         starts[i:end] - starts[i])
+            if end == full:
+                try:
+                    self._guarded(self._writer._Writer__maybe_finalize_chunk)
+                except BagWriteError:
+                    self.messages_refused += total - end
+                    raise
+            i = end
+
+    def _append(self, builder, statistics, pieces: list, log: np.ndarray, channel_of: np.ndarray,
+                offsets: np.ndarray) -> None:
+        """Append whole Message records to mcap's open chunk and count them as `write` does."""
+        count = len(pieces)
+        base = builder.count
+        builder.record_writer.write(b"".join(pieces))
+        first, last = int(log.min()), int(log.max())
+        if builder.num_messages == 0:
+            builder.message_start_time = first
+        else:
+            builder.message_start_time = min(builder.message_start_time, first)
+        builder.message_end_time = max(builder.message_end_time, last)
+        builder.num_messages += count
+        if statistics.message_count == 0:
+            statistics.message_start_time = first
+        else:
+            statistics.message_start_time = min(statistics.message_start_time, first)
+        statistics.message_end_time = max(statistics.message_end_time, last)
+        statistics.message_count += count
+        entries = np.empty((count, 2), dtype="<u8")
+        entries[:, 0] = log
+        entries[:, 1] = offsets + base
+        ids, firsts, counts = np.unique(channel_of, return_index=True, return_counts=True)
+        topic_of = {channel: topic for topic, channel in self._channels.items()}
+        for k in np.argsort(firsts, kind="stable"):
+            channel = int(ids[k])
+            index = builder.message_indices.get(channel)
+            if not isinstance(index, _PackedMessageIndex):
+                earlier = index.records if index is not None else []
+                index = _PackedMessageIndex(channel, [np.array(earlier, dtype="<u8").tobytes()])
+                builder.message_indices[channel] = index
+            if index.records:  # entries `write` added since: keep them before these
+                index.packed.append(np.array(index.records, dtype="<u8").tobytes())
+                index.records.clear()
+            index.packed.append(entries[channel_of == channel].tobytes())
+            statistics.channel_message_counts[channel] += int(counts[k])
+            self._topics[topic_of[channel]].message_count += int(counts[k])
+        self.messages_written += count
+        if self._chunk_start_ns is None:
+            self._chunk_start_ns = first
+            self._chunk_opened_wall = time.monotonic()
+        if self._first_log_ns is None or first < self._first_log_ns:
+            self._first_log_ns = first
+        if self._last_log_ns is None or last > self._last_log_ns:
+            self._last_log_ns = last
 
     def flush(self) -> None:
         """Close the open chunk (if it has messages) and hand everything to the OS; then grow

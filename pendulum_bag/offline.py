@@ -28,13 +28,15 @@ import math
 import os
 from collections.abc import Mapping
 
+import numpy as np
 import yaml
 
 from afsmc_controller.signals import COUNTERS, SIGNALS
 from pendulum_sim import cdr
 from pendulum_sim.closed_loop import MEASURED_COLUMNS, RunResult
+from pendulum_sim.plant import time_from_nanoseconds
 
-from .mcap_writer import Ros2McapWriter
+from .mcap_writer import MessageBatch, Ros2McapWriter
 from .ros2_format import DURATION_INFINITE_NS, QosProfile
 from .run_info import RUN_RECORD, as_record, run_record
 
@@ -43,6 +45,11 @@ JOINT_NAME = "pendulum"
 ACTUATOR_NAME = "string_actuator"
 #: the signal order of controller_state, followed by P_hat_0 .. P_hat_{N-1}
 CONTROLLER_SIGNALS = SIGNALS
+JOINT_STATES = f"{NAMESPACE}/joint_states"
+TRUE_STATE = f"{NAMESPACE}/true_state"
+COMMAND = f"{NAMESPACE}/command"
+CONTROLLER_STATE = f"{NAMESPACE}/controller_state"
+REFERENCE = f"{NAMESPACE}/reference"
 
 TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
@@ -77,8 +84,8 @@ QOS = {
 }
 
 
-def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float]]]:
-    """Return (signal names, one row of values per sample) of the run's controller_state."""
+def controller_state_rows(result: RunResult) -> tuple[list[str], np.ndarray]:
+    """Return (signal names, values of shape (samples, signals)) of the run's controller_state."""
     nan = math.nan
     signals = result.signals or {}
     rows = len(result.data)
@@ -94,6 +101,7 @@ def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float
                                                             ("phi", "phi_dot", "phi_ref", "phi_dot_ref",
                                                              "phi_ddot_ref"))
     delta_l = result.column("delta_l")
+    zeros, ones = np.zeros(rows), np.ones(rows)
     columns = {
         "phi_ref": phi_ref,
         "phi_dot_ref": phi_dot_ref,
@@ -108,15 +116,19 @@ def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float
         "delta_l_raw": signals.get("delta_l_raw", delta_l),  # before the output limits
         "delta_l": delta_l,
         "f_hat": signals.get("f_hat"),
-        **{name: [0.0] * rows for name in COUNTERS},
-        "stale": [0.0] * rows,
-        "output_enabled": [1.0] * rows,
+        **{name: zeros for name in COUNTERS},
+        "stale": zeros,
+        "output_enabled": ones,
     }
-    table = [columns[name] if columns[name] is not None else [nan] * rows
+    table = [columns[name] if columns[name] is not None else np.full(rows, nan)
              for name in CONTROLLER_SIGNALS]
     table += [p_hat_vector[:, r] for r in range(rules)]
-    values = [[float(column[k]) for column in table] for k in range(rows)]
-    return names, values
+    return names, np.column_stack(table).astype(float) if table else np.empty((rows, 0))
+
+
+#: control samples whose messages are encoded and written together (bounds the memory a long
+#: run's bag needs while it is written)
+BLOCK_STEPS = 10_000
 
 
 def write_offline_run(result: RunResult, path: str | os.PathLike,
@@ -127,34 +139,20 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
     `metadata` adds records (name -> mapping) beside the `afsmc_pendulum` run record and the
     `scenario` record (the scenario's YAML). reference_window and reference_publish_period [s]
     are the reference node's window length and publishing period (its defaults).
+
+    The messages are encoded BLOCK_STEPS samples at a time, each topic's in one go
+    (`cdr.*_rows`), and handed to the writer together (`Ros2McapWriter.write_batch`).
     """
     scenario = result.scenario
-    timing = scenario.timing
-    period_ns = timing.period_ns
     steps = len(result.data)
     controlled = scenario.controller_enabled and scenario.reference is not None
-    window_points = round(reference_window * 1e9 / period_ns) + 1
-    publish_every = max(1, round(reference_publish_period * 1e9 / period_ns))
-
-    joint_states_topic = f"{NAMESPACE}/joint_states"
-    command_topic = f"{NAMESPACE}/command"
-    state_topic = f"{NAMESPACE}/controller_state"
-    reference_topic = f"{NAMESPACE}/reference"
-    true_state_topic = f"{NAMESPACE}/true_state"
-    topics = ["/clock", joint_states_topic]
     true_state = not scenario.plant.sensor.ideal
+    topics = ["/clock", JOINT_STATES]
     if true_state:
-        topics.append(true_state_topic)
+        topics.append(TRUE_STATE)
     if controlled:
-        topics += [reference_topic, command_topic, state_topic]
-
-    phi = result.column("phi").tolist()
-    phi_dot = result.column("phi_dot").tolist()
-    delta_l = result.column("delta_l").tolist()
-    if controlled:
-        names, state_rows = controller_state_rows(result)
-        reference = scenario.reference
-        from pendulum_sim.plant import time_from_nanoseconds
+        topics += [REFERENCE, COMMAND, CONTROLLER_STATE]
+    state_names, state_values = controller_state_rows(result) if controlled else (None, None)
 
     with Ros2McapWriter(path, custom_data={"scenario": scenario.name}) as bag:
         bag.add_metadata(RUN_RECORD, run_record("simulate", scenario=scenario.name,
@@ -167,40 +165,63 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
             bag.add_metadata(name, as_record(values))
         for topic in topics:
             bag.add_topic(topic, TYPES[topic], [QOS[topic]])
-        given = result.measured
-        for k in range(steps):
-            stamp = timing.stamp_ns(k)
-            bag.write("/clock", cdr.clock(stamp), stamp, stamp)
-            if true_state:
-                bag.write(true_state_topic, cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]),
-                          stamp, stamp)
-            if given is None:
-                bag.write(joint_states_topic,
-                          cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]), stamp, stamp)
-                measured_stamp = stamp
-            elif given[k, 0] >= 0:  # what the plant node publishes: the sensor's measurement
-                measured_stamp = timing.stamp_ns(int(given[k, 0]))
-                rate = given[k, 2]
-                bag.write(joint_states_topic,
-                          cdr.joint_state(measured_stamp, [JOINT_NAME], [given[k, 1]],
-                                          [] if math.isnan(rate) else [rate]), stamp, measured_stamp)
-            else:
-                measured_stamp = None  # the sensor's delay line is filling: nothing to answer
-            if not controlled:
-                continue
-            if k % publish_every == 0:
-                points = []
-                for j in range(window_points):
-                    sample = reference.sample(time_from_nanoseconds(stamp + j * period_ns))
-                    points.append(cdr.TrajectoryPoint([sample.phi], [sample.phi_dot],
-                                                      [sample.phi_ddot], j * period_ns))
-                bag.write(reference_topic, cdr.joint_trajectory(stamp, [JOINT_NAME], points),
-                          stamp, stamp)
-            if measured_stamp is None:
-                continue
-            bag.write(command_topic, cdr.joint_state(measured_stamp, [ACTUATOR_NAME], [delta_l[k]]),
-                      stamp, measured_stamp)
-            bag.write(state_topic, cdr.joint_state(measured_stamp, names, state_rows[k]), stamp,
-                      measured_stamp)
+        for first in range(0, steps, BLOCK_STEPS):
+            block = range(first, min(first + BLOCK_STEPS, steps))
+            bag.write_batch(_block_messages(result, block, true_state, state_names, state_values,
+                                            reference_window, reference_publish_period))
         counts = {topic: record.message_count for topic, record in bag.topics.items()}
     return counts
+
+
+def _block_messages(result: RunResult, block: range, true_state: bool,
+                    state_names: list[str] | None, state_values: np.ndarray | None,
+                    reference_window: float, reference_publish_period: float) -> list[MessageBatch]:
+    """The messages of samples `block` (a range of k), one MessageBatch per topic and layout, in
+    the order the graph publishes them at one t_k: /clock, true_state, joint_states, reference,
+    command, controller_state."""
+    timing = result.scenario.timing
+    period_ns = timing.period_ns
+    k = np.arange(block.start, block.stop, dtype=np.int64)
+    stamps = timing.t0_ns + k * period_ns
+    rows = slice(block.start, block.stop)
+    phi, phi_dot = result.column("phi")[rows, None], result.column("phi_dot")[rows, None]
+    batches = [MessageBatch("/clock", stamps, stamps, cdr.clock_rows(stamps))]
+    if true_state:
+        batches.append(MessageBatch(TRUE_STATE, stamps, stamps,
+                                    cdr.joint_state_rows(stamps, [JOINT_NAME], phi, phi_dot)))
+    given = result.measured[rows] if result.measured is not None else None
+    if given is None:
+        answered = np.ones(len(k), dtype=bool)
+        measured_stamps = stamps
+        batches.append(MessageBatch(JOINT_STATES, stamps, stamps,
+                                    cdr.joint_state_rows(stamps, [JOINT_NAME], phi, phi_dot)))
+    else:  # what the plant node publishes: the sensor's measurement (nothing while its delay fills)
+        answered = given[:, 0] >= 0
+        measured_stamps = timing.t0_ns + np.where(answered, given[:, 0], 0).astype(np.int64) * period_ns
+        with_rate = ~np.isnan(given[:, 2])
+        for sent, velocity in ((answered & with_rate, True), (answered & ~with_rate, False)):
+            if sent.any():
+                published = measured_stamps[sent]
+                batches.append(MessageBatch(JOINT_STATES, stamps[sent], published, cdr.joint_state_rows(
+                    published, [JOINT_NAME], given[sent, 1:2], given[sent, 2:3] if velocity else None)))
+    if state_names is None:
+        return batches
+    window_points = round(reference_window * 1e9 / period_ns) + 1
+    publish_every = max(1, round(reference_publish_period * 1e9 / period_ns))
+    starts = k[k % publish_every == 0]
+    if starts.size:  # windows of the reference sampled on the sample grid t0 + i T
+        grid = np.arange(starts[0], starts[-1] + window_points, dtype=np.int64)
+        samples = np.array([result.scenario.reference.sample(time_from_nanoseconds(int(stamp)))
+                            for stamp in (timing.t0_ns + grid * period_ns).tolist()], dtype=float)
+        points = (starts - grid[0])[:, None] + np.arange(window_points)
+        window_stamps = timing.t0_ns + starts * period_ns
+        batches.append(MessageBatch(REFERENCE, window_stamps, window_stamps, cdr.window_rows(
+            window_stamps, JOINT_NAME, [j * period_ns for j in range(window_points)],
+            samples[points, 0], samples[points, 1], samples[points, 2])))
+    delta_l = result.column("delta_l")[rows]
+    log, published = stamps[answered], measured_stamps[answered]
+    batches.append(MessageBatch(COMMAND, log, published,
+                                cdr.joint_state_rows(published, [ACTUATOR_NAME], delta_l[answered, None])))
+    batches.append(MessageBatch(CONTROLLER_STATE, log, published, cdr.joint_state_rows(
+        published, state_names, state_values[rows][answered])))
+    return batches

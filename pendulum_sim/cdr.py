@@ -31,7 +31,10 @@ a longer buffer and never compare padding bytes.
 
 Messages of a known shape are packed and unpacked with one precomputed `struct.Struct` (a
 `_Layout`, the same alignment rules as `CdrWriter`); `CdrWriter` writes any message field by
-field and is the reference the packed layouts are tested against.
+field and is the reference the packed layouts are tested against. The `*_rows` functions encode
+many messages of one shape at once (an offline run's, known in advance): a numpy array of one
+row of bytes per message, the template's constant bytes with the stamps and values put in place
+column by column, each row the bytes of the one-message encoder (bench/offline.py measures both).
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
+
+import numpy as np
 
 from upo_planner.reference import ReferenceSample
 
@@ -316,6 +321,55 @@ def clock(time_ns: int) -> bytes:
     return _CLOCK.pack(ENCAPSULATION, sec, nanosec)
 
 
+def _template_rows(template: bytes, count: int) -> np.ndarray:
+    """`count` rows of the bytes `template` (uint8, shape (count, len(template)))."""
+    return np.tile(np.frombuffer(template, dtype=np.uint8), (count, 1))
+
+
+def _put_stamps(rows: np.ndarray, offset: int, stamps_ns: np.ndarray) -> None:
+    """Write builtin_interfaces/Time (int32 sec, uint32 nanosec) of each stamp [ns] at `offset`."""
+    sec, nanosec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), NANOSECONDS_PER_SECOND)
+    if sec.size and (sec.min() < -2**31 or sec.max() >= 2**31):
+        raise ValueError("a stamp beyond int32 seconds has no builtin_interfaces/Time")
+    rows[:, offset:offset + 4] = sec.astype("<i4").view(np.uint8).reshape(-1, 4)
+    rows[:, offset + 4:offset + 8] = nanosec.astype("<u4").view(np.uint8).reshape(-1, 4)
+
+
+def _put_doubles(rows: np.ndarray, offset: int, values: np.ndarray) -> None:
+    """Write the float64 values[i, :] of row i contiguously from `offset`."""
+    width = 8 * values.shape[1]
+    if width:
+        rows[:, offset:offset + width] = np.ascontiguousarray(values, dtype="<f8").view(
+            np.uint8).reshape(-1, width)
+
+
+def joint_state_rows(stamps_ns: np.ndarray, names: Sequence[str], position: np.ndarray,
+                     velocity: np.ndarray | None = None, effort: np.ndarray | None = None,
+                     frame_id: str = "") -> np.ndarray:
+    """Return the CDR of n JointStates of the same shape: row i (uint8) is the bytes of
+    `joint_state(stamps_ns[i], names, position[i], velocity[i], effort[i])`; the value arrays
+    have shape (n, their count), None for none."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    count = stamps.shape[0]
+    arrays = [np.empty((count, 0)) if values is None else np.asarray(values, dtype=float).reshape(count, -1)
+              for values in (position, velocity, effort)]
+    layout = _joint_state_layout(frame_id, tuple(names), tuple(a.shape[1] for a in arrays))
+    rows = _template_rows(layout.template, count)
+    _put_stamps(rows, 4, stamps)
+    for offset, values in zip((layout.position_offset, layout.velocity_offset, layout.effort_offset),
+                              arrays):
+        _put_doubles(rows, offset, values)
+    return rows
+
+
+def clock_rows(stamps_ns: np.ndarray) -> np.ndarray:
+    """Return the CDR of n rosgraph_msgs/Clock: row i is the bytes of `clock(stamps_ns[i])`."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    rows = _template_rows(clock(0), stamps.shape[0])
+    _put_stamps(rows, 4, stamps)
+    return rows
+
+
 class ClockLayout:
     """rosgraph_msgs/Clock {builtin_interfaces/Time clock} as CDR bytes."""
 
@@ -492,6 +546,40 @@ def encode_window(stamp_ns: int, joint_name: str, offsets_ns: Sequence[int],
     values[8::9] = [offset % NANOSECONDS_PER_SECOND for offset in offsets_ns]
     sec, nanosec = divmod(stamp_ns, NANOSECONDS_PER_SECOND)
     return packer.pack(ENCAPSULATION, sec, nanosec, constant, count, *values)
+
+
+@lru_cache(maxsize=16)
+def _window_value_offsets(frame_id: str, joint_name: str, count: int) -> np.ndarray:
+    """Message offsets of the phi, phi_dot, phi_ddot values of `count` window points (3, count)."""
+    layout, _ = _header_layout(frame_id, (joint_name,))
+    layout.primitive("I", 4)
+    offsets = np.empty((3, count), dtype=np.int64)
+    for j in range(count):
+        for signal in range(3):
+            offsets[signal, j] = 4 + layout.float64_sequence(1)
+        layout.float64_sequence(0)
+        layout.time()
+    return offsets
+
+
+def window_rows(stamps_ns: np.ndarray, joint_name: str, offsets_ns: Sequence[int],
+                phi: np.ndarray, phi_dot: np.ndarray, phi_ddot: np.ndarray,
+                frame_id: str = "") -> np.ndarray:
+    """Return the CDR of n reference windows with the same time offsets: row i is the bytes of
+    `encode_window(stamps_ns[i], joint_name, offsets_ns, phi[i], phi_dot[i], phi_ddot[i])`
+    (sample arrays of shape (n, len(offsets_ns)))."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    points = len(offsets_ns)
+    zeros = [0.0] * points
+    rows = _template_rows(encode_window(0, joint_name, offsets_ns, zeros, zeros, zeros, frame_id),
+                          stamps.shape[0])
+    _put_stamps(rows, 4, stamps)
+    value_offsets = _window_value_offsets(frame_id, joint_name, points)
+    for offsets, values in zip(value_offsets, (phi, phi_dot, phi_ddot)):
+        columns = (offsets[:, None] + np.arange(8)).ravel()
+        rows[:, columns] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8).reshape(
+            stamps.shape[0], -1)
+    return rows
 
 
 class _Reader:

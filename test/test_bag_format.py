@@ -22,7 +22,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from pendulum_bag import ros2_format
 from pendulum_bag.bag_reader import BagError, scan
-from pendulum_bag.mcap_writer import Ros2McapWriter
+from pendulum_bag.mcap_writer import MessageBatch, Ros2McapWriter
 from pendulum_bag.offline import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
 from pendulum_bag.recover import recover
 from pendulum_bag.ros2_format import QosProfile
@@ -392,3 +392,148 @@ def test_anyreader_decodes_with_the_types_of_the_bag_itself(offline_run):
             reader.deserialize(raw, connection.msgtype)
             decoded[connection.topic] += 1
     assert dict(decoded) == counts
+
+
+# --- messages written in bulk ------------------------------------------------------------------
+
+def _batch_inputs(rng, count):
+    """Three topics' messages of random sizes and times, some sharing log times."""
+    batches = []
+    for topic, size in (("/pendulum/joint_states", 72), ("/clock", 12), ("/pendulum/reference", 3000)):
+        log = np.sort(rng.integers(0, 3_000_000_000, count)) // 1_000_000 * 1_000_000
+        data = rng.integers(0, 256, (count, size), dtype=np.uint8)
+        batches.append(MessageBatch(topic, log, log + 1000, data))
+    return batches
+
+
+def _write_mixed(path, batches, *, bulk, chunk_size):
+    """A message by `write`, then the batches (by write_batch or message by message in the
+    order write_batch promises), then a message by `write` again."""
+    with Ros2McapWriter(path, chunk_interval_ns=400_000_000, chunk_size=chunk_size) as bag:
+        for topic, type_name in (("/pendulum/joint_states", "sensor_msgs/msg/JointState"),
+                                 ("/clock", "rosgraph_msgs/msg/Clock"),
+                                 ("/pendulum/reference", "trajectory_msgs/msg/JointTrajectory")):
+            bag.add_topic(topic, type_name, [STREAM_QOS])
+        bag.write("/clock", cdr.clock(0), 0, 0)
+        if bulk:
+            bag.write_batch(batches)
+        else:
+            entries = sorted((int(b.log_times_ns[i]), g, i) for g, b in enumerate(batches)
+                             for i in range(len(b.log_times_ns)))
+            for log, g, i in entries:
+                batch = batches[g]
+                bag.write(batch.topic, batch.messages[i].tobytes(), log, int(batch.publish_times_ns[i]))
+        bag.write("/clock", cdr.clock(3_000_000_000), 3_000_000_000, 3_000_000_000)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("chunk_size", [4 * 2**20, 50_000])
+def test_write_batch_gives_the_file_of_message_by_message_writes(tmp_path, chunk_size, monkeypatch):
+    """The same bytes, chunks closed at the same messages by log time and by size, and with an
+    mcap Writer that write_batch cannot append to in bulk (it then writes one by one)."""
+    import pendulum_bag.mcap_writer as mcap_writer
+
+    batches = _batch_inputs(np.random.default_rng(5), 300)
+    (tmp_path / "one").mkdir()
+    (tmp_path / "bulk").mkdir()
+    (tmp_path / "fallback").mkdir()
+    one_by_one = _write_mixed(tmp_path / "one" / "b.mcap", batches, bulk=False, chunk_size=chunk_size)
+    bulk = _write_mixed(tmp_path / "bulk" / "b.mcap", batches, bulk=True, chunk_size=chunk_size)
+    assert bulk == one_by_one
+    with (tmp_path / "bulk" / "b.mcap").open("rb") as stream:
+        reader = make_reader(stream)
+        chunks = reader.get_summary().chunk_indexes
+        assert sum(1 for _ in reader.iter_messages()) == 3 * 300 + 2
+    assert len(chunks) >= (14 if chunk_size < 2**20 else 8)  # by size (~1 MB of records), by time
+    monkeypatch.setattr(mcap_writer, "_open_chunk", lambda writer: None)
+    fallback = _write_mixed(tmp_path / "fallback" / "b.mcap", batches, bulk=True, chunk_size=chunk_size)
+    assert fallback == one_by_one
+
+
+def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_period=0.1):
+    """The offline bag message by message (what write_offline_run wrote before it encoded in
+    bulk): the reference the bulk path must equal byte for byte."""
+    import math as m
+
+    from pendulum_bag.offline import QOS, TYPES, controller_state_rows
+    from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
+    from pendulum_sim.plant import time_from_nanoseconds
+
+    scenario, timing = result.scenario, result.scenario.timing
+    period_ns = timing.period_ns
+    controlled = scenario.controller_enabled and scenario.reference is not None
+    window_points = round(reference_window * 1e9 / period_ns) + 1
+    publish_every = max(1, round(reference_publish_period * 1e9 / period_ns))
+    true_state = not scenario.plant.sensor.ideal
+    topics = ["/clock", "/pendulum/joint_states"] + (["/pendulum/true_state"] if true_state else [])
+    topics += ["/pendulum/reference", "/pendulum/command", "/pendulum/controller_state"] if controlled else []
+    phi, phi_dot, delta_l = (result.column(n).tolist() for n in ("phi", "phi_dot", "delta_l"))
+    if controlled:
+        names, state_rows = controller_state_rows(result)
+        state_rows = state_rows.tolist()
+    with Ros2McapWriter(path, custom_data={"scenario": scenario.name}) as bag:
+        bag.add_metadata(RUN_RECORD, run_record("simulate", scenario=scenario.name, duration=result.duration))
+        bag.add_metadata("scenario", {"name": scenario.name,
+                                      "yaml": yaml.safe_dump(scenario.spec, sort_keys=False)})
+        if controlled:
+            bag.add_metadata("afsmc_controller", as_record(scenario.controller.as_dict()))
+        for topic in topics:
+            bag.add_topic(topic, TYPES[topic], [QOS[topic]])
+        given = result.measured
+        for k in range(len(result.data)):
+            stamp = timing.stamp_ns(k)
+            bag.write("/clock", cdr.clock(stamp), stamp, stamp)
+            state = cdr.joint_state(stamp, ["pendulum"], [phi[k]], [phi_dot[k]])
+            if true_state:
+                bag.write("/pendulum/true_state", state, stamp, stamp)
+            if given is None:
+                bag.write("/pendulum/joint_states", state, stamp, stamp)
+                measured_stamp = stamp
+            elif given[k, 0] >= 0:
+                measured_stamp = timing.stamp_ns(int(given[k, 0]))
+                rate = given[k, 2]
+                bag.write("/pendulum/joint_states", cdr.joint_state(
+                    measured_stamp, ["pendulum"], [given[k, 1]], [] if m.isnan(rate) else [rate]),
+                    stamp, measured_stamp)
+            else:
+                measured_stamp = None
+            if not controlled:
+                continue
+            if k % publish_every == 0:
+                points = []
+                for j in range(window_points):
+                    sample = scenario.reference.sample(time_from_nanoseconds(stamp + j * period_ns))
+                    points.append(cdr.TrajectoryPoint([sample.phi], [sample.phi_dot], [sample.phi_ddot],
+                                                      j * period_ns))
+                window = cdr.joint_trajectory(stamp, ["pendulum"], points)
+                bag.write("/pendulum/reference", window, stamp, stamp)
+            if measured_stamp is None:
+                continue
+            bag.write("/pendulum/command", cdr.joint_state(measured_stamp, ["string_actuator"], [delta_l[k]]),
+                      stamp, measured_stamp)
+            bag.write("/pendulum/controller_state", cdr.joint_state(measured_stamp, names, state_rows[k]),
+                      stamp, measured_stamp)
+
+
+@pytest.mark.parametrize("name", ["free", "generic_orbit", "rig_rehearsal"])
+def test_offline_bag_in_bulk_is_the_bag_written_message_by_message(tmp_path, name, monkeypatch):
+    """write_offline_run's bulk encoding gives the file of the message-by-message loop, byte for
+    byte (ideal sensing; an angle-only delayed sensor with its true_state; no controller)."""
+    import datetime as dt
+
+    import pendulum_bag.offline as offline
+    import pendulum_bag.run_info as run_info
+
+    class Fixed(dt.datetime):
+        @classmethod
+        def now(cls, tz=None):
+            return dt.datetime(2026, 1, 1, tzinfo=tz)
+
+    monkeypatch.setattr(run_info, "datetime", Fixed)
+    monkeypatch.setattr(offline, "BLOCK_STEPS", 700)  # blocks that split chunks and windows
+    result = simulate(load_scenario(name), 2.5)
+    (tmp_path / "bulk").mkdir()
+    (tmp_path / "one").mkdir()
+    write_offline_run(result, tmp_path / "bulk" / "run.mcap")
+    _offline_one_by_one(result, tmp_path / "one" / "run.mcap")
+    assert (tmp_path / "bulk" / "run.mcap").read_bytes() == (tmp_path / "one" / "run.mcap").read_bytes()

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import struct
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
@@ -263,3 +264,31 @@ def test_header_stamp_is_read_in_either_byte_order():
     assert header_stamp_ns(little) == 3_000_000_007
     big = b"\x00\x00\x00\x00" + struct.pack(">iI", 3, 7)
     assert header_stamp_ns(big) == 3_000_000_007
+
+
+def test_rows_encoders_give_the_bytes_of_the_one_message_encoders():
+    """Each row of the bulk encoders is the message the one-message encoder writes, for any
+    stamps, values (NaN and signed zeros too) and shapes."""
+    rng = np.random.default_rng(7)
+    count = 40
+    stamps = rng.integers(0, cdr.NANOSECONDS_PER_SECOND * 2**31, count)
+    values = rng.normal(size=(count, 30))
+    values[::7, 0], values[1::9, 1] = math.nan, -0.0
+    for names, position, velocity in ((["pendulum"], values[:, :1], values[:, 1:2]),
+                                      (["pendulum"], values[:, :1], None),
+                                      ([f"signal_{i}" for i in range(23)], values[:, :23], None),
+                                      (["a", "bb"], values[:, :2], values[:, 2:4])):
+        rows = cdr.joint_state_rows(stamps, names, position, velocity)
+        for i in range(count):
+            assert rows[i].tobytes() == cdr.joint_state(int(stamps[i]), names, position[i],
+                                                        [] if velocity is None else velocity[i])
+    clocks = cdr.clock_rows(stamps)
+    assert all(clocks[i].tobytes() == cdr.clock(int(stamps[i])) for i in range(count))
+    offsets = [j * 1_000_000 for j in range(101)]
+    phi, phi_dot, phi_ddot = (rng.normal(size=(3, 101)) for _ in range(3))
+    windows = cdr.window_rows(stamps[:3], "pendulum", offsets, phi, phi_dot, phi_ddot)
+    for i in range(3):
+        assert windows[i].tobytes() == cdr.encode_window(int(stamps[i]), "pendulum", offsets,
+                                                         phi[i], phi_dot[i], phi_ddot[i])
+    with pytest.raises(ValueError, match="int32 seconds"):
+        cdr.clock_rows(np.array([2**31 * cdr.NANOSECONDS_PER_SECOND]))
