@@ -146,3 +146,19 @@ def test_integrator_evaluates_drift_plus_input_plus_disturbance():
     expected = (x + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
                 v + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]))
     assert integrate_scalar(x, v, t, dt, 1, u, c, p) == pytest.approx(expected, rel=1e-14, abs=1e-14)
+
+
+def test_scalar_integrator_is_the_shared_body_bit_for_bit():
+    """integrate_scalar (written out for floats) gives the floats of the body the batch path
+    shares, on states of either sign of phi_dot, zero and beyond the orbit."""
+    from pendulum_sim.integrator import integrate_scalar_shared
+
+    rng = np.random.default_rng(3)
+    c = PendulumParameters.from_mapping(scale={"zeta": 1.3, "mu": 1.3}).coefficients()
+    terms = (2.0, 0.5, 0.5, 0.1)
+    for phi, phi_dot, t0, u in [(0.0, 0.0, 0.0, 0.0), (0.1, -0.0, 1.0, 0.01),
+                                *rng.normal(scale=(3.0, 15.0, 50.0, 0.02), size=(200, 4)).tolist()]:
+        t0 = abs(t0)
+        fast = integrate_scalar(phi, phi_dot, t0, 1e-4, 10, u, c, terms)
+        shared = integrate_scalar_shared(phi, phi_dot, t0, 1e-4, 10, u, c, terms)
+        assert np.array(fast).tobytes() == np.array(shared).tobytes()
