@@ -44,6 +44,7 @@ test: setup
 
 bench: setup
 	$(VPY) bench/core.py
+	$(VPY) bench/offline.py
 	$(VPY) bench/graph.py
 
 lint: setup
