@@ -98,8 +98,10 @@ class _PackedMessageIndex(MessageIndex):
 
 def _open_chunk(writer: Writer):
     """(chunk builder, statistics, chunk size) of mcap-python's Writer, whose open chunk
-    `write_batch` appends to; None for a Writer that does not have them (another mcap
-    version: `write_batch` then writes message by message)."""
+    `write_batch` appends to. They are the Writer's private attributes (mcap-python 1.x has no
+    call that adds many messages at once); None for a Writer that does not have them (another
+    mcap version: `write_batch` then writes message by message, the same file, slower). The
+    tests hold both ways to the bytes of `write`."""
     builder = getattr(writer, "_Writer__chunk_builder", None)
     statistics = getattr(writer, "_Writer__statistics", None)
     chunk_size = getattr(writer, "_Writer__chunk_size", None)
