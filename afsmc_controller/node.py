@@ -116,17 +116,24 @@ from dataclasses import fields
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from pendulum_sim.cdr import JointStateLayout, ReferenceWindow
+from pendulum_sim.health import Health, Level
+from pendulum_sim.managed import (
+    AUTOSTART_SPEC,
+    DIAGNOSTICS_PERIOD,
+    DeadlineCounter,
+    ManagedNode,
+    with_deadline,
+)
 from pendulum_sim.model import PendulumParameters
 from pendulum_sim.plant import time_from_nanoseconds
 from pendulum_sim.ros_interface import (
-    DEFAULT_NAMESPACE,
+    MEASUREMENT_QOS,
     REFERENCE_QOS,
     STREAM_QOS,
     ParameterSpec,
@@ -147,7 +154,14 @@ from .law import AfsmcConfig, AfsmcController
 from .reference_supervisor import WINDOW_KINDS, ReferenceBounds, ReferenceSupervisor
 from .rejections import Rejections
 from .signals import REJECTION_KINDS, SIGNALS
-from .timebase import MEASUREMENT_KINDS, TimeBase, Verdict, read_joint, sequence_number
+from .timebase import (
+    MEASUREMENT_KINDS,
+    WATCHDOG_CHECKS,
+    TimeBase,
+    Verdict,
+    read_joint,
+    sequence_number,
+)
 
 NODE_NAME = "afsmc_controller"
 
@@ -220,6 +234,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   minimum=0.0, read_only=True),
     realtime_priority_spec(),
     pin_cpu_spec(),
+    AUTOSTART_SPEC,
 )
 
 
@@ -256,66 +271,152 @@ class WithMessageInfo:
         self._callback(message, sequence_number(info))
 
 
-class AfsmcControllerNode(Node):
-    """Answers each joint_states measurement with one command (see the module docstring)."""
+class AfsmcControllerNode(ManagedNode):
+    """Answers each joint_states measurement with one command (see the module docstring).
+
+    A lifecycle node (pendulum_sim.managed): configure builds the law and its supervisors from
+    the parameters, activate arms the command publisher, deactivate sends delta_l = 0 and stops
+    answering, cleanup drops the law (P_hat with it)."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__(NODE_NAME, namespace=DEFAULT_NAMESPACE, **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         use_sim_time_by_default(self)
-        values = declare_parameters(self, PARAMETERS)
-        self._gains = {name: values[name] for name in GAIN_NAMES}
-        nominal_values = group(values, "nominal")
-        check_finite(nominal_values)
-        self.controller = AfsmcController(config_from(values),
-                                          PendulumParameters.from_mapping(nominal_values))
+        values = self._values = declare_parameters(self, PARAMETERS)
         self.joint_name = values["joint_name"]
         self.actuator_name = values["actuator_name"]
-        check_watchdog(values["watchdog_timeout"], self.controller.config.control_period)
         self.watchdog_timeout = values["watchdog_timeout"]
-        bounds = ReferenceBounds(values["reference_phi_bound"], values["reference_phi_dot_bound"],
-                                 values["reference_phi_ddot_bound"])
+        self._gains = {name: values[name] for name in GAIN_NAMES}
         self._pending_config: AfsmcConfig | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
         apply_cpu_pinning(self, values["pin_cpu"])
+        self.controller: AfsmcController | None = None  # built by configure
+        self.answering = False                           # active: measurements are answered
+        self.commands_published = 0  # command messages sent (re-sent, stale and last ones too)
+        self.states_published = 0    # controller_state messages sent
+        self.output_enabled = True
+        self._waiting: tuple[int, float, float | None] | None = None  # accepted, no window yet
+        self._last_window: tuple[bytes, int | None] | None = None  # kept for configure
+        self._reported_rejections = 0  # measurements rejected up to the last /diagnostics
 
+        # made now, whatever the state (entities made in a callback may not be served)
+        self.deadlines = DeadlineCounter()
+        self._command_layout = JointStateLayout([self.actuator_name], positions=1)
+        self._command_bytes = b""
+        self._command_publisher = self.create_lifecycle_publisher(
+            JointState, "command", with_deadline(STREAM_QOS, self.watchdog_timeout),
+            event_callbacks=self.deadlines.publisher("command"))
+        self._state_publisher = self.create_lifecycle_publisher(JointState, "controller_state",
+                                                                STREAM_QOS)
+        self.create_subscription(JointTrajectory, "reference", WithMessageInfo(self._on_reference),
+                                 REFERENCE_QOS, raw=True)
+        self.create_subscription(JointState, "joint_states",
+                                 WithMessageInfo(self._on_measurement_bytes), MEASUREMENT_QOS,
+                                 raw=True)
+        self.create_service(SetBool, "~/enable_output", self._on_enable_output)
+        self.create_service(Trigger, "~/reset_adaptation", self._on_reset_adaptation)
+        # the watchdog runs on the steady clock: with sim time a dead plant also stops /clock
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self._watchdog_timer = self.create_timer(self.watchdog_timeout / WATCHDOG_CHECKS,
+                                                 self._on_watchdog, clock=steady)
+        self._watchdog_timer.cancel()
+        self._stale_timer = self.create_timer(values["control_period"], self._on_stale_tick,
+                                              clock=steady)
+        self._stale_timer.cancel()
+
+    # lifecycle ----------------------------------------------------------------------------
+    def configure_core(self) -> None:
+        """Build the law, the time base and the reference supervisor from the parameters."""
+        values = {**self._values, **self._gains}
+        nominal_values = group(values, "nominal")
+        check_finite(nominal_values)
+        controller = AfsmcController(config_from(values),
+                                     PendulumParameters.from_mapping(nominal_values))
+        check_watchdog(self.watchdog_timeout, controller.config.control_period)
+        bounds = ReferenceBounds(values["reference_phi_bound"], values["reference_phi_dot_bound"],
+                                 values["reference_phi_ddot_bound"])
         logger = self.get_logger()
+        self.controller = controller
+        self._pending_config = None
         self.measurement_rejections = Rejections(MEASUREMENT_KINDS, "measurement", warn=logger.warn)
         self.window_rejections = Rejections(WINDOW_KINDS, "reference window", warn=logger.warn)
         self.timebase = TimeBase(self.watchdog_timeout, self.measurement_rejections)
         self.reference = ReferenceSupervisor(self.joint_name, bounds, self.window_rejections,
                                              inform=logger.info)
         self.uncovered_measurements = 0
-        self.commands_published = 0  # command messages sent (re-sent, stale and last ones too)
-        self.states_published = 0    # controller_state messages sent
-        self.output_enabled = True
-        self._waiting: tuple[int, float, float | None] | None = None  # accepted, no window yet
-
+        self._reported_rejections = 0
+        self._waiting = None
         # the hot loop's messages as CDR bytes of a fixed layout (see pendulum_sim.cdr)
         self._measurement_layout = JointStateLayout([self.joint_name], positions=1, velocities=1)
         self._angle_layout = JointStateLayout([self.joint_name], positions=1)  # angle-only rigs
-        self._command_layout = JointStateLayout([self.actuator_name], positions=1)
-        self._command_bytes = b""
         self._set_signal_names()
-        self._command_publisher = self.create_publisher(JointState, "command", STREAM_QOS)
-        self._state_publisher = self.create_publisher(JointState, "controller_state", STREAM_QOS)
-        self.create_subscription(JointTrajectory, "reference", WithMessageInfo(self._on_reference),
-                                 REFERENCE_QOS, raw=True)
-        self.create_subscription(JointState, "joint_states",
-                                 WithMessageInfo(self._on_measurement_bytes), STREAM_QOS, raw=True)
-        self.create_service(SetBool, "~/enable_output", self._on_enable_output)
-        self.create_service(Trigger, "~/reset_adaptation", self._on_reset_adaptation)
-        # the watchdog runs on the steady clock: with sim time a dead plant also stops /clock
-        steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        self._watchdog_timer = self.create_timer(self.timebase.check_period, self._on_watchdog,
-                                                 clock=steady)
-        self._stale_timer = self.create_timer(self.controller.config.control_period,
-                                              self._on_stale_tick, clock=steady)
-        self._stale_timer.cancel()  # made now (timers made in a callback may not fire)
+        if self._last_window is not None:  # a window that came before: transient_local sends once
+            self.reference.offer(*self._last_window)
         logger.info(
-            f"AFSMC on {self.get_namespace()}: lambda={self.controller.config.surface_slope}, "
-            f"{self.controller.partition.size} rules, fuzzy "
-            f"{'on' if self.controller.config.fuzzy_enabled else 'off'}")
+            f"AFSMC on {self.get_namespace()}: lambda={controller.config.surface_slope}, "
+            f"{controller.partition.size} rules, fuzzy "
+            f"{'on' if controller.config.fuzzy_enabled else 'off'}")
+
+    def activate_core(self) -> None:
+        """Answer measurements from now on; the output starts from 0 under its rate limit."""
+        self.controller.last_command = 0.0
+        self.answering = True
+        self._watchdog_timer.reset()
+
+    def deactivate_core(self) -> None:
+        """Send delta_l = 0 and stop answering (the watchdog stops with it)."""
+        self.answering = False
+        self._watchdog_timer.cancel()
+        self._stale_timer.cancel()
+        self._send_zero()
+        self.controller.last_command = 0.0
+        self.get_logger().info("deactivated: sent delta_l = 0, answering no measurement")
+
+    def release_core(self) -> None:
+        self.answering = False
+        self.controller = None
+
+    def _send_zero(self) -> None:
+        """Publish delta_l = 0 stamped with the last answered measurement's stamp (the node's
+        clock before any)."""
+        answered = self.timebase.answered_ns if self.controller is not None else -1
+        stamp_ns = answered if answered >= 0 else self.get_clock().now().nanoseconds
+        self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
+        self.commands_published += 1
+
+    def health(self) -> Health:
+        """The watchdog (ERROR while stale), rejections by kind, the adaptation state."""
+        if self.controller is None:
+            if self.configure_error:
+                return Health(Level.ERROR, f"configure failed: {self.configure_error}")
+            return Health(Level.OK, "unconfigured: no law built", dict(self.deadlines.counts))
+        measured, windows = self.measurement_rejections, self.window_rejections
+        p_hat = self.controller.adaptive_vector
+        values: dict[str, float | int | str] = {
+            "commands_published": self.commands_published, "stale": int(self.timebase.stale),
+            "watchdog_trips": self.timebase.trips, "output_enabled": int(self.output_enabled),
+            "rejected_measurements": measured.total,
+            **{f"rejected_{kind}": measured.counts[kind] for kind in MEASUREMENT_KINDS},
+            "rejected_windows": windows.total,
+            **{f"rejected_window_{kind}": windows.counts[kind] for kind in WINDOW_KINDS},
+            "uncovered_measurements": self.uncovered_measurements,
+            "P_hat_max_abs": max((abs(v) for v in p_hat), default=0.0),
+            **{f"P_hat_{r}": v for r, v in enumerate(p_hat)},
+            **self.deadlines.counts}
+        new_rejections = measured.total - self._reported_rejections
+        self._reported_rejections = measured.total
+        if not self.answering:
+            return Health(Level.OK, "inactive: answering no measurement", values)
+        if self.timebase.stale:
+            silence = self.timebase.silence(time.monotonic())
+            return Health(Level.ERROR, f"stale: no measurement answered for {silence * 1e3:.0f} ms; "
+                                       "commanding delta_l = 0", values)
+        if new_rejections:
+            return Health(Level.WARN, f"{new_rejections} measurements rejected in the last "
+                                      f"{DIAGNOSTICS_PERIOD:g} s ({measured.summary()})", values)
+        if not self.timebase.armed:
+            return Health(Level.OK, "active: waiting for measurements", values)
+        return Health(Level.OK, "answering measurements", values)
 
     # parameters ---------------------------------------------------------------------------
     def _on_set_parameters(self, parameters) -> SetParametersResult:
@@ -339,7 +440,13 @@ class AfsmcControllerNode(Node):
     # reference ----------------------------------------------------------------------------
     def _on_reference(self, data: bytes, seq: int | None = None) -> None:
         """A reference window from the publisher numbering it `seq`; a measurement waiting for
-        one is answered if it now has a covering window."""
+        one is answered if it now has a covering window. Unconfigured, the newest window is
+        kept for configure (a transient_local window is delivered once, when the topic
+        matches)."""
+        if self.controller is None:
+            self._last_window = (data, seq)
+            return
+        self._last_window = None
         self.reference.offer(data, seq)
         if self._waiting is not None:
             stamp_ns, phi, phi_dot = self._waiting
@@ -350,7 +457,10 @@ class AfsmcControllerNode(Node):
 
     # measurements -------------------------------------------------------------------------
     def _on_measurement_bytes(self, data: bytes, seq: int | None = None) -> None:
-        """Decode a measurement: the fixed layouts at known offsets, any other through rclpy."""
+        """Decode a measurement: the fixed layouts at known offsets, any other through rclpy.
+        Not active: ignored (nothing is answered)."""
+        if not self.answering:
+            return
         decoded = self._measurement_layout.decode(data)
         if decoded is not None:
             stamp_ns, (phi,), (phi_dot,) = decoded
@@ -450,7 +560,7 @@ class AfsmcControllerNode(Node):
 
     def _on_enable_output(self, request: SetBool.Request, response: SetBool.Response):
         self.output_enabled = bool(request.data)
-        if not self.output_enabled:
+        if not self.output_enabled and self.controller is not None:
             self.controller.last_command = 0.0
         response.success = True
         response.message = ("output enabled: the law's command is sent" if self.output_enabled else
@@ -459,6 +569,10 @@ class AfsmcControllerNode(Node):
         return response
 
     def _on_reset_adaptation(self, request: Trigger.Request, response: Trigger.Response):
+        if self.controller is None:
+            response.success = False
+            response.message = "unconfigured: no adaptive vector (configure the node first)"
+            return response
         self.controller.adaptive_vector = [0.0] * self.controller.partition.size
         response.success = True
         response.message = f"adaptive vector P_hat reset to 0 ({self.controller.partition.size} rules)"
@@ -530,7 +644,11 @@ class AfsmcControllerNode(Node):
 
     def close(self) -> None:
         """At shutdown (SIGINT / SIGTERM): the last command this node sends is delta_l = 0."""
-        if self.timebase.armed:
+        if self.controller is None:
+            self.get_logger().info(f"{self.lifecycle_state}: published {self.commands_published} "
+                                   "commands")
+            return
+        if self.answering and self.timebase.armed:
             stamp_ns = self.get_clock().now().nanoseconds
             self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
             self.commands_published += 1

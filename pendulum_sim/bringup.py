@@ -592,6 +592,9 @@ class GraphRecorder:
                       for name in ("joint_states", "true_state", "command", "controller_state",
                                    "reference")}
         self.topic["clock"] = "/clock"
+        from .managed import LifecycleWatch
+        self.lifecycle = LifecycleWatch(self.node, self.namespace,
+                                        [name for name in nodes if name in (PLANT, CONTROLLER, REFERENCE)])
         self.subscriptions = {}
         if record or drive_commands:
             self.subscriptions["joint_states"] = self.node.create_subscription(
@@ -720,6 +723,11 @@ class GraphRecorder:
             REFERENCE: ({t["reference"]}, {t["clock"]}),
         }
         missing = []
+        for name in nodes:  # the managed nodes: ready once active (autostart configures them)
+            if name in self.lifecycle.labels:
+                state = self.lifecycle.state(name)
+                if state != "active":
+                    missing.append(f"{name} is not active ({state or 'no lifecycle state yet'})")
         if BAG_RECORDER in nodes:
             missing += self._bag_recorder_missing()
             nodes = [name for name in nodes if name != BAG_RECORDER]

@@ -75,18 +75,18 @@ import time
 from dataclasses import fields, replace
 
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from .cdr import ClockLayout, JointStateLayout
+from .health import Health, LatencyFigures, Level, late_share
 from .instruments import ActuatorConfig, SensorConfig
+from .managed import AUTOSTART_SPEC, DeadlineCounter, ManagedNode, with_deadline
 from .model import Disturbance, PendulumParameters
 from .plant import PendulumPlant, PlantConfig, Timing
 from .ros_interface import (
     CLOCK_QOS,
-    DEFAULT_NAMESPACE,
     STREAM_QOS,
     ParameterSpec,
     apply_cpu_pinning,
@@ -107,6 +107,9 @@ MODES = ("lockstep", "realtime")
 WAIT_PERIOD = 0.1
 #: exit status of a plant that found another node of its name on the domain before it started
 EXIT_ANOTHER_PLANT = 3
+#: share of the periods [%] without their command in time above which the plant's
+#: /diagnostics status is WARN (realtime)
+LATE_SHARE_WARN = 1.0
 
 _MODEL_UNITS = {"a": "m", "b": "m", "d": "m", "D": "m", "m": "kg", "I": "kg m^2", "k": "N/m",
                 "zeta": "kg m^2/s", "mu": "N m", "g": "m/s^2", "omega": "rad/s"}
@@ -191,6 +194,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "actuator whose command is applied", read_only=True),
     realtime_priority_spec(),
     pin_cpu_spec(),
+    AUTOSTART_SPEC,
 )
 
 _LIVE = ("lockstep_timeout", "real_time_factor", "duration", "clock_period")
@@ -218,26 +222,48 @@ def _check_live(values: dict) -> None:
             raise ValueError(f"{name} must be >= 0, got {values[name]}")
 
 
-class PendulumSimNode(Node):
-    """Publishes the simulated pendulum's state and applies its commands (module docstring)."""
+class PendulumSimNode(ManagedNode):
+    """Publishes the simulated pendulum's state and applies its commands (module docstring).
+
+    A lifecycle node (pendulum_sim.managed): configure builds the plant from the parameters,
+    activate publishes its first sample and waits for the first command, deactivate stops
+    stepping and ignores commands, cleanup drops the plant."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__(NODE_NAME, namespace=DEFAULT_NAMESPACE, **kwargs)
-        values = declare_parameters(self, PARAMETERS)
+        super().__init__(NODE_NAME, **kwargs)
+        values = self._values = declare_parameters(self, PARAMETERS)
         if values["mode"] not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {values['mode']!r}")
-        _check_live(values)
         self.mode = values["mode"]
-        self.plant = PendulumPlant(plant_config_from(values))
-        self._values = values
-        self._timing = self.plant.config.timing
-        self._period_ns = self._timing.period_ns
-        self._apply_live(values)
         self.actuator_name = values["actuator_name"]
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
         apply_cpu_pinning(self, values["pin_cpu"])
+        self.plant: PendulumPlant | None = None  # built by configure
+        self.stepping = False                    # active: the plant steps and takes commands
+        self.refusal: str | None = None  # why the plant ended before its start, if it did
+        self._reset_counters()
 
+        # made now, whatever the state (entities made in a callback may not be served)
+        self.deadlines = DeadlineCounter()
+        period = values["control_period"] if values["control_period"] > 0.0 else WAIT_PERIOD
+        self._state_publisher = self.create_lifecycle_publisher(
+            JointState, "joint_states", with_deadline(STREAM_QOS, max(2.0 * period, 2.0 * WAIT_PERIOD)),
+            event_callbacks=self.deadlines.publisher("joint_states"))
+        self._true_publisher = (self.create_lifecycle_publisher(JointState, "true_state", STREAM_QOS)
+                                if values["publish_true_state"] else None)
+        self._clock_publisher = self.create_lifecycle_publisher(Clock, "/clock", CLOCK_QOS)
+        self._on_command = (self._on_command_lockstep if self.mode == "lockstep"
+                            else self._on_command_realtime)
+        self.create_subscription(JointState, "command", self._on_command_bytes, STREAM_QOS, raw=True)
+        self._wait_timer = self.create_timer(WAIT_PERIOD, self._on_wait_timer)
+        self._wait_timer.cancel()
+        self._tick_timer = None
+        if self.mode == "realtime":  # made now (timers made in a callback may not fire), started later
+            self._tick_timer = self.create_timer(period, self._on_tick)
+            self._tick_timer.cancel()
+
+    def _reset_counters(self) -> None:
         self.timeouts = 0            # lockstep: samples stepped on with the held command
         self.ignored_commands = 0    # commands for another stamp (or another actuator)
         self.rejected_commands = 0   # malformed or non-finite commands
@@ -248,7 +274,18 @@ class PendulumSimNode(Node):
         self.commands_received = 0   # command messages received, whatever became of them
         self.started = False
         self.finished = False
-        self.refusal: str | None = None  # why the plant ended before its start, if it did
+        self._reported = (0, 0, 0)   # steps, late periods, latencies up to the last /diagnostics
+
+    # lifecycle ----------------------------------------------------------------------------
+    def configure_core(self) -> None:
+        """Build the plant from the parameters."""
+        values = self._values
+        _check_live(values)
+        self.plant = PendulumPlant(plant_config_from(values))
+        self._timing = self.plant.config.timing
+        self._period_ns = self._timing.period_ns
+        self._apply_live(values)
+        self._reset_counters()
         self._start_wall = 0.0
         self._finish_wall = 0.0
         self._stamp_ns = self._timing.stamp_ns(0)  # the sample published last
@@ -256,32 +293,72 @@ class PendulumSimNode(Node):
         self._applied_ns = -1                        # realtime: stamp of the command applied
         self._published_wall = 0.0
         self._pace_origin: tuple[float, int] | None = None
-
         # the hot loop's messages as CDR bytes of a fixed layout (see pendulum_sim.cdr)
         self._state_layout = JointStateLayout([values["joint_name"]], positions=1,
                                               velocities=0 if values["sensor.angle_only"] else 1)
         self._state_bytes = b""  # the measurement published last (re-sent before the start)
         self._command_layout = JointStateLayout([self.actuator_name], positions=1)
-        self._state_publisher = self.create_publisher(JointState, "joint_states", STREAM_QOS)
         self._true_layout = JointStateLayout([values["joint_name"]], positions=1, velocities=1)
-        self._true_publisher = (self.create_publisher(JointState, "true_state", STREAM_QOS)
-                                if values["publish_true_state"] else None)
         self._true_before_start: list[bytes] = []  # re-sent with the first measurement
-        self._clock_publisher = self.create_publisher(Clock, "/clock", CLOCK_QOS)
-        self._on_command = (self._on_command_lockstep if self.mode == "lockstep"
-                            else self._on_command_realtime)
-        self.create_subscription(JointState, "command", self._on_command_bytes, STREAM_QOS, raw=True)
-        self._wait_timer = self.create_timer(WAIT_PERIOD, self._on_wait_timer)
-        self._tick_timer = None
-        if self.mode == "realtime":  # made now (timers made in a callback may not fire), started later
-            self._tick_timer = self.create_timer(self._timing.control_period, self._on_tick)
-            self._tick_timer.cancel()
-        while not self._publish_state():  # a delayed sensor: step on (delta_l = 0) until it
-            self.plant.update()             # hands out its first sample, as the offline loop does
+
+    def activate_core(self) -> None:
+        """Publish the first sample and wait for its command (re-sent every WAIT_PERIOD)."""
+        if not self.started:
+            while not self._publish_state():  # a delayed sensor: step on (delta_l = 0) until it
+                self.plant.update()             # hands out its first sample, as the offline loop does
+        self.stepping = True
+        self._wait_timer.reset()
+        if self.started and self._tick_timer is not None:
+            self._tick_timer.reset()
         self.get_logger().info(
             f"{self.mode} plant on {self.get_namespace()}: period {self._period_ns} ns, "
-            f"{self._timing.substeps} RK4 substeps, t0 = {self._timing.t0} s; waiting for the "
-            "first command")
+            f"{self._timing.substeps} RK4 substeps, t0 = {self._timing.t0} s; "
+            + ("waiting for the first command" if not self.started else
+               f"stepping on from t = {self.plant.time} s"))
+
+    def deactivate_core(self) -> None:
+        """Stop stepping and taking commands (the state is kept for a later activate)."""
+        self.stepping = False
+        self._wait_timer.cancel()
+        if self._tick_timer is not None:
+            self._tick_timer.cancel()
+        self.get_logger().info(f"deactivated at t = {self.plant.time} s: not stepping")
+
+    def release_core(self) -> None:
+        self.stepping = False
+        self.plant = None
+
+    def health(self) -> Health:
+        """Steps, the late share and command latency of the last period, lockstep timeouts."""
+        if self.plant is None:
+            if self.configure_error:
+                return Health(Level.ERROR, f"configure failed: {self.configure_error}")
+            return Health(Level.OK, "unconfigured: no plant built", dict(self.deadlines.counts))
+        steps, late, heard = self._reported
+        self._reported = (self.plant.step_index, self.late_periods, len(self.latencies))
+        period_steps = self.plant.step_index - steps
+        period_late = self.late_periods - late
+        latency = LatencyFigures.of(self.latencies[heard:])
+        values: dict[str, float | int | str] = {
+            "mode": self.mode, "t": self.plant.time, "steps": self.plant.step_index,
+            "steps_last_period": period_steps, "lockstep_timeouts": self.timeouts,
+            "ignored_commands": self.ignored_commands, "rejected_commands": self.rejected_commands,
+            "late_periods": self.late_periods,
+            "late_share_percent": late_share(self.late_periods, self.plant.step_index),
+            "late_share_last_period_percent": late_share(period_late, period_steps),
+            "latency_median_ms": latency.median * 1e3, "latency_p99_ms": latency.p99 * 1e3,
+            "joint_states_published": self.states_published,
+            "commands_received": self.commands_received, **self.deadlines.counts}
+        if not self.stepping:
+            return Health(Level.OK, f"inactive at t = {self.plant.time} s: not stepping", values)
+        if not self.started:
+            return Health(Level.OK, "waiting for the first command", values)
+        if self.finished:
+            return Health(Level.OK, f"reached the duration at t = {self.plant.time} s: idling", values)
+        if late_share(period_late, period_steps) > LATE_SHARE_WARN:
+            return Health(Level.WARN, f"{late_share(period_late, period_steps):.1f} % of the last "
+                                      f"{period_steps} periods had no command in time", values)
+        return Health(Level.OK, f"running at t = {self.plant.time} s", values)
 
     # parameters ---------------------------------------------------------------------------
     def _apply_live(self, values: dict) -> None:
@@ -304,9 +381,11 @@ class PendulumSimNode(Node):
             disturbance = Disturbance(**group(candidate, "disturbance"))
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
+        self._values = candidate
+        if self.plant is None:  # unconfigured: configure takes the new values
+            return SetParametersResult(successful=True)
         if any(name.startswith("disturbance.") for name in changes):
             self._set_disturbance(disturbance)
-        self._values = candidate
         self._apply_live(candidate)
         return SetParametersResult(successful=True)
 
@@ -386,7 +465,10 @@ class PendulumSimNode(Node):
             time.sleep(delay)
 
     def _on_command_bytes(self, data: bytes) -> None:
-        """Decode a command: the fixed layout at known offsets, any other through rclpy."""
+        """Decode a command: the fixed layout at known offsets, any other through rclpy.
+        Not active: ignored."""
+        if not self.stepping:
+            return
         self.commands_received += 1
         decoded = self._command_layout.decode(data)
         if decoded is not None:
@@ -525,6 +607,9 @@ class PendulumSimNode(Node):
         return text
 
     def close(self) -> None:
+        if self.plant is None:
+            self.get_logger().info(f"{self.lifecycle_state}: no plant built")
+            return
         self.get_logger().info(self.summary())
 
 

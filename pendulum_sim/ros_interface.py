@@ -55,6 +55,12 @@ STREAM_DEPTH = 5000
 #: joint_states, command, controller_state: reliable and deep enough that lockstep loses nothing
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+#: joint_states as the controller subscribes it: best effort, so that it matches a driver's
+#: sensor-data publisher (best effort) as well as the plant's reliable one; a reliable writer
+#: then sends to it without retransmissions (docs/rig.md: lockstep on loopback loses none)
+MEASUREMENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+                             reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
 #: reference windows: the latest one is kept for a late-joining controller
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
@@ -503,14 +509,20 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         except ArgumentError as error:
             logger.fatal(str(error))
             return 2
+        node = None
         try:
             node = factory()
+            start = getattr(node, "start", None)  # a managed node's autostart (configure, activate)
+            if start is not None:
+                start()
         except ArgumentError as error:
             logger.fatal(f"invalid arguments: {error}")
             rclpy.try_shutdown()
             return 2
         except (ValueError, TypeError, ParameterException, NameValidationException) as error:
             logger.fatal(f"invalid parameters: {one_line(error)}")
+            if node is not None:
+                node.destroy_node()
             rclpy.try_shutdown()
             return 2
         finally:

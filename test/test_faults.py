@@ -70,6 +70,7 @@ def controller_factory():
             parameters.append(Parameter(name, kind, value))
         node = AfsmcControllerNode(context=context, parameter_overrides=parameters)
         made.append(node)
+        node.start()  # autostart: configured and active, as run_node leaves it
         node._command_publisher = Published()
         node._state_publisher = Published()
         node._watchdog_timer.cancel()  # the watchdog is driven by hand here
@@ -350,7 +351,7 @@ def test_invalid_plant_parameters_are_refused_with_a_reason(overrides, reason):
     try:
         parameters = [Parameter(name, Parameter.Type.INTEGER if isinstance(value, int)
                                 else Parameter.Type.DOUBLE, value) for name, value in overrides.items()]
-        text = _refusal(lambda: PendulumSimNode(context=context, parameter_overrides=parameters))
+        text = _refusal(lambda: PendulumSimNode(context=context, parameter_overrides=parameters).start())
         assert reason.split(".")[1] in text
     finally:
         gc.collect()

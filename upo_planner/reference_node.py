@@ -56,16 +56,16 @@ import time
 
 import yaml
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from pendulum_sim.cdr import ClockLayout, encode_window
+from pendulum_sim.health import Health, Level
+from pendulum_sim.managed import AUTOSTART_SPEC, ManagedNode
 from pendulum_sim.plant import LATEST_STAMP_NS, time_from_nanoseconds
 from pendulum_sim.ros_interface import (
     CLOCK_QOS,
-    DEFAULT_NAMESPACE,
     REFERENCE_QOS,
     ParameterSpec,
     check_finite,
@@ -143,6 +143,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "restart, streamed from (> 0); until then one behind the newest is ignored and "
                   "counted; more than the longest gap of the plant's /clock", minimum=0.0,
                   maximum=3600.0),
+    AUTOSTART_SPEC,
 )
 
 
@@ -197,14 +198,46 @@ class WindowTiming:
         self.offsets_ns = [j * self.sample_ns for j in range(self.samples + 1)]
 
 
-class OrbitReferenceNode(Node):
-    """Streams reference windows ahead of the ROS clock (see the module docstring)."""
+class OrbitReferenceNode(ManagedNode):
+    """Streams reference windows ahead of the ROS clock (see the module docstring).
+
+    A lifecycle node (pendulum_sim.managed): configure builds and checks the reference from
+    the parameters, activate starts the stream, deactivate stops it, cleanup drops it."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__(NODE_NAME, namespace=DEFAULT_NAMESPACE, **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         use_sim_time_by_default(self)
-        values = declare_parameters(self, PARAMETERS)
+        values = self._values = declare_parameters(self, PARAMETERS)
         check_finite(values)
+        self.reference: SwitchingReference | None = None  # built by configure
+        self.streaming = False
+        self.windows_published = 0
+        self.windows_refused = 0    # windows not published: the reference left its bounds
+        self.callback_errors = 0    # errors a callback met (counted, warned; the node goes on)
+        self.malformed_clock = 0    # /clock messages that do not decode
+        self._warned: dict[str, tuple[float, int]] = {}  # kind -> (steady time, count) of its warning
+        self._publisher = self.create_lifecycle_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+        self._sim_time = self.get_parameter("use_sim_time").value
+        self._now_ns: int | None = None  # the newest time taken ([ns], /clock or system)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._timer = None
+        if self._sim_time:
+            # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
+            # which can stall when the clock runs many times faster than the wall)
+            self.create_subscription(
+                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
+        else:
+            timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
+            self.timing = timing
+            self._timer = self.create_timer(time_from_nanoseconds(self._check_period_ns()),
+                                            self._on_timer)
+            self._timer.cancel()
+
+    # lifecycle ----------------------------------------------------------------------------
+    def configure_core(self) -> None:
+        """Build the reference from the parameters and check it against the bounds."""
+        values = {**self._values, **{name: self.get_parameter(name).value
+                                     for name in LIVE_PARAMETERS}}
         self.joint_name = values["joint_name"]
         self.wait_for_subscribers = values["wait_for_subscribers"]
         self.timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
@@ -217,39 +250,54 @@ class OrbitReferenceNode(Node):
         if not values["transition"] > 0.0:
             raise ValueError(f"transition must be > 0 s, got {values['transition']}")
         # live switches are scheduled on this (one entry: exactly the base reference's samples)
-        self.reference = SwitchingReference([{"at": 0.0, "reference": base}], values["transition"])
-        self._cache: dict[int, tuple[float, float, float]] = self._check(self.reference, base, 0)
+        reference = SwitchingReference([{"at": 0.0, "reference": base}], values["transition"])
+        self._cache: dict[int, tuple[float, float, float]] = self._check(reference, base, 0)
+        self.clock_supervisor = ClockSupervisor(
+            self._restart_after_ns(self.get_parameter("clock_restart_after").value),
+            tolerance_ns=self.timing.sample_ns, latest_ns=self._latest_ns)
+        self.reference = reference
         #: the reference and parameters before the last switch (what a failing window goes back to)
         self._previous: tuple[SwitchingReference, dict] | None = None
         self._reverting = False
         self._last_start_ns: int | None = None
         self._middle_ns = 0
-        self.windows_published = 0
-        self.windows_refused = 0    # windows not published: the reference left its bounds
-        self.callback_errors = 0    # errors a callback met (counted, warned; the node goes on)
-        self.malformed_clock = 0    # /clock messages that do not decode
-        self._warned: dict[str, tuple[float, int]] = {}  # kind -> (steady time, count) of its warning
-        self.clock_supervisor = ClockSupervisor(self._restart_after_ns(values["clock_restart_after"]),
-                                      tolerance_ns=self.timing.sample_ns,
-                                      latest_ns=self._latest_ns)
-        self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
-        self._sim_time = self.get_parameter("use_sim_time").value
-        self._now_ns: int | None = None  # the newest time taken ([ns], /clock or system)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._timer = None
-        if self._sim_time:
-            # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
-            # which can stall when the clock runs many times faster than the wall)
-            self.create_subscription(
-                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
-        else:
-            self._timer = self.create_timer(time_from_nanoseconds(self._check_period_ns()),
-                                            self._on_timer)
-            self._on_timer()
         self.get_logger().info(
             f"streaming {self.reference!r} on {self._publisher.topic_name}: windows of "
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
             f"{'sim' if self._sim_time else 'system'} time")
+
+    def activate_core(self) -> None:
+        self.streaming = True
+        self._last_start_ns = None  # the first window goes out at the next time taken
+        if self._timer is not None:
+            self._timer.reset()
+            self._on_timer()
+
+    def deactivate_core(self) -> None:
+        self.streaming = False
+        if self._timer is not None:
+            self._timer.cancel()
+
+    def release_core(self) -> None:
+        self.streaming = False
+        self.reference = None
+
+    def health(self) -> Health:
+        """Windows published and refused, the clock's verdicts, callback errors."""
+        if self.reference is None:
+            if self.configure_error:
+                return Health(Level.ERROR, f"configure failed: {self.configure_error}")
+            return Health(Level.OK, "unconfigured: no reference built")
+        counts = self.clock_supervisor.counts
+        values: dict[str, float | int | str] = {
+            "windows_published": self.windows_published, "windows_refused": self.windows_refused,
+            "callback_errors": self.callback_errors, "malformed_clock": self.malformed_clock,
+            **{f"clock_{verdict.name.lower()}": counts[verdict] for verdict in ClockVerdict}}
+        if not self.streaming:
+            return Health(Level.OK, "inactive: streaming no window", values)
+        if self.windows_refused:
+            return Health(Level.WARN, f"{self.windows_refused} windows refused (out of bounds)", values)
+        return Health(Level.OK, f"streaming {self.reference!r}", values)
 
     @staticmethod
     def _restart_after_ns(seconds: float) -> int:
@@ -311,7 +359,7 @@ class OrbitReferenceNode(Node):
         from the start of the current sample, blended over `transition` s (see
         SwitchingReference), and a window of it goes out at once. A reference that cannot be
         built or leaves BOUNDS over its blend and first window is refused with the reason."""
-        if self._reverting:
+        if self._reverting or self.reference is None:  # unconfigured: configure takes them
             return SetParametersResult(successful=True)
         try:
             restart = next((p.value for p in parameters if p.name == "clock_restart_after"), None)
@@ -362,6 +410,8 @@ class OrbitReferenceNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_clock(self, data: bytes) -> None:
+        if not self.streaming:
+            return
         self._guarded(lambda: self._take_clock(data))
 
     def _take_clock(self, data: bytes) -> None:
@@ -479,6 +529,9 @@ class OrbitReferenceNode(Node):
         return True
 
     def close(self) -> None:
+        if self.reference is None:
+            self.get_logger().info(f"{self.lifecycle_state}: {self.windows_published} windows published")
+            return
         counts = self.clock_supervisor.counts
         self.get_logger().info(
             f"{self.windows_published} windows published, {self.windows_refused} refused (out of "

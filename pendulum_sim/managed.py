@@ -1,0 +1,204 @@
+"""The lifecycle and /diagnostics glue the three nodes share (rclpy.lifecycle).
+
+Each node is a `ManagedNode` (an rclpy LifecycleNode) with the standard states:
+
+* unconfigured: parameters declared (a value of the wrong type or out of range ended the
+  process already, status 2), nothing built; subscriptions and timers exist but do nothing;
+* configure: `configure_core()` builds the ROS-free core from the current parameter values;
+  a value the core refuses fails the transition with its one-line reason (logged; the node
+  stays unconfigured);
+* activate: the lifecycle publishers are enabled, then `activate_core()` arms the node;
+* deactivate: `deactivate_core()` (the controller sends delta_l = 0 there, while its command
+  publisher is still enabled), then the publishers are disabled: the node stops answering;
+* cleanup / shutdown: `release_core()` drops the core (shutdown from active deactivates first).
+
+`autostart` (default true) configures and activates the node as it starts (`start()`, called
+by run_node), so one command still starts a working node; a configure that fails then ends the
+process with status 2 and the reason, as an invalid parameter always did. With autostart false
+the node waits, unconfigured, for `ros2 lifecycle set <node> configure` and `activate`.
+
+Every node publishes its `Health` (pendulum_sim.health) on /diagnostics
+(diagnostic_msgs/DiagnosticArray) every DIAGNOSTICS_PERIOD s of steady time, in every state,
+with the lifecycle state among its values. `DeadlineCounter` counts the missed-deadline events
+of the loop topics' publishers and subscriptions for that status.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .health import Health, Level, value_text
+from .ros_interface import DEFAULT_NAMESPACE, ParameterSpec, one_line
+
+#: steady time between two /diagnostics messages of one node [s]
+DIAGNOSTICS_PERIOD = 1.0
+#: /diagnostics as diagnostic_updater publishes it
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+AUTOSTART_SPEC = ParameterSpec(
+    "autostart", "bool", True, "",
+    "configure and activate the node as it starts (false: it starts unconfigured and waits for "
+    "ros2 lifecycle set <node> configure, then activate)", read_only=True)
+
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
+
+
+class ManagedNode(LifecycleNode):
+    """A LifecycleNode whose subclass supplies configure_core / activate_core /
+    deactivate_core / release_core and health (see the module docstring)."""
+
+    def __init__(self, name: str, **kwargs) -> None:
+        super().__init__(name, namespace=DEFAULT_NAMESPACE, **kwargs)
+        self.lifecycle_state = "unconfigured"
+        self.configure_error: str | None = None  # why the last configure failed
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics",
+                                                            DIAGNOSTICS_QOS)
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics,
+                                                    clock=steady)
+
+    # what a node supplies -----------------------------------------------------------------
+    def configure_core(self) -> None:
+        """Build the core from the parameters (ValueError / TypeError: refused, with why)."""
+
+    def activate_core(self) -> None:
+        """Arm the node (its lifecycle publishers are enabled already)."""
+
+    def deactivate_core(self) -> None:
+        """Disarm the node (its lifecycle publishers are still enabled)."""
+
+    def release_core(self) -> None:
+        """Drop what configure_core built."""
+
+    def health(self) -> Health:
+        return Health(Level.OK, self.lifecycle_state)
+
+    # the transitions ----------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.configure_core()
+        except (ValueError, TypeError) as error:
+            self.configure_error = one_line(error)
+            self.get_logger().error(f"configure failed: {self.configure_error}")
+            self.release_core()
+            return FAILURE
+        self.configure_error = None
+        self.lifecycle_state = "inactive"
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result = super().on_activate(state)  # lifecycle publishers enabled
+        self.lifecycle_state = "active"
+        self.activate_core()
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.deactivate_core()
+        self.lifecycle_state = "inactive"
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.release_core()
+        self.lifecycle_state = "unconfigured"
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.lifecycle_state == "active":
+            self.deactivate_core()
+        self.release_core()
+        self.lifecycle_state = "finalized"
+        return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.release_core()
+        self.lifecycle_state = "unconfigured"
+        return SUCCESS
+
+    def start(self) -> None:
+        """With autostart: configure and activate now (ValueError with the reason if configure
+        fails); else log that the node waits for its transitions."""
+        if not self.get_parameter("autostart").value:
+            self.get_logger().info(f"unconfigured: waiting for ros2 lifecycle set "
+                                   f"{self.get_fully_qualified_name()} configure")
+            return
+        if self.trigger_configure() != SUCCESS:
+            raise ValueError(self.configure_error or "configure failed")
+        self.trigger_activate()
+
+    # /diagnostics -------------------------------------------------------------------------
+    def publish_diagnostics(self) -> None:
+        health = self.health()
+        status = DiagnosticStatus(
+            level=bytes([int(health.level)]), name=self.get_fully_qualified_name(),
+            message=health.message, hardware_id=self.get_name(),
+            values=[KeyValue(key="lifecycle_state", value=self.lifecycle_state)]
+            + [KeyValue(key=key, value=value_text(value)) for key, value in health.values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_publisher.publish(array)
+
+
+class DeadlineCounter:
+    """Missed-deadline events of a node's endpoints, counted by topic: pass
+    `publisher(topic)` / `subscription(topic)` as event_callbacks, read `counts`."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+
+    def _counter(self, key: str) -> Callable[[object], None]:
+        self.counts[key] = 0
+
+        def count(info) -> None:
+            self.counts[key] = int(info.total_count)
+        return count
+
+    def publisher(self, topic: str) -> PublisherEventCallbacks:
+        return PublisherEventCallbacks(deadline=self._counter(f"deadline_missed_{topic}_offered"))
+
+    def subscription(self, topic: str) -> SubscriptionEventCallbacks:
+        return SubscriptionEventCallbacks(deadline=self._counter(f"deadline_missed_{topic}_requested"))
+
+
+def with_deadline(qos: QoSProfile, seconds: float) -> QoSProfile:
+    """Return `qos` with a deadline of `seconds` (a publisher offers it: every subscription
+    that requests none or a longer one still matches)."""
+    return QoSProfile(history=qos.history, depth=qos.depth, reliability=qos.reliability,
+                      durability=qos.durability, deadline=Duration(nanoseconds=round(seconds * 1e9)))
+
+
+class LifecycleWatch:
+    """Another process's view of managed nodes' states, through their ~/get_state services:
+    `state(name)` returns the label last answered ('active', 'unconfigured', ...; None before
+    any answer) and asks again, without blocking, whenever no request is pending."""
+
+    def __init__(self, node, namespace: str, names: Sequence[str]) -> None:
+        from lifecycle_msgs.srv import GetState
+        self._request = GetState.Request
+        prefix = namespace.rstrip("/")
+        self._clients = {name: node.create_client(GetState, f"{prefix}/{name}/get_state")
+                         for name in names}
+        self._pending: dict[str, object] = {}
+        self.labels: dict[str, str | None] = dict.fromkeys(names)
+
+    def state(self, name: str) -> str | None:
+        pending = self._pending.get(name)
+        if pending is not None and pending.done():
+            result = pending.result()
+            if result is not None:
+                self.labels[name] = result.current_state.label
+            pending = self._pending[name] = None
+        client = self._clients[name]
+        if pending is None and client.service_is_ready():
+            self._pending[name] = client.call_async(self._request())
+        return self.labels[name]
