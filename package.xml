@@ -11,6 +11,7 @@
   <maintainer email="maintainers@afsmc-pendulum.org">afsmc_pendulum maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- rosdep keys; the ones ending in -pip are on PyPI only (pip install -r requirements.txt) -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -19,13 +20,25 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- PyPI mcap (>= 1.2): the bags' MCAP reader and writer -->
+  <exec_depend>python3-mcap-pip</exec_depend>
   <!-- PyPI foxglove-sdk (0.30.x): the live view's WebSocket server -->
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
+  <!-- the launch file (launch/afsmc.launch.py) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <!-- PyPI rosbags: an independent rosbag2/MCAP reader the tests check the bags with -->
+  <test_depend>python3-rosbags-pip</test_depend>
   <!-- PyPI websockets: the tests' independent Foxglove client -->
   <test_depend>python3-websockets</test_depend>
 

@@ -190,6 +190,12 @@ _GAIN_TEXT = {
     "observer_bandwidth": ("rad/s", "bandwidth of the rate observer used when a measurement has "
                                     "no velocity (> 0, times control_period < 1)"),
 }
+#: what a gain's range cannot say (shown as its additional constraints)
+_GAIN_CONSTRAINTS = {
+    "centres": "at least 2 finite values, strictly increasing",
+    "control_period": "at most watchdog_timeout / 2",
+    "observer_bandwidth": "observer_bandwidth * control_period < 1",
+}
 _NOMINAL_UNITS = {"a": "m", "b": "m", "d": "m", "D": "m", "m": "kg", "I": "kg m^2", "k": "N/m",
                   "zeta": "kg m^2/s", "mu": "N m", "g": "m/s^2", "omega": "rad/s"}
 
@@ -198,11 +204,16 @@ def _gain_spec(name: str) -> ParameterSpec:
     default = getattr(_DEFAULTS, name)
     unit, description = _GAIN_TEXT.get(name, ("", f"AFSMC setting {name} (see AfsmcConfig)"))
     if isinstance(default, tuple):
-        return ParameterSpec(name, "double_array", tuple(float(v) for v in default), unit, description)
+        return ParameterSpec(name, "double_array", tuple(float(v) for v in default), unit,
+                             description, constraints=_GAIN_CONSTRAINTS.get(name, ""))
     if isinstance(default, bool):
         return ParameterSpec(name, "bool", default, unit, description)
-    lower = AfsmcConfig.BOUNDS.get(name, (None, True))[0]
-    return ParameterSpec(name, "double", float(default), unit, description, minimum=lower)
+    lower, inclusive = AfsmcConfig.BOUNDS.get(name, (None, True))
+    constraints = [] if lower is None else [f"finite, {'>=' if inclusive else '>'} {lower:g}"]
+    if name in _GAIN_CONSTRAINTS:
+        constraints.append(_GAIN_CONSTRAINTS[name])
+    return ParameterSpec(name, "double", float(default), unit, description, minimum=lower,
+                         constraints="; ".join(constraints))
 
 
 GAIN_NAMES = tuple(f.name for f in fields(AfsmcConfig))
@@ -222,7 +233,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "least 2 control periods; checked every tenth of it); also how long a silent "
                   "joint_states publisher keeps its latch, and how far ahead of the last sample "
                   "a stamp may be on one time base",
-                  minimum=WATCHDOG_RANGE[0], maximum=WATCHDOG_RANGE[1], read_only=True),
+                  minimum=WATCHDOG_RANGE[0], maximum=WATCHDOG_RANGE[1], read_only=True,
+                  constraints="at least 2 control_period"),
     ParameterSpec("reference_phi_bound", "double", _BOUNDS.phi, "rad",
                   "a reference window with |phi_d| beyond this is rejected (> 0)",
                   minimum=0.0, read_only=True),

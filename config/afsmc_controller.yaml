@@ -71,3 +71,5 @@
     realtime_priority: 0
     # CPU (0-based) that every thread of the process is pinned to (-1: any); plant and controller on one CPU spare a 1 kHz loop the cross-CPU wake-ups, range [-1, 4095], read-only after start
     pin_cpu: -1
+    # configure and activate the node as it starts (false: it starts unconfigured and waits for ros2 lifecycle set <node> configure, then activate), read-only after start
+    autostart: true

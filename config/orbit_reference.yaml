@@ -30,3 +30,7 @@
     wait_for_subscribers: 0
     # wall time without a /clock taken after which a /clock that went back is a restart, streamed from (> 0); until then one behind the newest is ignored and counted; more than the longest gap of the plant's /clock [s], range [0.0, 3600.0]
     clock_restart_after: 2.0
+    # where the windows' time comes from: clock (the ROS clock: /clock with use_sim_time, else the system clock) or joint_states (the measurements' stamps, for a rig whose driver publishes no /clock), one of clock, joint_states, read-only after start
+    time_source: "clock"
+    # configure and activate the node as it starts (false: it starts unconfigured and waits for ros2 lifecycle set <node> configure, then activate), read-only after start
+    autostart: true

@@ -1,52 +1,103 @@
-"""Start the AFSMC graph: pendulum_sim, afsmc_controller and orbit_reference (ROS 2 installs).
+"""Start the AFSMC graph: pendulum_sim (or a rig's driver), afsmc_controller, orbit_reference.
 
-    ros2 launch afsmc_pendulum afsmc.launch.py [namespace:=pendulum] [use_sim_time:=true]
-        [params_file:=my_params.yaml]
+    ros2 launch afsmc_pendulum afsmc.launch.py [plant:=sim|none] [mode:=lockstep|realtime]
+        [autostart:=true|false] [log_level:=info] [namespace:=pendulum]
+        [use_sim_time:=auto|true|false] [params_file:=my_params.yaml]
 
 Each node loads its default config/<node>.yaml; `params_file` (a ROS params file, e.g. one
 with `/**: ros__parameters:` entries for all three nodes) is loaded after it and overrides
-it. use_sim_time applies to the controller and the reference; the plant publishes /clock
-and always runs on system time.
+it. `plant:=sim` starts the simulated plant in `mode`; when it ends (its duration is done and
+it is stopped, or it dies) the whole launch shuts down. `plant:=none` starts no plant: a rig's
+driver publishes joint_states and takes command (docs/rig.md); the reference then takes its
+time from the measurements' stamps (time_source joint_states), so no /clock is needed.
+`use_sim_time` (controller and reference) is auto: true with the simulated plant (its /clock),
+false without. `autostart:=false` starts every node unconfigured (`ros2 lifecycle set`).
 """
 
 from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from launch import LaunchContext, LaunchDescription
 
 PACKAGE = "afsmc_pendulum"
-#: executable (= node name) -> whether it runs on the plant's /clock
-NODES = {"pendulum_sim": False, "afsmc_controller": True, "orbit_reference": True}
+PLANTS = ("sim", "none")
+MODES = ("lockstep", "realtime")
+LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
 
 
-def _nodes(context: LaunchContext) -> list[Node]:
+class LaunchArgumentError(ValueError):
+    """A launch argument outside its choices (the message names it and what it takes)."""
+
+
+def _choice(context: LaunchContext, name: str, choices: tuple[str, ...]) -> str:
+    value = LaunchConfiguration(name).perform(context).strip().lower()
+    if value not in choices:
+        raise LaunchArgumentError(f"launch argument {name}:={value!r} must be one of "
+                                  f"{', '.join(choices)}")
+    return value
+
+
+def node_settings(plant: str, mode: str, autostart: str, use_sim_time: str) -> dict[str, dict]:
+    """Return {executable: parameter overrides} of the nodes the arguments start (launch-free,
+    so that it can be tested without launch_ros)."""
+    sim_time = {"auto": plant == "sim", "true": True, "false": False}[use_sim_time]
+    start = {"autostart": autostart == "true"}
+    nodes = {}
+    if plant == "sim":
+        nodes["pendulum_sim"] = {**start, "mode": mode}
+    nodes["afsmc_controller"] = {**start, "use_sim_time": sim_time}
+    nodes["orbit_reference"] = {**start, "use_sim_time": sim_time,
+                                "time_source": "clock" if plant == "sim" else "joint_states"}
+    return nodes
+
+
+def _nodes(context: LaunchContext) -> list:
     config = Path(get_package_share_directory(PACKAGE)) / "config"
+    plant = _choice(context, "plant", PLANTS)
+    settings = node_settings(plant, _choice(context, "mode", MODES),
+                             _choice(context, "autostart", ("true", "false")),
+                             _choice(context, "use_sim_time", ("auto", "true", "false")))
+    log_level = _choice(context, "log_level", LOG_LEVELS)
     namespace = LaunchConfiguration("namespace").perform(context)
     params_file = LaunchConfiguration("params_file").perform(context)
-    use_sim_time = LaunchConfiguration("use_sim_time").perform(context).lower() in ("true", "1")
-    nodes = []
-    for executable, sim_time in NODES.items():
+    actions: list = []
+    for executable, overrides in settings.items():
         parameters: list = [str(config / f"{executable}.yaml")]
         if params_file:
             parameters.append(params_file)
-        if sim_time:
-            parameters.append({"use_sim_time": use_sim_time})
-        nodes.append(Node(package=PACKAGE, executable=executable, name=executable,
-                          namespace=namespace, parameters=parameters, output="screen",
-                          emulate_tty=True))
-    return nodes
+        parameters.append(overrides)
+        node = Node(package=PACKAGE, executable=executable, name=executable, namespace=namespace,
+                    parameters=parameters, output="screen", emulate_tty=True,
+                    arguments=["--ros-args", "--log-level", log_level])
+        actions.append(node)
+        if executable == "pendulum_sim":  # no plant, no loop: the launch ends with it
+            actions.append(RegisterEventHandler(OnProcessExit(
+                target_action=node,
+                on_exit=[EmitEvent(event=Shutdown(reason="the plant (pendulum_sim) exited"))])))
+    return actions
 
 
 def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
+        DeclareLaunchArgument("plant", default_value="sim", choices=list(PLANTS),
+                              description="sim: the simulated plant; none: a rig's driver"),
+        DeclareLaunchArgument("mode", default_value="lockstep", choices=list(MODES),
+                              description="how the simulated plant steps"),
+        DeclareLaunchArgument("autostart", default_value="true", choices=["true", "false"],
+                              description="false: every node starts unconfigured"),
+        DeclareLaunchArgument("log_level", default_value="info", choices=list(LOG_LEVELS),
+                              description="log level of every node"),
         DeclareLaunchArgument("namespace", default_value="pendulum",
-                              description="namespace of the three nodes and their topics"),
-        DeclareLaunchArgument("use_sim_time", default_value="true",
-                              description="controller and reference run on the plant's /clock"),
+                              description="namespace of the nodes and their topics"),
+        DeclareLaunchArgument("use_sim_time", default_value="auto",
+                              choices=["auto", "true", "false"],
+                              description="controller and reference on /clock (auto: with plant:=sim)"),
         DeclareLaunchArgument("params_file", default_value="",
                               description="params file loaded after the default configs (optional)"),
         OpaqueFunction(function=_nodes),

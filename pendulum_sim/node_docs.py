@@ -59,6 +59,21 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   parameters before the last switch. No callback error ends it (counted and warned); its last
   log line counts windows and /clock messages by kind.
 
+All three are lifecycle nodes (`ros2 lifecycle nodes`, `get`, `set`; pendulum_sim/managed.py):
+configure builds the node's core from its parameters (a value the core refuses fails the
+transition with the reason, logged), activate arms its publishers (the controller answers
+measurements, the plant publishes its first sample, the reference streams), deactivate stops
+that (the controller sends delta_l = 0 first), cleanup drops the core. `autostart` (default
+true) configures and activates a node as it starts; with `autostart:=false` it starts
+unconfigured and waits for `ros2 lifecycle set <node> configure`, then `activate`. The
+controller's `~/enable_output` stays beside the lifecycle as a mute inside the active state:
+false answers every measurement with delta_l = 0 while the law and its observer keep running
+(delta_l_raw shows what it would send), so that true resumes without a transient; deactivate
+instead answers nothing. Each node publishes its status on `/diagnostics`
+(diagnostic_msgs/DiagnosticArray) once a second: the controller's watchdog (ERROR while stale),
+rejections by kind and P_hat; the plant's steps, late share and command latency; the
+reference's windows and clock verdicts; the recorder's counts and drops.
+
 The controller and the reference run on the plant's /clock (use_sim_time true unless given);
 the plant runs on system time. A callback that raises does not end a node: the error is logged
 in one line (then at most every 5 s, with the count) and the node goes on; rclpy's own /clock
@@ -80,13 +95,16 @@ The defaults below are the `config/<node>.yaml` params files (`--ros-args --para
 
 
 _STREAM = f"reliable, volatile, keep_last {STREAM_DEPTH}"
+_MEASUREMENT = (f"published {_STREAM}, deadline offered 0.2 s; the controller subscribes best "
+                "effort (matches sensor-data drivers)")
 #: (topic, type and content, from -> to, QoS)
 TOPICS = (
     ("joint_states", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity "
      "[phi_dot] rad/s (empty when the sensor measures the angle only), stamp = sample time t_k "
-     "(acquisition time; t_k-d with a delay of d periods)", "pendulum_sim -> afsmc_controller", _STREAM),
+     "(acquisition time; t_k-d with a delay of d periods)", "pendulum_sim -> afsmc_controller", _MEASUREMENT),
     ("command", "sensor_msgs/JointState: name [string_actuator], position [delta_l] m, stamp = "
-     "the stamp of the measurement it answers", "afsmc_controller -> pendulum_sim", _STREAM),
+     "the stamp of the measurement it answers", "afsmc_controller -> pendulum_sim",
+     f"{_STREAM}, deadline offered watchdog_timeout"),
     ("reference", "trajectory_msgs/JointTrajectory: joint [pendulum], stamp = window start t_s, "
      "points j = 0..M at j * sample_period with [phi_d], [phi_dot_d], [phi_ddot_d]",
      "orbit_reference -> afsmc_controller", "reliable, transient_local, depth 1"),
@@ -104,6 +122,8 @@ TOPICS = (
      "(simulation only, no rig has it)", "pendulum_sim -> bringup, recorder", _STREAM),
     ("/clock", "rosgraph_msgs/Clock = t_k, at every sample (or every `clock_period`)",
      "pendulum_sim -> the nodes on sim time", f"reliable, volatile, keep_last {CLOCK_DEPTH}"),
+    ("/diagnostics", "diagnostic_msgs/DiagnosticArray: one status per node, named by its fully "
+     "qualified name, once a second", "every node -> anyone", "reliable, volatile, keep_last 10"),
 )
 
 

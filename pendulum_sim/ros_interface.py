@@ -102,6 +102,9 @@ class ParameterSpec:
     maximum: float | None = None
     read_only: bool = False
     choices: tuple[str, ...] = ()
+    #: what the range cannot say (a strict bound, a relation to another parameter, an array's
+    #: shape), shown by `ros2 param describe` as its additional constraints
+    constraints: str = ""
 
     def __post_init__(self) -> None:
         if self.kind not in _TYPES:
@@ -117,6 +120,14 @@ class ParameterSpec:
         return list(self.default) if self.kind == "double_array" else self.default
 
     @property
+    def additional_constraints(self) -> str:
+        """The constraints beside the range, as one line ('' when there are none)."""
+        parts = [f"one of {', '.join(self.choices)}"] if self.choices else []
+        if self.constraints:
+            parts.append(self.constraints)
+        return "; ".join(parts)
+
+    @property
     def descriptor(self) -> ParameterDescriptor:
         text = self.description
         if self.unit:
@@ -124,7 +135,8 @@ class ParameterSpec:
         if self.choices:
             text = f"{text}; one of {', '.join(self.choices)}"
         descriptor = ParameterDescriptor(name=self.name, type=_TYPES[self.kind][0],
-                                         description=text, read_only=self.read_only)
+                                         description=text, read_only=self.read_only,
+                                         additional_constraints=self.additional_constraints)
         if self.minimum is not None or self.maximum is not None:
             if self.kind == "int":
                 descriptor.integer_range = [IntegerRange(

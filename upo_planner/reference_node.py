@@ -58,14 +58,16 @@ import yaml
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from pendulum_sim.cdr import ClockLayout, encode_window
+from pendulum_sim.cdr import ClockLayout, encode_window, header_stamp_ns
 from pendulum_sim.health import Health, Level
 from pendulum_sim.managed import AUTOSTART_SPEC, ManagedNode
 from pendulum_sim.plant import LATEST_STAMP_NS, time_from_nanoseconds
 from pendulum_sim.ros_interface import (
     CLOCK_QOS,
+    MEASUREMENT_QOS,
     REFERENCE_QOS,
     ParameterSpec,
     check_finite,
@@ -88,6 +90,7 @@ from .upo_reference import SwitchingReference
 NODE_NAME = "orbit_reference"
 
 #: the parameters whose change switches the streamed reference live
+TIME_SOURCES = ("clock", "joint_states")
 LIVE_PARAMETERS = ("reference_type", "amplitude", "frequency", "catalog", "orbit", "options", "transition")
 
 #: reference type -> the parameters of this node passed to its factory as options
@@ -143,6 +146,11 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "restart, streamed from (> 0); until then one behind the newest is ignored and "
                   "counted; more than the longest gap of the plant's /clock", minimum=0.0,
                   maximum=3600.0),
+    ParameterSpec("time_source", "string", "clock", "",
+                  "where the windows' time comes from: clock (the ROS clock: /clock with "
+                  "use_sim_time, else the system clock) or joint_states (the measurements' "
+                  "stamps, for a rig whose driver publishes no /clock)", read_only=True,
+                  choices=TIME_SOURCES),
     AUTOSTART_SPEC,
 )
 
@@ -221,7 +229,16 @@ class OrbitReferenceNode(ManagedNode):
         self._now_ns: int | None = None  # the newest time taken ([ns], /clock or system)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._timer = None
-        if self._sim_time:
+        self.time_source = values["time_source"]
+        if self.time_source not in TIME_SOURCES:
+            raise ValueError(f"time_source must be one of {list(TIME_SOURCES)}, "
+                             f"got {self.time_source!r}")
+        if self.time_source == "joint_states":
+            # the rig's time from the measurements' stamps (no /clock on the domain): the same
+            # stamps the controller runs its law at
+            self.create_subscription(JointState, "joint_states", self._on_measurement,
+                                     MEASUREMENT_QOS, raw=True)
+        elif self._sim_time:
             # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
             # which can stall when the clock runs many times faster than the wall)
             self.create_subscription(
@@ -264,7 +281,8 @@ class OrbitReferenceNode(ManagedNode):
         self.get_logger().info(
             f"streaming {self.reference!r} on {self._publisher.topic_name}: windows of "
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
-            f"{'sim' if self._sim_time else 'system'} time")
+            + ("the joint_states stamps' time" if self.time_source == "joint_states"
+               else f"{'sim' if self._sim_time else 'system'} time"))
 
     def activate_core(self) -> None:
         self.streaming = True
@@ -413,6 +431,19 @@ class OrbitReferenceNode(ManagedNode):
         if not self.streaming:
             return
         self._guarded(lambda: self._take_clock(data))
+
+    def _on_measurement(self, data: bytes) -> None:
+        """time_source joint_states: a measurement's header stamp is the time taken."""
+        if not self.streaming:
+            return
+        try:
+            now_ns = header_stamp_ns(data)
+        except ValueError:
+            self.malformed_clock += 1
+            self._warn("malformed", f"ignoring a joint_states message of {len(data)} bytes "
+                                    "without a stamp")
+            return
+        self._guarded(lambda: self._advance(now_ns))
 
     def _take_clock(self, data: bytes) -> None:
         now_ns = ClockLayout.decode(data)
