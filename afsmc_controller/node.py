@@ -410,7 +410,7 @@ class AfsmcControllerNode(ManagedNode):
             "rejected_measurements": measured.total,
             **{f"rejected_{kind}": measured.counts[kind] for kind in MEASUREMENT_KINDS},
             "rejected_windows": windows.total,
-            **{f"rejected_window_{kind}": windows.counts[kind] for kind in WINDOW_KINDS},
+            **{f"rejected_{kind}": windows.counts[kind] for kind in WINDOW_KINDS},
             "uncovered_measurements": self.uncovered_measurements,
             "P_hat_max_abs": max((abs(v) for v in p_hat), default=0.0),
             **{f"P_hat_{r}": v for r, v in enumerate(p_hat)},

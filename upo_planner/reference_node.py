@@ -115,7 +115,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "amplitude A of the generic orbit phi_d = A sin(2 pi f t)",
                   minimum=-BOUNDS.phi, maximum=BOUNDS.phi),
     ParameterSpec("frequency", "double", 1.0, "Hz",
-                  "frequency f of the generic orbit (> 0)", minimum=0.0, maximum=20.0),
+                  "frequency f of the generic orbit (> 0)", minimum=0.0, maximum=20.0,
+                  constraints="> 0"),
     ParameterSpec("catalog", "string", "upo_catalog", "",
                   "UPO catalog (a shipped name or a file) of reference_type upo"),
     ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo"),
@@ -125,16 +126,21 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("transition", "double", 2.0, "s",
                   "blend time of a live switch (> 0): setting any reference parameter above "
                   "while the node runs switches to the new reference from the current time, "
-                  "phi_d and its derivatives continuous", minimum=0.0, maximum=600.0),
+                  "phi_d and its derivatives continuous", minimum=0.0, maximum=600.0,
+                  constraints="> 0"),
     ParameterSpec("window", "double", 1.0, "s",
                   "length of each streamed window (> 0, a whole multiple of sample_period, "
                   f"at most {MAX_WINDOW_POINTS - 1} of them)",
-                  minimum=0.0, maximum=60.0, read_only=True),
+                  minimum=0.0, maximum=60.0, read_only=True,
+                  constraints=f"> 0, a whole multiple of sample_period, at most "
+                              f"{MAX_WINDOW_POINTS - 1} sample periods"),
     ParameterSpec("publish_period", "double", 0.1, "s",
-                  "ROS time between two windows (> 0)", minimum=0.0, maximum=60.0, read_only=True),
+                  "ROS time between two windows (> 0)", minimum=0.0, maximum=60.0, read_only=True,
+                  constraints="> 0"),
     ParameterSpec("sample_period", "double", 0.001, "s",
                   "time between two points of a window (> 0, whole nanoseconds)",
-                  minimum=0.0, maximum=1.0, read_only=True),
+                  minimum=0.0, maximum=1.0, read_only=True,
+                  constraints="> 0, a whole number of nanoseconds"),
     ParameterSpec("joint_name", "string", "pendulum", "", "joint the reference is for",
                   read_only=True),
     ParameterSpec("wait_for_subscribers", "int", 0, "",
@@ -145,7 +151,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "wall time without a /clock taken after which a /clock that went back is a "
                   "restart, streamed from (> 0); until then one behind the newest is ignored and "
                   "counted; more than the longest gap of the plant's /clock", minimum=0.0,
-                  maximum=3600.0),
+                  maximum=3600.0, constraints="> 0"),
     ParameterSpec("time_source", "string", "clock", "",
                   "where the windows' time comes from: clock (the ROS clock: /clock with "
                   "use_sim_time, else the system clock) or joint_states (the measurements' "
