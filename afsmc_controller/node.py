@@ -491,7 +491,10 @@ class AfsmcControllerNode(ManagedNode):
         self._on_measurement(msg, seq)
 
     def _on_measurement(self, msg: JointState, seq: int | None = None) -> None:
-        """A measurement of any layout (`read_joint` finds the joint and checks the arrays)."""
+        """A measurement of any layout (`read_joint` finds the joint and checks the arrays).
+        Not active: ignored."""
+        if not self.answering:
+            return
         stamp_ns = stamp_to_ns(msg.header.stamp)
         values = read_joint(msg.name, msg.position, msg.velocity, self.joint_name)
         if isinstance(values[0], str):

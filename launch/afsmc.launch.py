@@ -24,46 +24,20 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from launch import LaunchContext, LaunchDescription
+from pendulum_sim.launch_settings import LOG_LEVELS, MODES, PLANTS, choice, node_settings
 
 PACKAGE = "afsmc_pendulum"
-PLANTS = ("sim", "none")
-MODES = ("lockstep", "realtime")
-LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
 
 
-class LaunchArgumentError(ValueError):
-    """A launch argument outside its choices (the message names it and what it takes)."""
-
-
-def _choice(context: LaunchContext, name: str, choices: tuple[str, ...]) -> str:
-    value = LaunchConfiguration(name).perform(context).strip().lower()
-    if value not in choices:
-        raise LaunchArgumentError(f"launch argument {name}:={value!r} must be one of "
-                                  f"{', '.join(choices)}")
-    return value
-
-
-def node_settings(plant: str, mode: str, autostart: str, use_sim_time: str) -> dict[str, dict]:
-    """Return {executable: parameter overrides} of the nodes the arguments start (launch-free,
-    so that it can be tested without launch_ros)."""
-    sim_time = {"auto": plant == "sim", "true": True, "false": False}[use_sim_time]
-    start = {"autostart": autostart == "true"}
-    nodes = {}
-    if plant == "sim":
-        nodes["pendulum_sim"] = {**start, "mode": mode}
-    nodes["afsmc_controller"] = {**start, "use_sim_time": sim_time}
-    nodes["orbit_reference"] = {**start, "use_sim_time": sim_time,
-                                "time_source": "clock" if plant == "sim" else "joint_states"}
-    return nodes
+def _argument(context: LaunchContext, name: str) -> str:
+    return LaunchConfiguration(name).perform(context)
 
 
 def _nodes(context: LaunchContext) -> list:
     config = Path(get_package_share_directory(PACKAGE)) / "config"
-    plant = _choice(context, "plant", PLANTS)
-    settings = node_settings(plant, _choice(context, "mode", MODES),
-                             _choice(context, "autostart", ("true", "false")),
-                             _choice(context, "use_sim_time", ("auto", "true", "false")))
-    log_level = _choice(context, "log_level", LOG_LEVELS)
+    settings = node_settings(*(_argument(context, name)
+                               for name in ("plant", "mode", "autostart", "use_sim_time")))
+    log_level = choice("log_level", _argument(context, "log_level"), LOG_LEVELS)
     namespace = LaunchConfiguration("namespace").perform(context)
     params_file = LaunchConfiguration("params_file").perform(context)
     actions: list = []
