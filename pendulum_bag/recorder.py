@@ -32,6 +32,10 @@ Exit status: 0 stopped by SIGINT / SIGTERM with the file finished; 1 the file co
 written (a full disk: the line says what it holds); 2 bad arguments (a --metadata file that
 cannot be read, a --ros-args rcl refuses).
 
+Every second the recorder publishes its status on /diagnostics: messages recorded per topic,
+messages lost on the way (numbers skipped in a topic's lone publisher's sequence: WARN) and
+not recorded (taken after the bag stopped taking them: ERROR, with why).
+
 Metadata records: `afsmc_pendulum` (package version, the recorder's settings), whatever the
 `--metadata` JSON / YAML file holds (see run_info.load_metadata_file), e.g. the scenario as the
 launcher knows it, and `parameters <node>` for every node of the namespace, asked once through
@@ -48,6 +52,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -56,6 +61,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
+from pendulum_sim.health import Health, Level
+from pendulum_sim.managed import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, diagnostic_array
 from pendulum_sim.ros_arguments import ArgumentError
 from pendulum_sim.ros_interface import StopSignals, init_rclpy, shut_down, spin_until_stopped
 
@@ -160,6 +167,8 @@ class RecorderNode(Node):
         #: why the bag takes no more messages (a full disk); the recorder then stops
         self.write_failure: BagWriteError | None = None
         self.not_recorded = 0  # messages taken after the bag stopped taking them
+        self.lost: dict[str, int] = {}  # topic -> messages its lone publisher sent that never came
+        self._last_sequence: dict[str, int] = {}
         if contract:
             for topic, type_name, qos in contract_topics(namespace):
                 if self.wants(topic):
@@ -169,6 +178,24 @@ class RecorderNode(Node):
         self.create_timer(MATCH_CHECK_PERIOD, self._report_matches)
         self.create_timer(take_period, self.take_all)
         self.create_timer(min(IDLE_CHECK_PERIOD, chunk_interval / 4.0), self._flush_idle_chunk)
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+
+    def health(self) -> Health:
+        """What was recorded per topic and what was not (ERROR once the bag takes no more)."""
+        values = {"topics": len(self._recorded), "messages": sum(self.received.values()),
+                  "lost": sum(self.lost.values()), "not_recorded": self.not_recorded,
+                  **{f"messages {topic}": count for topic, count in self.received.items()},
+                  **{f"lost {topic}": count for topic, count in self.lost.items()}}
+        if self.write_failure is not None:
+            return Health(Level.ERROR, f"recording stopped: {self.write_failure}", values)
+        if self.lost:
+            return Health(Level.WARN, f"recording {len(self._recorded)} topics; "
+                                      f"{sum(self.lost.values())} messages lost on the way", values)
+        return Health(Level.OK, f"recording {len(self._recorded)} topics", values)
+
+    def _publish_diagnostics(self) -> None:
+        self._diagnostics.publish(diagnostic_array(self, self.health()))
 
     def wants(self, topic: str) -> bool:
         if self.explicit_topics is not None:
@@ -259,12 +286,16 @@ class RecorderNode(Node):
         """Write every message the subscriptions hold, in order of receive time; return how many."""
         batch = []
         for topic, subscription in self._recorded.items():
+            single = None  # one publisher: its sequence numbers tell the messages lost on the way
             for _ in range(TAKE_LIMIT):
                 with subscription.handle:
                     taken = subscription.handle.take_message(subscription.msg_type, True)
                 if taken is None:
                     break
                 data, info = taken
+                if single is None:
+                    single = subscription.get_publisher_count() == 1
+                self._count_lost(topic, info.get("publication_sequence_number"), single)
                 received = info.get("received_timestamp") or time.time_ns()
                 batch.append((received, info.get("source_timestamp") or received, topic, data))
         batch.sort(key=lambda item: item[0])
@@ -279,6 +310,16 @@ class RecorderNode(Node):
                 break
             self.received[topic] += 1
         return len(batch)
+
+    def _count_lost(self, topic: str, seq: object, single: bool) -> None:
+        """Count the numbers skipped in a lone publisher's sequence as lost (a reader fallen
+        behind a keep-last writer); another publisher's or a restarted one's are not."""
+        if not isinstance(seq, int) or not 0 < seq < 2 ** 63:
+            return
+        last = self._last_sequence.get(topic)
+        if single and last is not None and seq > last + 1:
+            self.lost[topic] = self.lost.get(topic, 0) + seq - last - 1
+        self._last_sequence[topic] = seq
 
     def destroy_node(self) -> None:
         self._subscriber.destroy_node()

@@ -139,14 +139,21 @@ class ManagedNode(LifecycleNode):
     # /diagnostics -------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
         health = self.health()
-        status = DiagnosticStatus(
-            level=bytes([int(health.level)]), name=self.get_fully_qualified_name(),
-            message=health.message, hardware_id=self.get_name(),
-            values=[KeyValue(key="lifecycle_state", value=self.lifecycle_state)]
-            + [KeyValue(key=key, value=value_text(value)) for key, value in health.values.items()])
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diagnostics_publisher.publish(array)
+        values = {"lifecycle_state": self.lifecycle_state, **health.values}
+        self._diagnostics_publisher.publish(diagnostic_array(
+            self, Health(health.level, health.message, values)))
+
+
+def diagnostic_array(node, health: Health) -> DiagnosticArray:
+    """Return `health` of `node` as a DiagnosticArray of one status named by the node's fully
+    qualified name (its hardware_id: the node's name), stamped with the node's clock."""
+    status = DiagnosticStatus(
+        level=bytes([int(health.level)]), name=node.get_fully_qualified_name(),
+        message=health.message, hardware_id=node.get_name(),
+        values=[KeyValue(key=key, value=value_text(value)) for key, value in health.values.items()])
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = node.get_clock().now().to_msg()
+    return array
 
 
 class DeadlineCounter:

@@ -324,3 +324,24 @@ def test_a_best_effort_driver_drives_a_controller_armed_through_its_lifecycle(ro
         transition(Transition.TRANSITION_CLEANUP)
         assert call(get_state, GetState.Request()).current_state.label == "unconfigured"
         assert controller.stop() == 0 and reference.stop() == 0
+
+
+def test_recorder_diagnostics_count_messages_and_what_a_lone_publisher_lost():
+    from types import SimpleNamespace
+
+    from pendulum_bag.recorder import RecorderNode
+    from pendulum_sim.health import Level
+
+    recorder = SimpleNamespace(lost={}, _last_sequence={}, _recorded={"/a": None, "/b": None},
+                               received={"/a": 7, "/b": 3}, not_recorded=0, write_failure=None)
+    for seq in (1, 2, 3, 6, 7):  # 4 and 5 never came
+        RecorderNode._count_lost(recorder, "/a", seq, True)
+    for seq in (10, 1, 12):  # two publishers: nothing can be told from their numbers
+        RecorderNode._count_lost(recorder, "/b", seq, False)
+    assert recorder.lost == {"/a": 2}
+    health = RecorderNode.health(recorder)
+    assert health.level == Level.WARN and "2 messages lost" in health.message
+    assert health.values["messages"] == 10 and health.values["lost /a"] == 2
+    recorder.write_failure, recorder.not_recorded = "disk full", 5
+    health = RecorderNode.health(recorder)
+    assert health.level == Level.ERROR and health.values["not_recorded"] == 5
