@@ -165,6 +165,8 @@ from .timebase import (
 
 NODE_NAME = "afsmc_controller"
 
+#: joint_states_reliability: how the measurements are subscribed
+RELIABILITIES = ("best_effort", "reliable")
 #: the watchdog_timeout range [s]: its checks run at ten times its rate (at most 1 kHz), and a
 #: controller that waits longer than this for a sample is no safeguard
 WATCHDOG_RANGE = (0.01, 30.0)
@@ -227,6 +229,12 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   read_only=True),
     ParameterSpec("actuator_name", "string", "string_actuator", "", "actuator named in command",
                   read_only=True),
+    ParameterSpec("joint_states_reliability", "string", "best_effort", "",
+                  "QoS reliability of the joint_states subscription: best_effort matches every "
+                  "publisher (a driver's sensor-data QoS too) but a reliable writer then never "
+                  "re-sends a lost sample; reliable matches reliable publishers only and loses "
+                  "none (a lockstep simulation: bringup sets it)", read_only=True,
+                  choices=RELIABILITIES),
     ParameterSpec("watchdog_timeout", "double", 0.05, "s",
                   "longest wall (steady-clock) time without an answered measurement before "
                   "delta_l = 0 is commanded at the control rate and the state is stale (at "
@@ -294,6 +302,9 @@ class AfsmcControllerNode(ManagedNode):
         super().__init__(NODE_NAME, **kwargs)
         use_sim_time_by_default(self)
         values = self._values = declare_parameters(self, PARAMETERS)
+        if values["joint_states_reliability"] not in RELIABILITIES:
+            raise ValueError(f"joint_states_reliability must be one of {list(RELIABILITIES)}, "
+                             f"got {values['joint_states_reliability']!r}")
         self.joint_name = values["joint_name"]
         self.actuator_name = values["actuator_name"]
         self.watchdog_timeout = values["watchdog_timeout"]
@@ -323,8 +334,9 @@ class AfsmcControllerNode(ManagedNode):
         self.create_subscription(JointTrajectory, "reference", WithMessageInfo(self._on_reference),
                                  REFERENCE_QOS, raw=True)
         self.create_subscription(JointState, "joint_states",
-                                 WithMessageInfo(self._on_measurement_bytes), MEASUREMENT_QOS,
-                                 raw=True)
+                                 WithMessageInfo(self._on_measurement_bytes),
+                                 MEASUREMENT_QOS if values["joint_states_reliability"] == "best_effort"
+                                 else STREAM_QOS, raw=True)
         self.create_service(SetBool, "~/enable_output", self._on_enable_output)
         self.create_service(Trigger, "~/reset_adaptation", self._on_reset_adaptation)
         # the watchdog runs on the steady clock: with sim time a dead plant also stops /clock

@@ -307,7 +307,8 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
     A disabled controller starts no controller node; no reference starts no reference node.
     Values are typed after each node's parameter table; a scenario setting that a node does not
     declare (e.g. a sensor model the plant node lacks) raises BringupError naming it, rather than
-    running a graph that differs from `simulate`. Controller and reference run on sim time.
+    running a graph that differs from `simulate`. Controller and reference run on sim time, and
+    the controller subscribes joint_states reliably (its default, best effort, is for drivers).
     """
     tables = _node_tables()
     params: dict[str, dict] = {}
@@ -325,6 +326,8 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
                 unsupported.append(f"{node} has no parameter {name} (scenario: {_plain(value)!r})")
         if node != PLANT:
             values["use_sim_time"] = True
+        if node == CONTROLLER:  # a sample lost to a best-effort reader would end determinism
+            values["joint_states_reliability"] = "reliable"
         params[node] = values
     if unsupported:
         raise UnsupportedScenario(f"scenario {scenario.name} cannot run on the graph: "

@@ -2,9 +2,11 @@
 
     node_settings(plant, mode, autostart, use_sim_time) -> {executable: parameter overrides}
 
-`plant` sim starts the simulated plant in `mode`; none starts none (a rig's driver publishes
-joint_states): the reference then takes its time from the measurements' stamps
-(time_source joint_states), so that no /clock is needed. `use_sim_time` auto is true with the
+`plant` sim starts the simulated plant in `mode`, and the controller subscribes joint_states
+reliably (no sample of a lockstep run lost); none starts none (a rig's driver publishes
+joint_states): the controller subscribes best effort (it matches a sensor-data driver), and
+the reference takes its time from the measurements' stamps (time_source joint_states), so
+that no /clock is needed. `use_sim_time` auto is true with the
 simulated plant (its /clock) and false without.
 """
 
@@ -36,7 +38,9 @@ def node_settings(plant: str, mode: str, autostart: str, use_sim_time: str) -> d
     nodes: dict[str, dict] = {}
     if plant == "sim":
         nodes["pendulum_sim"] = {**start, "mode": mode}
-    nodes["afsmc_controller"] = {**start, "use_sim_time": sim_time}
+    nodes["afsmc_controller"] = {**start, "use_sim_time": sim_time,
+                                 "joint_states_reliability": "reliable" if plant == "sim"
+                                 else "best_effort"}
     nodes["orbit_reference"] = {**start, "use_sim_time": sim_time,
                                 "time_source": "clock" if plant == "sim" else "joint_states"}
     return nodes

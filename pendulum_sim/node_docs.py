@@ -96,7 +96,8 @@ The defaults below are the `config/<node>.yaml` params files (`--ros-args --para
 
 _STREAM = f"reliable, volatile, keep_last {STREAM_DEPTH}"
 _MEASUREMENT = (f"published {_STREAM}, deadline offered 0.2 s; the controller subscribes best "
-                "effort (matches sensor-data drivers)")
+                "effort (matches sensor-data drivers) or, with joint_states_reliability "
+                "reliable (bringup's lockstep runs), reliable")
 #: (topic, type and content, from -> to, QoS)
 TOPICS = (
     ("joint_states", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity "

@@ -55,9 +55,10 @@ STREAM_DEPTH = 5000
 #: joint_states, command, controller_state: reliable and deep enough that lockstep loses nothing
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-#: joint_states as the controller subscribes it: best effort, so that it matches a driver's
-#: sensor-data publisher (best effort) as well as the plant's reliable one; a reliable writer
-#: then sends to it without retransmissions (docs/rig.md: lockstep on loopback loses none)
+#: joint_states as the controller subscribes it by default: best effort, so that it matches a
+#: driver's sensor-data publisher (best effort) as well as the plant's reliable one; a reliable
+#: writer then sends to it without retransmissions, so a sample can be lost on a loaded machine
+#: (docs/rig.md): a lockstep run subscribes with STREAM_QOS instead
 MEASUREMENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                              reliability=ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.VOLATILE)

@@ -214,7 +214,9 @@ def test_launch_arguments_pick_the_nodes_and_their_overrides():
     assert sim["orbit_reference"]["time_source"] == "clock"
     rig = node_settings("none", "lockstep", "true", "auto")
     assert "pendulum_sim" not in rig, "plant:=none starts no plant"
-    assert rig["afsmc_controller"] == {"autostart": True, "use_sim_time": False}
+    assert rig["afsmc_controller"] == {"autostart": True, "use_sim_time": False,
+                                       "joint_states_reliability": "best_effort"}
+    assert sim["afsmc_controller"]["joint_states_reliability"] == "reliable"
     assert rig["orbit_reference"]["time_source"] == "joint_states", "no /clock on a rig"
     with pytest.raises(ValueError, match=r"plant:='real' must be one of sim, none"):
         node_settings("real", "lockstep", "true", "auto")
