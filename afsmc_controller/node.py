@@ -95,10 +95,22 @@ At shutdown (SIGINT / SIGTERM) the node sends one last delta_l = 0, stamped with
 and logs one summary line: the rejected measurements and windows by kind, the waiting ones, the
 watchdog trips and what it published.
 
-Services: ``~/enable_output`` (std_srvs/SetBool): false sends delta_l = 0 for every
-measurement with the adaptation frozen (the law and its observer still run, delta_l_raw shows
-what it would send), true resumes from 0 under the rate limit; ``~/reset_adaptation``
-(std_srvs/Trigger): P_hat = 0.
+Lifecycle (pendulum_sim.managed): configure builds the law, the time base and the reference
+supervisor from the parameters (the gains as last set); activate answers measurements from
+then on, the output from 0 under output_rate_limit; deactivate sends delta_l = 0 (stamped with
+the last answered measurement's stamp) and answers nothing more, the watchdog stopped with it;
+cleanup drops the law and P_hat. `autostart` (default true) runs configure and activate at
+start. Unconfigured, the newest reference window is kept for configure (a transient_local
+window comes once, when the topic matches). /diagnostics: `health()`.
+
+``joint_states`` is subscribed best effort (matches a sensor-data driver) unless
+joint_states_reliability is reliable (lockstep simulation: no sample lost); ``command``
+offers a deadline of watchdog_timeout, its missed deadlines counted on /diagnostics.
+
+Services: ``~/enable_output`` (std_srvs/SetBool), kept beside the lifecycle as a mute inside
+the active state: false sends delta_l = 0 for every measurement with the adaptation frozen
+(the law and its observer still run, delta_l_raw shows what it would send), true resumes
+from 0 under the rate limit; ``~/reset_adaptation`` (std_srvs/Trigger): P_hat = 0.
 
 The gains (AfsmcConfig fields) change live: a change is validated by
 building a new AfsmcConfig (refused with its ValueError text) and applied with

@@ -63,6 +63,14 @@ The command reaches the pendulum through the actuator model (actuator.range_limi
 rate_limit, time_constant: `Actuator.advance` once per period); sensor.* and actuator.* default
 to ideal. With these models a lockstep run equals `simulate` of the same scenario bit for bit.
 
+Lifecycle (pendulum_sim.managed): configure builds the plant from the parameters, activate
+publishes its first sample (then re-sends it until the first command), deactivate stops
+stepping and ignores commands (activate again steps on from there), cleanup drops the plant;
+`autostart` (default true) runs configure and activate at start. Its /diagnostics status gives
+the steps, the late share and command latency of the last second (WARN above
+LATE_SHARE_WARN %), lockstep timeouts and missed deadlines of joint_states (offered: 0.2 s or
+two control periods).
+
 Model, timing, sensor and actuator parameters are read-only after start; the disturbance p(t),
 lockstep_timeout, real_time_factor, duration and clock_period may change live.
 """

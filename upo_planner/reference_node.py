@@ -10,7 +10,13 @@ Topic (relative, in the node's namespace, /pendulum by default):
   [phi_ddot_d] rad/s^2 = reference.sample(time_from_nanoseconds(t_s + j * sample_period)),
   exactly the values the offline loop samples.
 
-Timing: the node runs on the ROS clock (use_sim_time is true unless given otherwise). With sim
+Lifecycle (pendulum_sim.managed): configure builds and checks the reference, activate starts
+the stream (the first window at the next time taken), deactivate stops it, cleanup drops it;
+`autostart` (default true) runs configure and activate at start.
+
+Timing: with time_source joint_states the node takes its time from the header stamps of the
+measurements on ``joint_states`` (the rig's own time base: no /clock needed); otherwise it
+runs on the ROS clock (use_sim_time is true unless given otherwise). With sim
 time it is driven by /clock itself: on every /clock message (t = 0 is a valid sim time) it
 publishes a window when one is due: the first one, one publish_period of ROS time after the
 last, as soon as the clock passes the middle of the last window, or at once when the clock
