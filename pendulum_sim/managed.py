@@ -62,6 +62,7 @@ class ManagedNode(LifecycleNode):
         super().__init__(name, namespace=DEFAULT_NAMESPACE, **kwargs)
         self.lifecycle_state = "unconfigured"
         self.configure_error: str | None = None  # why the last configure failed
+        self._autostarting = False  # start() reports a failed configure itself
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics",
                                                             DIAGNOSTICS_QOS)
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
@@ -90,7 +91,8 @@ class ManagedNode(LifecycleNode):
             self.configure_core()
         except (ValueError, TypeError) as error:
             self.configure_error = one_line(error)
-            self.get_logger().error(f"configure failed: {self.configure_error}")
+            if not self._autostarting:  # (autostart: run_node says it, as for any bad parameter)
+                self.get_logger().error(f"configure failed: {self.configure_error}")
             self.release_core()
             return FAILURE
         self.configure_error = None
@@ -132,9 +134,20 @@ class ManagedNode(LifecycleNode):
             self.get_logger().info(f"unconfigured: waiting for ros2 lifecycle set "
                                    f"{self.get_fully_qualified_name()} configure")
             return
-        if self.trigger_configure() != SUCCESS:
+        self._autostarting = True
+        try:
+            configured = self.trigger_configure() == SUCCESS
+        finally:
+            self._autostarting = False
+        if not configured:
             raise ValueError(self.configure_error or "configure failed")
         self.trigger_activate()
+
+    def destroy_node(self) -> None:
+        """Destroy the node and its lifecycle state machine: rclpy's LifecycleNode leaves the
+        machine holding the rcl node, which then stays in the ROS graph after destroy_node."""
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
 
     # /diagnostics -------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:

@@ -310,6 +310,16 @@ def test_invalid_controller_parameters_are_refused_with_a_reason(controller_fact
     assert re.search(reason, _refusal(controller_factory, **overrides))
 
 
+def _started(node):
+    """`node` after its autostart; destroyed (and the error raised on) if the start fails."""
+    try:
+        node.start()
+    except ValueError:
+        node.destroy_node()
+        raise
+    return node
+
+
 def _refusal(make, **overrides) -> str:
     """The ValueError text of a node that `make` refuses to build.
 
@@ -351,7 +361,7 @@ def test_invalid_plant_parameters_are_refused_with_a_reason(overrides, reason):
     try:
         parameters = [Parameter(name, Parameter.Type.INTEGER if isinstance(value, int)
                                 else Parameter.Type.DOUBLE, value) for name, value in overrides.items()]
-        text = _refusal(lambda: PendulumSimNode(context=context, parameter_overrides=parameters).start())
+        text = _refusal(lambda: _started(PendulumSimNode(context=context, parameter_overrides=parameters)))
         assert reason.split(".")[1] in text
     finally:
         gc.collect()
@@ -446,7 +456,7 @@ def _read_bag(path: Path, time_of: str = "log_time") -> dict[str, list[tuple[int
     topics: dict[str, list] = {}
     with open(path, "rb") as handle:
         for _schema, channel, message in make_reader(handle).iter_messages(log_time_order=True):
-            if channel.topic.startswith("/pendulum/") and channel.topic != "/pendulum/reference":
+            if channel.topic.startswith("/pendulum/") and _schema.name == "sensor_msgs/msg/JointState":
                 topics.setdefault(channel.topic, []).append((getattr(message, time_of),
                                                              _decode(message.data)))
     return topics
