@@ -10,7 +10,8 @@ Each node is a `ManagedNode` (an rclpy LifecycleNode) with the standard states:
 * activate: the lifecycle publishers are enabled, then `activate_core()` arms the node;
 * deactivate: `deactivate_core()` (the controller sends delta_l = 0 there, while its command
   publisher is still enabled), then the publishers are disabled: the node stops answering;
-* cleanup / shutdown: `release_core()` drops the core (shutdown from active deactivates first).
+* cleanup / shutdown: `release_core()` drops the core (shutdown from active deactivates first);
+  after shutdown (finalized) the process ends with status 0, as after SIGINT.
 
 `autostart` (default true) configures and activates the node as it starts (`start()`, called
 by run_node), so one command still starts a working node; a configure that fails then ends the

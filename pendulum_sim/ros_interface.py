@@ -500,7 +500,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
     """Run one node in the Jazzy idiom; return the exit status.
 
-    Exit status: 0 after SIGINT / SIGTERM; 1 when the teardown hangs; 2 for a command line or
+    Exit status: 0 after SIGINT / SIGTERM (or a managed node's shutdown transition); 1 when
+    the teardown hangs; 2 for a command line or
     start-up parameters the node cannot run with (a params file that is missing, not YAML or
     names no entry for this node; a value of the wrong type, out of range or refused by the
     node's checks), each with a one-line reason on stderr and before the node publishes
@@ -544,7 +545,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         spinner = make_executor(kind)
         try:
             spinner.add_node(node)
-            spin_until_stopped(spinner, node, stop)
+            # a managed node ends once finalized (`ros2 lifecycle set <node> shutdown`)
+            spin_until_stopped(spinner, node, stop,
+                               until=lambda: getattr(node, "lifecycle_state", "") == "finalized")
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:

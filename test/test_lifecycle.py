@@ -93,6 +93,12 @@ def test_controller_transitions_build_arm_zero_and_release(private_context):
     node._watchdog_timer.cancel()
     assert node.controller.adaptive_vector == [0.0] * node.controller.partition.size, \
         "cleanup dropped what was learnt"
+    node._on_measurement(_joint_state(10 * MS, [JOINT], [0.3], [0.0]))
+    node._on_measurement(_joint_state(10 * MS, [JOINT], [0.3], [0.0]))
+    assert _commands(node)[-1][0] == 10 * MS and _commands(node)[-1][1] != 0.0
+    assert _ok(node.trigger_shutdown()) and node.lifecycle_state == "finalized"
+    assert _commands(node)[-1] == (10 * MS, 0.0), "shutdown from active: delta_l = 0 first"
+    assert node.controller is None
 
 
 def test_a_refused_configure_leaves_the_controller_unconfigured_with_the_reason(private_context):
