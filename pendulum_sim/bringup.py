@@ -307,7 +307,8 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
     A disabled controller starts no controller node; no reference starts no reference node.
     Values are typed after each node's parameter table; a scenario setting that a node does not
     declare (e.g. a sensor model the plant node lacks) raises BringupError naming it, rather than
-    running a graph that differs from `simulate`. Controller and reference run on sim time.
+    running a graph that differs from `simulate`. Controller and reference run on sim time, and
+    the controller subscribes joint_states reliably (its default, best effort, is for drivers).
     """
     tables = _node_tables()
     params: dict[str, dict] = {}
@@ -325,6 +326,8 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
                 unsupported.append(f"{node} has no parameter {name} (scenario: {_plain(value)!r})")
         if node != PLANT:
             values["use_sim_time"] = True
+        if node == CONTROLLER:  # a sample lost to a best-effort reader would end determinism
+            values["joint_states_reliability"] = "reliable"
         params[node] = values
     if unsupported:
         raise UnsupportedScenario(f"scenario {scenario.name} cannot run on the graph: "
@@ -592,6 +595,9 @@ class GraphRecorder:
                       for name in ("joint_states", "true_state", "command", "controller_state",
                                    "reference")}
         self.topic["clock"] = "/clock"
+        from .managed import LifecycleWatch
+        self.lifecycle = LifecycleWatch(self.node, self.namespace,
+                                        [name for name in nodes if name in (PLANT, CONTROLLER, REFERENCE)])
         self.subscriptions = {}
         if record or drive_commands:
             self.subscriptions["joint_states"] = self.node.create_subscription(
@@ -720,6 +726,11 @@ class GraphRecorder:
             REFERENCE: ({t["reference"]}, {t["clock"]}),
         }
         missing = []
+        for name in nodes:  # the managed nodes: ready once active (autostart configures them)
+            if name in self.lifecycle.labels:
+                state = self.lifecycle.state(name)
+                if state != "active":
+                    missing.append(f"{name} is not active ({state or 'no lifecycle state yet'})")
         if BAG_RECORDER in nodes:
             missing += self._bag_recorder_missing()
             nodes = [name for name in nodes if name != BAG_RECORDER]

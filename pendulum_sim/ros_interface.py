@@ -55,6 +55,13 @@ STREAM_DEPTH = 5000
 #: joint_states, command, controller_state: reliable and deep enough that lockstep loses nothing
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+#: joint_states as the controller subscribes it by default: best effort, so that it matches a
+#: driver's sensor-data publisher (best effort) as well as the plant's reliable one; a reliable
+#: writer then sends to it without retransmissions, so a sample can be lost on a loaded machine
+#: (docs/rig.md): a lockstep run subscribes with STREAM_QOS instead
+MEASUREMENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+                             reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
 #: reference windows: the latest one is kept for a late-joining controller
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
@@ -96,6 +103,9 @@ class ParameterSpec:
     maximum: float | None = None
     read_only: bool = False
     choices: tuple[str, ...] = ()
+    #: what the range cannot say (a strict bound, a relation to another parameter, an array's
+    #: shape), shown by `ros2 param describe` as its additional constraints
+    constraints: str = ""
 
     def __post_init__(self) -> None:
         if self.kind not in _TYPES:
@@ -111,6 +121,14 @@ class ParameterSpec:
         return list(self.default) if self.kind == "double_array" else self.default
 
     @property
+    def additional_constraints(self) -> str:
+        """The constraints beside the range, as one line ('' when there are none)."""
+        parts = [f"one of {', '.join(self.choices)}"] if self.choices else []
+        if self.constraints:
+            parts.append(self.constraints)
+        return "; ".join(parts)
+
+    @property
     def descriptor(self) -> ParameterDescriptor:
         text = self.description
         if self.unit:
@@ -118,7 +136,8 @@ class ParameterSpec:
         if self.choices:
             text = f"{text}; one of {', '.join(self.choices)}"
         descriptor = ParameterDescriptor(name=self.name, type=_TYPES[self.kind][0],
-                                         description=text, read_only=self.read_only)
+                                         description=text, read_only=self.read_only,
+                                         additional_constraints=self.additional_constraints)
         if self.minimum is not None or self.maximum is not None:
             if self.kind == "int":
                 descriptor.integer_range = [IntegerRange(
@@ -481,7 +500,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
     """Run one node in the Jazzy idiom; return the exit status.
 
-    Exit status: 0 after SIGINT / SIGTERM; 1 when the teardown hangs; 2 for a command line or
+    Exit status: 0 after SIGINT / SIGTERM (or a managed node's shutdown transition); 1 when
+    the teardown hangs; 2 for a command line or
     start-up parameters the node cannot run with (a params file that is missing, not YAML or
     names no entry for this node; a value of the wrong type, out of range or refused by the
     node's checks), each with a one-line reason on stderr and before the node publishes
@@ -503,14 +523,20 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         except ArgumentError as error:
             logger.fatal(str(error))
             return 2
+        node = None
         try:
             node = factory()
+            start = getattr(node, "start", None)  # a managed node's autostart (configure, activate)
+            if start is not None:
+                start()
         except ArgumentError as error:
             logger.fatal(f"invalid arguments: {error}")
             rclpy.try_shutdown()
             return 2
         except (ValueError, TypeError, ParameterException, NameValidationException) as error:
             logger.fatal(f"invalid parameters: {one_line(error)}")
+            if node is not None:
+                node.destroy_node()
             rclpy.try_shutdown()
             return 2
         finally:
@@ -519,7 +545,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         spinner = make_executor(kind)
         try:
             spinner.add_node(node)
-            spin_until_stopped(spinner, node, stop)
+            # a managed node ends once finalized (`ros2 lifecycle set <node> shutdown`)
+            spin_until_stopped(spinner, node, stop,
+                               until=lambda: getattr(node, "lifecycle_state", "") == "finalized")
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:

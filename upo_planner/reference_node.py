@@ -10,7 +10,13 @@ Topic (relative, in the node's namespace, /pendulum by default):
   [phi_ddot_d] rad/s^2 = reference.sample(time_from_nanoseconds(t_s + j * sample_period)),
   exactly the values the offline loop samples.
 
-Timing: the node runs on the ROS clock (use_sim_time is true unless given otherwise). With sim
+Lifecycle (pendulum_sim.managed): configure builds and checks the reference, activate starts
+the stream (the first window at the next time taken), deactivate stops it, cleanup drops it;
+`autostart` (default true) runs configure and activate at start.
+
+Timing: with time_source joint_states the node takes its time from the header stamps of the
+measurements on ``joint_states`` (the rig's own time base: no /clock needed); otherwise it
+runs on the ROS clock (use_sim_time is true unless given otherwise). With sim
 time it is driven by /clock itself: on every /clock message (t = 0 is a valid sim time) it
 publishes a window when one is due: the first one, one publish_period of ROS time after the
 last, as soon as the clock passes the middle of the last window, or at once when the clock
@@ -56,16 +62,18 @@ import time
 
 import yaml
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from pendulum_sim.cdr import ClockLayout, encode_window
+from pendulum_sim.cdr import ClockLayout, encode_window, header_stamp_ns
+from pendulum_sim.health import Health, Level
+from pendulum_sim.managed import AUTOSTART_SPEC, ManagedNode
 from pendulum_sim.plant import LATEST_STAMP_NS, time_from_nanoseconds
 from pendulum_sim.ros_interface import (
     CLOCK_QOS,
-    DEFAULT_NAMESPACE,
+    MEASUREMENT_QOS,
     REFERENCE_QOS,
     ParameterSpec,
     check_finite,
@@ -88,6 +96,7 @@ from .upo_reference import SwitchingReference
 NODE_NAME = "orbit_reference"
 
 #: the parameters whose change switches the streamed reference live
+TIME_SOURCES = ("clock", "joint_states")
 LIVE_PARAMETERS = ("reference_type", "amplitude", "frequency", "catalog", "orbit", "options", "transition")
 
 #: reference type -> the parameters of this node passed to its factory as options
@@ -112,7 +121,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "amplitude A of the generic orbit phi_d = A sin(2 pi f t)",
                   minimum=-BOUNDS.phi, maximum=BOUNDS.phi),
     ParameterSpec("frequency", "double", 1.0, "Hz",
-                  "frequency f of the generic orbit (> 0)", minimum=0.0, maximum=20.0),
+                  "frequency f of the generic orbit (> 0)", minimum=0.0, maximum=20.0,
+                  constraints="> 0"),
     ParameterSpec("catalog", "string", "upo_catalog", "",
                   "UPO catalog (a shipped name or a file) of reference_type upo"),
     ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo"),
@@ -122,16 +132,21 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("transition", "double", 2.0, "s",
                   "blend time of a live switch (> 0): setting any reference parameter above "
                   "while the node runs switches to the new reference from the current time, "
-                  "phi_d and its derivatives continuous", minimum=0.0, maximum=600.0),
+                  "phi_d and its derivatives continuous", minimum=0.0, maximum=600.0,
+                  constraints="> 0"),
     ParameterSpec("window", "double", 1.0, "s",
                   "length of each streamed window (> 0, a whole multiple of sample_period, "
                   f"at most {MAX_WINDOW_POINTS - 1} of them)",
-                  minimum=0.0, maximum=60.0, read_only=True),
+                  minimum=0.0, maximum=60.0, read_only=True,
+                  constraints=f"> 0, a whole multiple of sample_period, at most "
+                              f"{MAX_WINDOW_POINTS - 1} sample periods"),
     ParameterSpec("publish_period", "double", 0.1, "s",
-                  "ROS time between two windows (> 0)", minimum=0.0, maximum=60.0, read_only=True),
+                  "ROS time between two windows (> 0)", minimum=0.0, maximum=60.0, read_only=True,
+                  constraints="> 0"),
     ParameterSpec("sample_period", "double", 0.001, "s",
                   "time between two points of a window (> 0, whole nanoseconds)",
-                  minimum=0.0, maximum=1.0, read_only=True),
+                  minimum=0.0, maximum=1.0, read_only=True,
+                  constraints="> 0, a whole number of nanoseconds"),
     ParameterSpec("joint_name", "string", "pendulum", "", "joint the reference is for",
                   read_only=True),
     ParameterSpec("wait_for_subscribers", "int", 0, "",
@@ -142,7 +157,13 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "wall time without a /clock taken after which a /clock that went back is a "
                   "restart, streamed from (> 0); until then one behind the newest is ignored and "
                   "counted; more than the longest gap of the plant's /clock", minimum=0.0,
-                  maximum=3600.0),
+                  maximum=3600.0, constraints="> 0"),
+    ParameterSpec("time_source", "string", "clock", "",
+                  "where the windows' time comes from: clock (the ROS clock: /clock with "
+                  "use_sim_time, else the system clock) or joint_states (the measurements' "
+                  "stamps, for a rig whose driver publishes no /clock)", read_only=True,
+                  choices=TIME_SOURCES),
+    AUTOSTART_SPEC,
 )
 
 
@@ -197,14 +218,55 @@ class WindowTiming:
         self.offsets_ns = [j * self.sample_ns for j in range(self.samples + 1)]
 
 
-class OrbitReferenceNode(Node):
-    """Streams reference windows ahead of the ROS clock (see the module docstring)."""
+class OrbitReferenceNode(ManagedNode):
+    """Streams reference windows ahead of the ROS clock (see the module docstring).
+
+    A lifecycle node (pendulum_sim.managed): configure builds and checks the reference from
+    the parameters, activate starts the stream, deactivate stops it, cleanup drops it."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__(NODE_NAME, namespace=DEFAULT_NAMESPACE, **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         use_sim_time_by_default(self)
-        values = declare_parameters(self, PARAMETERS)
+        values = self._values = declare_parameters(self, PARAMETERS)
         check_finite(values)
+        self.reference: SwitchingReference | None = None  # built by configure
+        self.streaming = False
+        self.windows_published = 0
+        self.windows_refused = 0    # windows not published: the reference left its bounds
+        self.callback_errors = 0    # errors a callback met (counted, warned; the node goes on)
+        self.malformed_clock = 0    # /clock messages that do not decode
+        self._warned: dict[str, tuple[float, int]] = {}  # kind -> (steady time, count) of its warning
+        self._publisher = self.create_lifecycle_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+        self._sim_time = self.get_parameter("use_sim_time").value
+        self._now_ns: int | None = None  # the newest time taken ([ns], /clock or system)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._timer = None
+        self.time_source = values["time_source"]
+        if self.time_source not in TIME_SOURCES:
+            raise ValueError(f"time_source must be one of {list(TIME_SOURCES)}, "
+                             f"got {self.time_source!r}")
+        if self.time_source == "joint_states":
+            # the rig's time from the measurements' stamps (no /clock on the domain): the same
+            # stamps the controller runs its law at
+            self.create_subscription(JointState, "joint_states", self._on_measurement,
+                                     MEASUREMENT_QOS, raw=True)
+        elif self._sim_time:
+            # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
+            # which can stall when the clock runs many times faster than the wall)
+            self.create_subscription(
+                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
+        else:
+            timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
+            self.timing = timing
+            self._timer = self.create_timer(time_from_nanoseconds(self._check_period_ns()),
+                                            self._on_timer)
+            self._timer.cancel()
+
+    # lifecycle ----------------------------------------------------------------------------
+    def configure_core(self) -> None:
+        """Build the reference from the parameters and check it against the bounds."""
+        values = {**self._values, **{name: self.get_parameter(name).value
+                                     for name in LIVE_PARAMETERS}}
         self.joint_name = values["joint_name"]
         self.wait_for_subscribers = values["wait_for_subscribers"]
         self.timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
@@ -217,39 +279,55 @@ class OrbitReferenceNode(Node):
         if not values["transition"] > 0.0:
             raise ValueError(f"transition must be > 0 s, got {values['transition']}")
         # live switches are scheduled on this (one entry: exactly the base reference's samples)
-        self.reference = SwitchingReference([{"at": 0.0, "reference": base}], values["transition"])
-        self._cache: dict[int, tuple[float, float, float]] = self._check(self.reference, base, 0)
+        reference = SwitchingReference([{"at": 0.0, "reference": base}], values["transition"])
+        self._cache: dict[int, tuple[float, float, float]] = self._check(reference, base, 0)
+        self.clock_supervisor = ClockSupervisor(
+            self._restart_after_ns(self.get_parameter("clock_restart_after").value),
+            tolerance_ns=self.timing.sample_ns, latest_ns=self._latest_ns)
+        self.reference = reference
         #: the reference and parameters before the last switch (what a failing window goes back to)
         self._previous: tuple[SwitchingReference, dict] | None = None
         self._reverting = False
         self._last_start_ns: int | None = None
         self._middle_ns = 0
-        self.windows_published = 0
-        self.windows_refused = 0    # windows not published: the reference left its bounds
-        self.callback_errors = 0    # errors a callback met (counted, warned; the node goes on)
-        self.malformed_clock = 0    # /clock messages that do not decode
-        self._warned: dict[str, tuple[float, int]] = {}  # kind -> (steady time, count) of its warning
-        self.clock_supervisor = ClockSupervisor(self._restart_after_ns(values["clock_restart_after"]),
-                                      tolerance_ns=self.timing.sample_ns,
-                                      latest_ns=self._latest_ns)
-        self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
-        self._sim_time = self.get_parameter("use_sim_time").value
-        self._now_ns: int | None = None  # the newest time taken ([ns], /clock or system)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._timer = None
-        if self._sim_time:
-            # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
-            # which can stall when the clock runs many times faster than the wall)
-            self.create_subscription(
-                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
-        else:
-            self._timer = self.create_timer(time_from_nanoseconds(self._check_period_ns()),
-                                            self._on_timer)
-            self._on_timer()
         self.get_logger().info(
             f"streaming {self.reference!r} on {self._publisher.topic_name}: windows of "
             f"{self.timing.samples + 1} points every {self.timing.sample_ns} ns, "
-            f"{'sim' if self._sim_time else 'system'} time")
+            + ("the joint_states stamps' time" if self.time_source == "joint_states"
+               else f"{'sim' if self._sim_time else 'system'} time"))
+
+    def activate_core(self) -> None:
+        self.streaming = True
+        self._last_start_ns = None  # the first window goes out at the next time taken
+        if self._timer is not None:
+            self._timer.reset()
+            self._on_timer()
+
+    def deactivate_core(self) -> None:
+        self.streaming = False
+        if self._timer is not None:
+            self._timer.cancel()
+
+    def release_core(self) -> None:
+        self.streaming = False
+        self.reference = None
+
+    def health(self) -> Health:
+        """Windows published and refused, the clock's verdicts, callback errors."""
+        if self.reference is None:
+            if self.configure_error:
+                return Health(Level.ERROR, f"configure failed: {self.configure_error}")
+            return Health(Level.OK, "unconfigured: no reference built")
+        counts = self.clock_supervisor.counts
+        values: dict[str, float | int | str] = {
+            "windows_published": self.windows_published, "windows_refused": self.windows_refused,
+            "callback_errors": self.callback_errors, "malformed_clock": self.malformed_clock,
+            **{f"clock_{verdict.name.lower()}": counts[verdict] for verdict in ClockVerdict}}
+        if not self.streaming:
+            return Health(Level.OK, "inactive: streaming no window", values)
+        if self.windows_refused:
+            return Health(Level.WARN, f"{self.windows_refused} windows refused (out of bounds)", values)
+        return Health(Level.OK, f"streaming {self.reference!r}", values)
 
     @staticmethod
     def _restart_after_ns(seconds: float) -> int:
@@ -311,7 +389,7 @@ class OrbitReferenceNode(Node):
         from the start of the current sample, blended over `transition` s (see
         SwitchingReference), and a window of it goes out at once. A reference that cannot be
         built or leaves BOUNDS over its blend and first window is refused with the reason."""
-        if self._reverting:
+        if self._reverting or self.reference is None:  # unconfigured: configure takes them
             return SetParametersResult(successful=True)
         try:
             restart = next((p.value for p in parameters if p.name == "clock_restart_after"), None)
@@ -362,7 +440,22 @@ class OrbitReferenceNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_clock(self, data: bytes) -> None:
+        if not self.streaming:
+            return
         self._guarded(lambda: self._take_clock(data))
+
+    def _on_measurement(self, data: bytes) -> None:
+        """time_source joint_states: a measurement's header stamp is the time taken."""
+        if not self.streaming:
+            return
+        try:
+            now_ns = header_stamp_ns(data)
+        except ValueError:
+            self.malformed_clock += 1
+            self._warn("malformed", f"ignoring a joint_states message of {len(data)} bytes "
+                                    "without a stamp")
+            return
+        self._guarded(lambda: self._advance(now_ns))
 
     def _take_clock(self, data: bytes) -> None:
         now_ns = ClockLayout.decode(data)
@@ -479,6 +572,9 @@ class OrbitReferenceNode(Node):
         return True
 
     def close(self) -> None:
+        if self.reference is None:
+            self.get_logger().info(f"{self.lifecycle_state}: {self.windows_published} windows published")
+            return
         counts = self.clock_supervisor.counts
         self.get_logger().info(
             f"{self.windows_published} windows published, {self.windows_refused} refused (out of "
