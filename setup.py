@@ -7,16 +7,16 @@ from setuptools import find_packages, setup
 PACKAGE = "afsmc_pendulum"
 
 CONSOLE_SCRIPTS = [
-    "simulate = pendulum_sim.simulate_cli:main",
+    "simulate = pendulum_experiment.simulate_cli:main",
     "pendulum_sim = pendulum_sim.node:main",
     "afsmc_controller = afsmc_controller.node:main",
     "orbit_reference = upo_planner.reference_node:main",
-    "bringup = pendulum_sim.bringup:main",
+    "bringup = pendulum_experiment.bringup:main",
     "recorder = pendulum_bag.recorder:main",
     "recover = pendulum_bag.recover:main",
     "player = pendulum_bag.player:main",
-    "report = pendulum_bag.report:main",
-    "replay = pendulum_bag.replay:main",
+    "report = pendulum_experiment.report:main",
+    "replay = pendulum_experiment.replay:main",
     "upo_search = upo_planner.cli:search_main",
     "upo_analysis = upo_planner.cli:analysis_main",
 ]
@@ -24,8 +24,8 @@ CONSOLE_SCRIPTS = [
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["pendulum_sim*", "afsmc_controller*", "upo_planner*",
-                                   "pendulum_bag*"]),
+    packages=find_packages(include=["afsmc_common*", "pendulum_sim*", "afsmc_controller*", "upo_planner*",
+                                   "pendulum_bag*", "pendulum_experiment*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

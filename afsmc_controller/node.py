@@ -122,10 +122,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from pendulum_sim.cdr import JointStateLayout, ReferenceWindow
-from pendulum_sim.model import PendulumParameters
-from pendulum_sim.plant import time_from_nanoseconds
-from pendulum_sim.ros_interface import (
+from afsmc_common.codec import JointStateLayout, ReferenceWindow
+from afsmc_common.runtime import (
     DEFAULT_NAMESPACE,
     REFERENCE_QOS,
     STREAM_QOS,
@@ -142,6 +140,8 @@ from pendulum_sim.ros_interface import (
     stamp_to_ns,
     use_sim_time_by_default,
 )
+from pendulum_sim.model import PendulumParameters
+from pendulum_sim.plant import time_from_nanoseconds
 
 from .law import AfsmcConfig, AfsmcController
 from .reference_supervisor import WINDOW_KINDS, ReferenceBounds, ReferenceSupervisor
@@ -291,7 +291,7 @@ class AfsmcControllerNode(Node):
         self.output_enabled = True
         self._waiting: tuple[int, float, float | None] | None = None  # accepted, no window yet
 
-        # the hot loop's messages as CDR bytes of a fixed layout (see pendulum_sim.cdr)
+        # the hot loop's messages as CDR bytes of a fixed layout (see afsmc_common.codec)
         self._measurement_layout = JointStateLayout([self.joint_name], positions=1, velocities=1)
         self._angle_layout = JointStateLayout([self.joint_name], positions=1)  # angle-only rigs
         self._command_layout = JointStateLayout([self.actuator_name], positions=1)

@@ -1,7 +1,7 @@
 """Which reference windows the controller takes, from which publisher, and which one covers a
 measurement's stamp (ROS-free: plain calls on the windows' CDR bytes, stamps in integer ns).
 
-Accepted: a window (a trajectory_msgs/JointTrajectory, see `pendulum_sim.cdr.decode_window`)
+Accepted: a window (a trajectory_msgs/JointTrajectory, see `afsmc_common.codec.decode_window`)
 that names the joint `joint_name`, has at least 2 points at strictly increasing times, and
 whose values are finite and within `ReferenceBounds`: |phi_d| <= phi [rad], |phi_dot_d| <=
 phi_dot [rad/s], |phi_ddot_d| <= phi_ddot [rad/s^2]. Anything else is rejected and counted:
@@ -42,7 +42,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from pendulum_sim.cdr import ReferenceWindow, WindowError, decode_window
+from afsmc_common.codec import ReferenceWindow, WindowError, decode_window
 
 from .rejections import Rejections
 from .timebase import NS, continues, nearest

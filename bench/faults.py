@@ -21,7 +21,7 @@ From each bag DIR/run_i/run.mcap (mcap's make_reader; publish_time is the sender
     (the controller's default, 0.05 s, or what the run's parameters file sets);
   - whether the bag ends on delta_l = 0, whether every command from the first zero on is zero,
     and the rate of the zeros, 1 / their median interval (the control rate, 1 kHz, is what the
-    watchdog promises); pendulum_bag.watchdog computes these;
+    watchdog promises); pendulum_experiment.watchdog computes these;
   - the controller's own figure: "no measurement answered for X ms" in its log;
   - every message decoded by an independent reader (rosbags AnyReader).
 Printed: a table of the runs, then per scheduling class the median and max delay and the
@@ -57,8 +57,8 @@ import jitter  # noqa: E402
 import yaml  # noqa: E402
 from recording import stop as stop_group  # noqa: E402
 
-from pendulum_bag.watchdog import watchdog_reaction  # noqa: E402
-from pendulum_sim.bringup import child_environment, find_executable  # noqa: E402
+from pendulum_experiment.bringup import child_environment, find_executable  # noqa: E402
+from pendulum_experiment.watchdog import watchdog_reaction  # noqa: E402
 
 SAMPLES, COMMANDS = "/pendulum/joint_states", "/pendulum/command"
 #: wall time [s] a run may take to reach the plant's "first command came"
@@ -190,7 +190,7 @@ def read_bag(path: Path) -> dict:
     from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
 
-    from pendulum_sim.cdr import JointStateLayout
+    from afsmc_common.codec import JointStateLayout
 
     layout = JointStateLayout(["string_actuator"], positions=1)
     samples: list[int] = []

@@ -57,14 +57,14 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import jitter  # noqa: E402
 
-from pendulum_sim.bringup import (  # noqa: E402
+from pendulum_experiment.bringup import (  # noqa: E402
     BringupError,
     RunOptions,
     child_environment,
     format_latency,
     run_graph,
 )
-from pendulum_sim.scenario import load_scenario  # noqa: E402
+from pendulum_experiment.scenario import load_scenario  # noqa: E402
 
 NAMESPACE = "/bench_pingpong"
 EXECUTORS = ("events", "single")
@@ -190,7 +190,7 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
 def _realtime(node, priority: int, cpu: int = -1) -> bool:
     """Every thread of this process under SCHED_FIFO `priority` (> 0) and pinned to `cpu`
     (>= 0), as the nodes do it; return whether SCHED_FIFO was applied."""
-    from pendulum_sim.ros_interface import apply_cpu_pinning, apply_realtime_priority
+    from afsmc_common.runtime import apply_cpu_pinning, apply_realtime_priority
     apply_cpu_pinning(node, cpu)
     return apply_realtime_priority(node, priority)
 

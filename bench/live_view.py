@@ -115,7 +115,7 @@ def client_role(url: str | None, log: Path | None, topics: list[str], read: bool
 
 
 def _joint_state_cdr(k: int) -> bytes:
-    from pendulum_sim.cdr import JointStateLayout
+    from afsmc_common.codec import JointStateLayout
     return JointStateLayout(["pendulum"], positions=1, velocities=1).encode(k * 1_000_000, (0.1,), (0.2,))
 
 
@@ -166,8 +166,8 @@ def _wait_for_sink(live, topic: str, timeout: float = 10.0) -> None:
 
 def realtime_runs(repeats: int, duration: float, priority: int, work: Path) -> dict[str, list[dict]]:
     """Realtime bringup runs, interleaved: without and with the live view (+ a client)."""
-    from pendulum_sim.bringup import BringupError, RunOptions, run_graph
-    from pendulum_sim.scenario import load_scenario
+    from pendulum_experiment.bringup import BringupError, RunOptions, run_graph
+    from pendulum_experiment.scenario import load_scenario
 
     scenario = load_scenario("generic_orbit")
     runs: dict[str, list[dict]] = {"without live view": [], "with live view + client": []}

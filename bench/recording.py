@@ -46,7 +46,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pendulum_sim.bringup import child_environment, find_executable  # noqa: E402
+from pendulum_experiment.bringup import child_environment, find_executable  # noqa: E402
 
 NAMESPACE = "/pendulum"
 DOMAIN_REALTIME, DOMAIN_KILL, DOMAIN_NORMAL = 230, 231, 232
@@ -220,7 +220,7 @@ def published_by_nodes(logs: Path) -> dict:
 def realtime_run(duration: float, out: Path, domain: int, priority: int) -> dict:
     """One realtime bringup with its recorder; CPU of the recorder sampled along."""
     env = ros_environment(domain)
-    command = [sys.executable, "-m", "pendulum_sim.bringup", "--scenario", "generic_orbit",
+    command = [sys.executable, "-m", "pendulum_experiment.bringup", "--scenario", "generic_orbit",
                "--mode", "realtime", "--duration", f"{duration:g}", "--out", str(out)]
     if priority > 0:
         command += ["--realtime-priority", str(priority)]
@@ -268,7 +268,7 @@ def realtime_run(duration: float, out: Path, domain: int, priority: int) -> dict
         life = (watch.samples[-1][0] - watch.samples[0][0]) * 1e-9
         result["cpu_total"] = watch.samples[-1][1]
         result["life"] = life
-    from pendulum_bag.replay import replay
+    from pendulum_experiment.replay import replay
     replayed = replay(bag)
     result["replay"] = {"compared": int(replayed.recorded.size), "max": replayed.max_difference,
                         "unanswered": replayed.unanswered,
@@ -292,7 +292,7 @@ class LoopProbe:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
-        from pendulum_sim.ros_interface import STREAM_QOS
+        from afsmc_common.runtime import STREAM_QOS
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
@@ -343,7 +343,7 @@ def kill_run(duration: float, kill_after: float, work: Path, domain: int) -> dic
         probe = LoopProbe(domain)
         bringup_log = (work / "killed_bringup.log").open("wb")
         bringup = subprocess.Popen(
-            [sys.executable, "-m", "pendulum_sim.bringup", "--scenario", "generic_orbit", "--mode",
+            [sys.executable, "-m", "pendulum_experiment.bringup", "--scenario", "generic_orbit", "--mode",
              "realtime", "--duration", f"{duration:g}", "--out", str(work / "run"), "--no-bag"],
             env=env, stdout=subprocess.DEVNULL, stderr=bringup_log, start_new_session=True)
         try:

@@ -1,6 +1,6 @@
 # Parameters of orbit_reference (the streamed reference windows), with their defaults.
 # Use: ros2 run afsmc_pendulum orbit_reference --ros-args --params-file config/orbit_reference.yaml
-# Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;
+# Generated from the node's PARAMETERS by `python -m pendulum_experiment.node_docs`;
 # test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:

@@ -1,6 +1,6 @@
 # Parameters of pendulum_sim (the simulated pendulum, Eq. 1), with their defaults.
 # Use: ros2 run afsmc_pendulum pendulum_sim --ros-args --params-file config/pendulum_sim.yaml
-# Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;
+# Generated from the node's PARAMETERS by `python -m pendulum_experiment.node_docs`;
 # test/test_nodes.py checks that they agree.
 /**:
   ros__parameters:

@@ -86,7 +86,7 @@ class BagRun:
         text = self.metadata.get("scenario", {}).get("yaml")
         if not text:
             return None
-        from pendulum_sim.scenario import ScenarioError, scenario_from_mapping
+        from pendulum_experiment.scenario import ScenarioError, scenario_from_mapping
 
         try:
             return scenario_from_mapping(yaml.safe_load(text), name=self.metadata["scenario"].get("name", ""))

@@ -58,7 +58,7 @@ def check_topic_name(name: str, where: str) -> None:
     from rclpy.validate_full_topic_name import validate_full_topic_name
     from rclpy.validate_topic_name import validate_topic_name
 
-    from pendulum_sim.ros_interface import one_line
+    from afsmc_common.runtime import one_line
 
     try:
         validate_topic_name(name)
@@ -213,8 +213,8 @@ def main(args: list[str] | None = None) -> int:
     except (BagError, ValueError) as error:
         print(f"player: {error}", file=sys.stderr)
         return 2
-    from pendulum_sim.ros_arguments import ArgumentError
-    from pendulum_sim.ros_interface import init_rclpy
+    from afsmc_common.ros_arguments import ArgumentError
+    from afsmc_common.runtime import init_rclpy
 
     try:
         init_rclpy(ros_args)

@@ -56,8 +56,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from pendulum_sim.ros_arguments import ArgumentError
-from pendulum_sim.ros_interface import StopSignals, init_rclpy, shut_down, spin_until_stopped
+from afsmc_common.ros_arguments import ArgumentError
+from afsmc_common.runtime import StopSignals, init_rclpy, shut_down, spin_until_stopped
 
 from . import live_view
 from .mcap_writer import BagWriteError, Ros2McapWriter
@@ -120,7 +120,7 @@ MATCH_CHECK_PERIOD = 0.02
 
 def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
     """The stack's topics (DESIGN.md section 3): (topic, type, the QoS its publisher offers)."""
-    from pendulum_sim.ros_interface import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+    from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
 
     prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
     joint_state = "sensor_msgs/msg/JointState"

@@ -48,7 +48,7 @@ count of commands received when the controller was killed) against the bag's. It
 dead node is named with the one line that says why (what it printed under its own name, say
 "recorder: disk full ...", else its last ERROR/FATAL line, else the exception of a traceback).
 
-One graph per domain (pendulum_sim.graph_identity): bringup holds this machine's lock of its
+One graph per domain (pendulum_experiment.graph_identity): bringup holds this machine's lock of its
 ROS domain for the whole run, so a second bringup on the same domain refuses at once (status 3)
 and names the first; `--domain-id auto` takes a free one of 1..100 instead. From before its
 first node starts, bringup's own node also watches the domain: a node in its namespace that it
@@ -89,7 +89,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .cdr import header_stamp_ns
+from afsmc_common.codec import header_stamp_ns
+from pendulum_sim.plant import time_from_nanoseconds
+
 from .closed_loop import COLUMNS, compute_metrics, write_metrics, write_trajectory
 from .graph_identity import (
     AUTO_DOMAIN_IDS,
@@ -104,7 +106,6 @@ from .graph_identity import (
     owner_text,
     parse_domain_id,
 )
-from .plant import time_from_nanoseconds
 from .scenario import PACKAGE, Scenario, ScenarioError, load_scenario
 from .simulate_cli import default_run_dir, format_summary
 
@@ -203,9 +204,8 @@ REQUIRED = object()  # marks a parameter every node of the contract must declare
 def _node_tables() -> dict[str, dict]:
     """Return {node name: {parameter name: ParameterSpec}}: what each node declares."""
     from afsmc_controller.node import PARAMETERS as controller_table
+    from pendulum_sim.node import PARAMETERS as plant_table
     from upo_planner.reference_node import PARAMETERS as reference_table
-
-    from .node import PARAMETERS as plant_table
     return {name: {spec.name: spec for spec in table}
             for name, table in ((PLANT, plant_table), (CONTROLLER, controller_table),
                                 (REFERENCE, reference_table))}
@@ -229,9 +229,8 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
     parameters, else the value that means "not used" (a node that does not declare such a
     parameter can still run the scenario when the scenario leaves it at that value)."""
     from afsmc_controller.law import AfsmcConfig
+    from pendulum_sim.instruments import ActuatorConfig, SensorConfig
     from upo_planner.reference_node import REFERENCE_OPTIONS
-
-    from .instruments import ActuatorConfig, SensorConfig
 
     timing, plant = scenario.timing, scenario.plant
     wanted: dict[str, dict] = {}
@@ -1170,7 +1169,7 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from .node import EXIT_ANOTHER_PLANT
+    from pendulum_sim.node import EXIT_ANOTHER_PLANT
 
     timing = scenario.timing
     steps = timing.steps_for(duration)

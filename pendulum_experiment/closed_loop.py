@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from afsmc_controller.law import AfsmcController
+from pendulum_sim.plant import PendulumPlant
 
-from .plant import PendulumPlant
 from .scenario import Scenario
 
 LOG = logging.getLogger(__name__)

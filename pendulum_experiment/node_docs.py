@@ -1,6 +1,6 @@
 """Write the nodes' params files and their reference page from the parameter tables.
 
-    python -m pendulum_sim.node_docs      # rewrites config/<node>.yaml and docs/nodes.md
+    python -m pendulum_experiment.node_docs      # rewrites config/<node>.yaml and docs/nodes.md
 
 The tables (PARAMETERS in each node module) are the one place a parameter is declared; the
 files this writes are derived from them, and test/test_nodes.py checks that they agree.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .ros_interface import CLOCK_DEPTH, STREAM_DEPTH, ParameterSpec, params_file_text
+from afsmc_common.runtime import CLOCK_DEPTH, STREAM_DEPTH, ParameterSpec, params_file_text
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -115,9 +115,8 @@ def _topics_table() -> str:
 
 def _tables() -> list[tuple[str, str, tuple[ParameterSpec, ...]]]:
     from afsmc_controller import node as controller_node
+    from pendulum_sim import node as plant_node
     from upo_planner import reference_node
-
-    from . import node as plant_node
     return [("pendulum_sim", "the simulated pendulum, Eq. 1", plant_node.PARAMETERS),
             ("afsmc_controller", "the AFSMC law, Eqs. 3-7", controller_node.PARAMETERS),
             ("orbit_reference", "the streamed reference windows", reference_node.PARAMETERS)]
@@ -157,7 +156,7 @@ def params_file(name: str, what: str, table: tuple[ParameterSpec, ...]) -> str:
     """Return config/<name>.yaml for one node."""
     header = (f"Parameters of {name} ({what}), with their defaults.\n"
               f"Use: ros2 run afsmc_pendulum {name} --ros-args --params-file config/{name}.yaml\n"
-              "Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;\n"
+              "Generated from the node's PARAMETERS by `python -m pendulum_experiment.node_docs`;\n"
               "test/test_nodes.py checks that they agree.")
     return params_file_text("/**", table, header)
 

@@ -30,13 +30,12 @@ from collections.abc import Mapping
 
 import yaml
 
+from afsmc_common import codec
 from afsmc_controller.signals import COUNTERS, SIGNALS
-from pendulum_sim import cdr
-from pendulum_sim.closed_loop import MEASURED_COLUMNS, RunResult
-
-from .mcap_writer import Ros2McapWriter
-from .ros2_format import DURATION_INFINITE_NS, QosProfile
-from .run_info import RUN_RECORD, as_record, run_record
+from pendulum_bag.mcap_writer import Ros2McapWriter
+from pendulum_bag.ros2_format import DURATION_INFINITE_NS, QosProfile
+from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
+from pendulum_experiment.closed_loop import MEASURED_COLUMNS, RunResult
 
 NAMESPACE = "/pendulum"
 JOINT_NAME = "pendulum"
@@ -170,19 +169,19 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
         given = result.measured
         for k in range(steps):
             stamp = timing.stamp_ns(k)
-            bag.write("/clock", cdr.clock(stamp), stamp, stamp)
+            bag.write("/clock", codec.clock(stamp), stamp, stamp)
             if true_state:
-                bag.write(true_state_topic, cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]),
+                bag.write(true_state_topic, codec.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]),
                           stamp, stamp)
             if given is None:
                 bag.write(joint_states_topic,
-                          cdr.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]), stamp, stamp)
+                          codec.joint_state(stamp, [JOINT_NAME], [phi[k]], [phi_dot[k]]), stamp, stamp)
                 measured_stamp = stamp
             elif given[k, 0] >= 0:  # what the plant node publishes: the sensor's measurement
                 measured_stamp = timing.stamp_ns(int(given[k, 0]))
                 rate = given[k, 2]
                 bag.write(joint_states_topic,
-                          cdr.joint_state(measured_stamp, [JOINT_NAME], [given[k, 1]],
+                          codec.joint_state(measured_stamp, [JOINT_NAME], [given[k, 1]],
                                           [] if math.isnan(rate) else [rate]), stamp, measured_stamp)
             else:
                 measured_stamp = None  # the sensor's delay line is filling: nothing to answer
@@ -192,15 +191,15 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
                 points = []
                 for j in range(window_points):
                     sample = reference.sample(time_from_nanoseconds(stamp + j * period_ns))
-                    points.append(cdr.TrajectoryPoint([sample.phi], [sample.phi_dot],
+                    points.append(codec.TrajectoryPoint([sample.phi], [sample.phi_dot],
                                                       [sample.phi_ddot], j * period_ns))
-                bag.write(reference_topic, cdr.joint_trajectory(stamp, [JOINT_NAME], points),
+                bag.write(reference_topic, codec.joint_trajectory(stamp, [JOINT_NAME], points),
                           stamp, stamp)
             if measured_stamp is None:
                 continue
-            bag.write(command_topic, cdr.joint_state(measured_stamp, [ACTUATOR_NAME], [delta_l[k]]),
+            bag.write(command_topic, codec.joint_state(measured_stamp, [ACTUATOR_NAME], [delta_l[k]]),
                       stamp, measured_stamp)
-            bag.write(state_topic, cdr.joint_state(measured_stamp, names, state_rows[k]), stamp,
+            bag.write(state_topic, codec.joint_state(measured_stamp, names, state_rows[k]), stamp,
                       measured_stamp)
         counts = {topic: record.message_count for topic, record in bag.topics.items()}
     return counts

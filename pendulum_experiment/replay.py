@@ -33,13 +33,12 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from afsmc_common.codec import ReferenceWindow, WindowError, decode_window
 from afsmc_controller.law import AfsmcConfig, AfsmcController
-from pendulum_sim.cdr import ReferenceWindow, WindowError, decode_window
+from pendulum_bag.bag_reader import BagError, check_file
+from pendulum_bag.mcap_writer import INCOMPLETE_RECORD
 from pendulum_sim.model import PendulumParameters
 from pendulum_sim.plant import time_from_nanoseconds
-
-from .bag_reader import BagError, check_file
-from .mcap_writer import INCOMPLETE_RECORD
 
 NAMESPACE = "/pendulum"
 #: the type each replayed topic must hold (name under the namespace -> schema name)
@@ -77,7 +76,7 @@ def controller_from_metadata(metadata: dict[str, dict[str, str]],
         return config, nominal
     scenario_record = metadata.get("scenario", {}).get("yaml")
     if scenario_record:
-        from pendulum_sim.scenario import scenario_from_mapping
+        from pendulum_experiment.scenario import scenario_from_mapping
 
         scenario = scenario_from_mapping(yaml.safe_load(scenario_record))
         return scenario.controller, scenario.nominal

@@ -6,7 +6,7 @@ Writes to DIR (no running graph needed):
 * control_action.png: the command delta_l [mm] over time (Figs. 1b / 2b);
 * tracking.png: the tracking error e = phi - phi_d [rad] and the sliding variable s [rad/s] over
   time;
-* metrics.json: `pendulum_sim.closed_loop.compute_metrics` over the steady window (the
+* metrics.json: `pendulum_experiment.closed_loop.compute_metrics` over the steady window (the
   scenario's, when the bag holds it, else the second half of the run): the keys of simulate's
   metrics.json. With two bags, metrics.json is {"A": ..., "B": ...} and every figure shows
   the two runs side by side (e.g. AFSMC against SMC).
@@ -26,10 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pendulum_sim.closed_loop import compute_metrics
-
-from .bag_data import BagRun, load_run
-from .bag_reader import BagError
+from pendulum_bag.bag_data import BagRun, load_run
+from pendulum_bag.bag_reader import BagError
+from pendulum_experiment.closed_loop import compute_metrics
 
 
 def run_metrics(run: BagRun) -> dict:

@@ -36,11 +36,10 @@ from typing import Any
 import yaml
 
 from afsmc_controller.law import AfsmcConfig
+from pendulum_sim.instruments import ActuatorConfig, SensorConfig
+from pendulum_sim.model import Disturbance, PendulumParameters
+from pendulum_sim.plant import PlantConfig, Timing
 from upo_planner.reference import OrbitReference, reference_from_spec
-
-from .instruments import ActuatorConfig, SensorConfig
-from .model import Disturbance, PendulumParameters
-from .plant import PlantConfig, Timing
 
 PACKAGE = "afsmc_pendulum"
 SCENARIO_DIR = Path("config") / "scenarios"

@@ -1,5 +1,6 @@
 """`simulate`: run a scenario's closed loop offline; write trajectory.csv, metrics.json and the
-run's bag run.mcap (the topics, types and encoding the ROS graph records, see pendulum_bag.offline).
+run's bag run.mcap (the topics, types and encoding the ROS graph records, see
+pendulum_experiment.offline_bag).
 
 Exit status: 0 done; 1 an output file could not be written (a full disk, no permission: every
 file of the run is removed again, and the message names the file); 2 bad arguments or a
@@ -17,7 +18,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from pendulum_bag.mcap_writer import BagWriteError, disk_full
-from pendulum_bag.offline import write_offline_run
+from pendulum_experiment.offline_bag import write_offline_run
 
 from .closed_loop import run_metrics, simulate, write_metrics, write_trajectory
 from .scenario import ScenarioError, load_scenario

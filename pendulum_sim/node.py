@@ -80,11 +80,8 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from .cdr import ClockLayout, JointStateLayout
-from .instruments import ActuatorConfig, SensorConfig
-from .model import Disturbance, PendulumParameters
-from .plant import PendulumPlant, PlantConfig, Timing
-from .ros_interface import (
+from afsmc_common.codec import ClockLayout, JointStateLayout
+from afsmc_common.runtime import (
     CLOCK_QOS,
     DEFAULT_NAMESPACE,
     STREAM_QOS,
@@ -100,6 +97,10 @@ from .ros_interface import (
     run_node,
     stamp_to_ns,
 )
+
+from .instruments import ActuatorConfig, SensorConfig
+from .model import Disturbance, PendulumParameters
+from .plant import PendulumPlant, PlantConfig, Timing
 
 NODE_NAME = "pendulum_sim"
 MODES = ("lockstep", "realtime")
@@ -257,7 +258,7 @@ class PendulumSimNode(Node):
         self._published_wall = 0.0
         self._pace_origin: tuple[float, int] | None = None
 
-        # the hot loop's messages as CDR bytes of a fixed layout (see pendulum_sim.cdr)
+        # the hot loop's messages as CDR bytes of a fixed layout (see afsmc_common.codec)
         self._state_layout = JointStateLayout([values["joint_name"]], positions=1,
                                               velocities=0 if values["sensor.angle_only"] else 1)
         self._state_bytes = b""  # the measurement published last (re-sent before the start)

@@ -49,7 +49,8 @@ if str(ROOT) not in sys.path:
 
 import yaml  # noqa: E402
 
-from pendulum_sim.bringup import (  # noqa: E402
+from afsmc_common.codec import header_stamp_ns  # noqa: E402
+from pendulum_experiment.bringup import (  # noqa: E402
     BAG_DRAIN_TIME,
     BAG_RECORDER,
     CONTROLLER,
@@ -71,9 +72,8 @@ from pendulum_sim.bringup import (  # noqa: E402
     stop_processes,
     write_params_file,
 )
-from pendulum_sim.cdr import header_stamp_ns  # noqa: E402
-from pendulum_sim.closed_loop import compute_metrics, write_metrics, write_trajectory  # noqa: E402
-from pendulum_sim.scenario import ScenarioError, load_scenario  # noqa: E402
+from pendulum_experiment.closed_loop import compute_metrics, write_metrics, write_trajectory  # noqa: E402
+from pendulum_experiment.scenario import ScenarioError, load_scenario  # noqa: E402
 
 EXIT_ERROR, EXIT_USAGE = 1, 2
 #: how often a side looks at its nodes' logs and at the graph [s]

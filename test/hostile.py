@@ -18,8 +18,8 @@ from collections.abc import Callable
 
 from node_harness import Probe
 
-from pendulum_sim.cdr import JointStateLayout, clock, encode_window
-from pendulum_sim.ros_interface import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+from afsmc_common.codec import JointStateLayout, clock, encode_window
+from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
 from upo_planner.reference import GenericOrbit
 
 MS = 1_000_000

@@ -21,17 +21,17 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
+from afsmc_common import codec
 from pendulum_bag.bag_reader import scan
 from pendulum_bag.mcap_writer import INCOMPLETE_RECORD, BagWriteError, ReservedFile, Ros2McapWriter
-from pendulum_bag.offline import STREAM_QOS, write_offline_run
 from pendulum_bag.recover import recover
-from pendulum_sim import cdr
-from pendulum_sim.closed_loop import simulate
-from pendulum_sim.scenario import load_scenario
+from pendulum_experiment.closed_loop import simulate
+from pendulum_experiment.offline_bag import STREAM_QOS, write_offline_run
+from pendulum_experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 TOPIC = "/pendulum/joint_states"
-LAYOUT = cdr.JointStateLayout(["pendulum"], positions=32, velocities=32)
+LAYOUT = codec.JointStateLayout(["pendulum"], positions=32, velocities=32)
 MS = 1_000_000
 
 
@@ -196,7 +196,7 @@ def _retyped(source: Path, target: Path, topic: str, type_name: str, data: bytes
 
 
 @pytest.mark.parametrize("type_name, data, words", [
-    ("rosgraph_msgs/msg/Clock", cdr.clock(5), "/pendulum/command holds rosgraph_msgs/msg/Clock, not "
+    ("rosgraph_msgs/msg/Clock", codec.clock(5), "/pendulum/command holds rosgraph_msgs/msg/Clock, not "
                                              "sensor_msgs/msg/JointState"),
     ("sensor_msgs/msg/JointState", b"\x00\x01\x00\x00\x07", "/pendulum/command: the message at log time"),
 ])
@@ -204,7 +204,7 @@ def test_replay_of_a_topic_of_another_type_is_refused_in_one_line(tmp_path, offl
                                                                   words):
     bag = tmp_path / "retyped.mcap"
     _retyped(offline_bag, bag, "/pendulum/command", type_name, data)
-    run = _run("pendulum_bag.replay", str(bag))
+    run = _run("pendulum_experiment.replay", str(bag))
     assert run.returncode == 2
     assert words in _one_line(run)
 
@@ -230,7 +230,7 @@ def test_player_refuses_a_bad_remap_in_one_line(ros_env, offline_bag, remap, wor
 ])
 def test_simulate_refuses_a_run_it_cannot_stamp_in_one_line(tmp_path, args, words):
     (tmp_path / "late.yaml").write_text("timing: {t0: 1.0e+12}\nreference: {type: generic_orbit}\n")
-    run = _run("pendulum_sim.simulate_cli", *[a.format(tmp=tmp_path) for a in args],
+    run = _run("pendulum_experiment.simulate_cli", *[a.format(tmp=tmp_path) for a in args],
                "--out", str(tmp_path / "out"))
     assert run.returncode == 2
     assert words in _one_line(run)
@@ -295,7 +295,7 @@ def test_a_real_full_filesystem_ends_the_bag_finished_and_marked_incomplete(tmp_
 
 def test_simulate_on_a_full_disk_says_so_and_keeps_nothing(tmp_path):
     with _tmpfs(tmp_path / "disk", "1m") as disk:
-        run = _run("pendulum_sim.simulate_cli", "--duration", "0.2", "--out", str(disk / "run"))
+        run = _run("pendulum_experiment.simulate_cli", "--duration", "0.2", "--out", str(disk / "run"))
         assert run.returncode == 1
         line = _one_line(run)
         assert "disk full" in line and "nothing of the run is kept" in line

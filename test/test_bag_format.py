@@ -20,15 +20,15 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from afsmc_common import codec
 from pendulum_bag import ros2_format
 from pendulum_bag.bag_reader import BagError, scan
 from pendulum_bag.mcap_writer import Ros2McapWriter
-from pendulum_bag.offline import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
 from pendulum_bag.recover import recover
 from pendulum_bag.ros2_format import QosProfile
-from pendulum_sim import cdr
-from pendulum_sim.closed_loop import simulate
-from pendulum_sim.scenario import load_scenario
+from pendulum_experiment.closed_loop import simulate
+from pendulum_experiment.offline_bag import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
+from pendulum_experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -237,7 +237,7 @@ def test_offline_bag_messages_are_reproducible(offline_run, tmp_path):
 
 
 def test_simulate_writes_run_mcap(tmp_path):
-    from pendulum_sim.simulate_cli import main
+    from pendulum_experiment.simulate_cli import main
 
     assert main(["--scenario", "generic_orbit", "--duration", "0.3", "--out", str(tmp_path), "--quiet"]) == 0
     with Reader(tmp_path / "run.mcap") as reader:
@@ -295,7 +295,7 @@ def test_recover_reads_past_a_damaged_record(tmp_path):
     with Ros2McapWriter(path) as writer:
         writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
         for k in range(100):
-            writer.write("/clock", cdr.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
+            writer.write("/clock", codec.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
             if k == 50:  # what the torn record reads as
                 writer._writer.add_message(channel_id=20997, log_time=k * 1_000_000 + 1,
                                            data=b"\x00" * 64, publish_time=0)
@@ -321,7 +321,7 @@ def test_writer_file_is_streamable_while_open(tmp_path):
     writer = Ros2McapWriter(path)
     writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
     for k in range(2500):  # 2.5 s at 1 kHz
-        writer.write("/clock", cdr.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
+        writer.write("/clock", codec.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
     streamed = _stream_messages(path)
     assert len(streamed) == 2000  # the chunks [0, 1) s and [1, 2) s; [2, 2.5) s still open
     writer.close()
@@ -369,7 +369,7 @@ def test_idle_chunk_is_flushed_by_wall_time(tmp_path):
     with Ros2McapWriter(path) as writer:
         writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
         for k in range(10):
-            writer.write("/clock", cdr.clock(k), k, k)
+            writer.write("/clock", codec.clock(k), k, k)
         writer.flush_if_older_than(5.0)
         assert _stream_messages(path) == []
         time.sleep(0.3)

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from pendulum_bag.offline import write_offline_run
-from pendulum_sim.closed_loop import simulate
-from pendulum_sim.scenario import load_scenario
+from pendulum_experiment.closed_loop import simulate
+from pendulum_experiment.offline_bag import write_offline_run
+from pendulum_experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -174,7 +174,7 @@ def test_a_stop_signal_is_a_request_not_an_exception():
     """The recorder's (and the nodes') SIGINT / SIGTERM only set a flag: a KeyboardInterrupt
     raised inside a bag writer's record once tore a chunk (a record of channel 20997 amid the
     last chunk's messages); then both are ignored while the file's end is written."""
-    from pendulum_sim.ros_interface import StopSignals
+    from afsmc_common.runtime import StopSignals
 
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from afsmc_common import codec
 from pendulum_bag.bag_data import load_run
 from pendulum_bag.mcap_writer import Ros2McapWriter
-from pendulum_bag.offline import STREAM_QOS
-from pendulum_bag.report import main as report_main
-from pendulum_sim import cdr
-from pendulum_sim.simulate_cli import main as simulate_main
+from pendulum_experiment.offline_bag import STREAM_QOS
+from pendulum_experiment.report import main as report_main
+from pendulum_experiment.simulate_cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -59,15 +59,15 @@ def test_bag_data_joins_topics_by_stamp(tmp_path):
             bag.add_topic(topic, "sensor_msgs/msg/JointState", [STREAM_QOS])
         for k in reversed(range(5)):
             stamp = 1_000_000 * k
-            command = cdr.joint_state(stamp, ["string_actuator"], [0.01 * k])
+            command = codec.joint_state(stamp, ["string_actuator"], [0.01 * k])
             bag.write("/pendulum/command", command, 10 + k, stamp)
         for k in range(5):
             stamp = 1_000_000 * k
-            bag.write("/pendulum/joint_states", cdr.joint_state(stamp, ["pendulum"], [0.1 * k], [1.0 * k]),
+            bag.write("/pendulum/joint_states", codec.joint_state(stamp, ["pendulum"], [0.1 * k], [1.0 * k]),
                       20 + k, stamp)
             if k % 2 == 0:
                 bag.write("/pendulum/controller_state",
-                          cdr.joint_state(stamp, ["phi_ref", "s"], [0.5 * k, -1.0 * k]), 30 + k, stamp)
+                          codec.joint_state(stamp, ["phi_ref", "s"], [0.5 * k, -1.0 * k]), 30 + k, stamp)
     run = load_run(path)
     assert list(run.stamps_ns) == [0, 1_000_000, 2_000_000, 3_000_000, 4_000_000]
     assert np.allclose(run.phi, [0.0, 0.1, 0.2, 0.3, 0.4])
@@ -84,9 +84,9 @@ def test_a_sensor_model_bag_reports_the_true_state_and_an_angle_only_rig_the_est
     measured angle with the controller's rate estimate, error_rate + phi_dot_ref."""
     from mcap.reader import make_reader
 
-    from pendulum_bag.offline import QOS, TYPES
-    from pendulum_sim.closed_loop import simulate
-    from pendulum_sim.scenario import load_scenario
+    from pendulum_experiment.closed_loop import simulate
+    from pendulum_experiment.offline_bag import QOS, TYPES
+    from pendulum_experiment.scenario import load_scenario
 
     out = tmp_path / "rig"
     assert simulate_main(["--scenario", "rig_rehearsal", "--duration", "2", "--out", str(out),
@@ -129,10 +129,10 @@ def test_bag_data_takes_the_true_state_where_it_is_and_the_span_of_a_cut_run(tmp
             bag.add_topic(topic, "sensor_msgs/msg/JointState", [STREAM_QOS])
         for k in range(5):
             stamp = 1_000_000 * k
-            bag.write("/pendulum/joint_states", cdr.joint_state(stamp, ["pendulum"], [0.1 * k], [1.0]),
+            bag.write("/pendulum/joint_states", codec.joint_state(stamp, ["pendulum"], [0.1 * k], [1.0]),
                       stamp, stamp)
             if k >= 2:
-                bag.write("/pendulum/true_state", cdr.joint_state(stamp, ["pendulum"], [-0.1 * k], [2.0]),
+                bag.write("/pendulum/true_state", codec.joint_state(stamp, ["pendulum"], [-0.1 * k], [2.0]),
                           stamp, stamp)
     run = load_run(path)
     assert np.allclose(run.phi, [0.0, 0.1, -0.2, -0.3, -0.4])
@@ -144,7 +144,7 @@ def test_bag_data_takes_the_true_state_where_it_is_and_the_span_of_a_cut_run(tmp
 def test_report_rejects_bad_files_in_one_line(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"hello")
-    command = [sys.executable, "-m", "pendulum_bag.report", str(bad), "--out", str(tmp_path / "r")]
+    command = [sys.executable, "-m", "pendulum_experiment.report", str(bad), "--out", str(tmp_path / "r")]
     run = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 2
     lines = run.stderr.strip().splitlines()

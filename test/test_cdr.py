@@ -1,4 +1,4 @@
-"""`pendulum_sim.cdr` against two independent codecs, both ways: rosbags (strict about length and
+"""`afsmc_common.codec` against two independent codecs, both ways: rosbags (strict about length and
 padding) and rclpy's own serialiser (what the nodes exchange). The generic encoders of the bag,
 the fixed layouts of the hot loop and the reference windows write the same bytes."""
 
@@ -18,15 +18,15 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from pendulum_bag.offline import CONTROLLER_SIGNALS  # noqa: E402
-from pendulum_sim import cdr  # noqa: E402
-from pendulum_sim.cdr import (  # noqa: E402
+from afsmc_common import codec  # noqa: E402
+from afsmc_common.codec import (  # noqa: E402
     ClockLayout,
     JointStateLayout,
     WindowError,
     decode_window,
     encode_window,
 )
+from pendulum_experiment.offline_bag import CONTROLLER_SIGNALS  # noqa: E402
 from upo_planner.reference import GenericOrbit  # noqa: E402
 
 MS = 1_000_000
@@ -53,8 +53,8 @@ JOINT_STATE_CASES = [
 
 @pytest.mark.parametrize("stamp, names, position, velocity, effort", JOINT_STATE_CASES)
 def test_joint_state_cdr_is_what_an_independent_encoder_writes(stamp, names, position, velocity, effort):
-    data = cdr.joint_state(stamp, names, position, velocity, effort)
-    assert data == cdr.joint_state_generic(stamp, names, position, velocity, effort)
+    data = codec.joint_state(stamp, names, position, velocity, effort)
+    assert data == codec.joint_state_generic(stamp, names, position, velocity, effort)
     assert rosbags_round_trip(data, JOINT_STATE) == data  # strict about length
     message = deserialize_message(data, JointState)
     assert (message.header.stamp.sec, message.header.stamp.nanosec) == divmod(stamp, 10**9)
@@ -73,13 +73,13 @@ def test_serialize_message_pads_empty_float64_sequences():
     empty float64[] even though nothing is written there, and leaves the extra tail
     uninitialised; the stream itself is the exact CDR."""
     one_joint = JointState(name=["pendulum"], position=[1.0], velocity=[2.0])
-    ours = cdr.joint_state(0, ["pendulum"], [1.0], [2.0])
+    ours = codec.joint_state(0, ["pendulum"], [1.0], [2.0])
     theirs = bytes(serialize_message(one_joint))
     assert (len(ours), len(theirs)) == (72, 76)
-    assert len(bytes(serialize_message(JointState()))) - len(cdr.joint_state(0, [], [])) == 8
+    assert len(bytes(serialize_message(JointState()))) - len(codec.joint_state(0, [], [])) == 8
     full = JointState(name=["a"], position=[1.0], velocity=[2.0], effort=[3.0])
     # with no empty float64[] the lengths agree (the padding bytes inside are not zeroed by rclpy)
-    assert len(bytes(serialize_message(full))) == len(cdr.joint_state(0, ["a"], [1.0], [2.0], [3.0]))
+    assert len(bytes(serialize_message(full))) == len(codec.joint_state(0, ["a"], [1.0], [2.0], [3.0]))
     with pytest.raises(Exception, match="size mismatch"):
         TYPESTORE.deserialize_cdr(theirs, JOINT_STATE)
     # the decoders take rclpy's longer buffer
@@ -87,23 +87,23 @@ def test_serialize_message_pads_empty_float64_sequences():
 
 
 def test_trajectory_and_clock_cdr():
-    points = [cdr.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
-    data = cdr.joint_trajectory(3_000_000_001, ["pendulum"], points)
-    assert data == cdr.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
+    points = [codec.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
+    data = codec.joint_trajectory(3_000_000_001, ["pendulum"], points)
+    assert data == codec.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
     assert rosbags_round_trip(data, TRAJECTORY) == data
     message = deserialize_message(data, JointTrajectory)
     assert list(message.joint_names) == ["pendulum"]
     assert [p.positions[0] for p in message.points] == [0.1 * j for j in range(5)]
     assert message.points[4].time_from_start.nanosec == 4_000_000
-    mixed = [cdr.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), cdr.TrajectoryPoint([], [1.0], [], 6)]
-    data = cdr.joint_trajectory(9, ["a", "b"], mixed, "frame")
+    mixed = [codec.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), codec.TrajectoryPoint([], [1.0], [], 6)]
+    data = codec.joint_trajectory(9, ["a", "b"], mixed, "frame")
     assert rosbags_round_trip(data, TRAJECTORY) == data
     message = deserialize_message(data, JointTrajectory)
     assert message.header.frame_id == "frame" and list(message.joint_names) == ["a", "b"]
     assert [(list(p.positions), list(p.velocities), list(p.accelerations), list(p.effort))
             for p in message.points] == [([1.0, 2.0], [], [3.0], [4.0]), ([], [1.0], [], [])]
     assert [p.time_from_start.nanosec for p in message.points] == [5, 6]
-    clock = cdr.clock(5_000_000_007)
+    clock = codec.clock(5_000_000_007)
     assert rosbags_round_trip(clock, "rosgraph_msgs/msg/Clock") == clock
     assert deserialize_message(clock, Clock).clock.nanosec == 7
     assert clock == ClockLayout.encode(5_000_000_007)
@@ -193,8 +193,8 @@ def test_window_bytes_are_a_joint_trajectory():
     assert window.times_ns == tuple(1_500 * MS + o for o in offsets)
     assert (window.phi, window.phi_dot, window.phi_ddot) == (tuple(phi), tuple(phi_dot), tuple(phi_ddot))
     # exactly the bag's encoding of those points, and what rosbags writes
-    points = [cdr.TrajectoryPoint([p], [v], [a], o) for p, v, a, o in zip(phi, phi_dot, phi_ddot, offsets)]
-    assert data == cdr.joint_trajectory(1_500 * MS, ["pendulum"], points)
+    points = [codec.TrajectoryPoint([p], [v], [a], o) for p, v, a, o in zip(phi, phi_dot, phi_ddot, offsets)]
+    assert data == codec.joint_trajectory(1_500 * MS, ["pendulum"], points)
     assert rosbags_round_trip(data, TRAJECTORY) == data
 
 
@@ -257,7 +257,7 @@ def test_window_sample_is_exact_on_samples_and_hermite_between():
 
 
 def test_header_stamp_is_read_in_either_byte_order():
-    from pendulum_sim.cdr import header_stamp_ns, joint_state
+    from afsmc_common.codec import header_stamp_ns, joint_state
 
     little = joint_state(3_000_000_007, ["pendulum"], [1.0], [2.0])
     assert header_stamp_ns(little) == 3_000_000_007

@@ -84,7 +84,7 @@ def controller_factory():
 
 
 def _window_bytes(start_ns: int = 0, points: int = 2001) -> bytes:
-    from pendulum_sim.cdr import encode_window
+    from afsmc_common.codec import encode_window
     from upo_planner.reference import GenericOrbit
     orbit = GenericOrbit()
     samples = [orbit.sample((start_ns + j * MS) / 1e9) for j in range(points)]
@@ -96,7 +96,7 @@ def _commands(node) -> list[tuple[int, float]]:
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
-    from pendulum_sim.ros_interface import stamp_to_ns
+    from afsmc_common.runtime import stamp_to_ns
     out = []
     for data in node._command_publisher.messages:
         msg = deserialize_message(data, JointState)
@@ -115,7 +115,7 @@ def _last_signals(node) -> dict[str, float]:
 def _joint_state(stamp_ns: int, names, position, velocity):
     from sensor_msgs.msg import JointState
 
-    from pendulum_sim.ros_interface import set_stamp
+    from afsmc_common.runtime import set_stamp
     msg = JointState(name=list(names), position=list(position), velocity=list(velocity))
     set_stamp(msg.header.stamp, stamp_ns)
     return msg
@@ -165,10 +165,10 @@ def test_arbitrary_floats_into_the_law_give_a_bounded_command(args):
 
 
 def test_watchdog_reaction_reads_the_send_times():
-    """pendulum_bag.watchdog on made-up send times: answers in flight after the last sample,
+    """pendulum_experiment.watchdog on made-up send times: answers in flight after the last sample,
     then zeros at 1 ms with one 30 ms stall (the median interval stays the period), cut at a
     restart; and a law's answer after the first zero is caught."""
-    from pendulum_bag.watchdog import watchdog_reaction
+    from pendulum_experiment.watchdog import watchdog_reaction
 
     samples = [k * MS for k in range(100)]                      # the last at 99 ms
     answers = [(k * MS + MS // 2, 0.01) for k in range(100)]   # one in flight past 99 ms
@@ -215,7 +215,7 @@ def test_each_bad_measurement_is_rejected_and_counted_by_kind(controller_factory
 
 
 def test_angle_only_measurements_use_the_observer(controller_factory):
-    from pendulum_sim.cdr import JointStateLayout
+    from afsmc_common.codec import JointStateLayout
     node = controller_factory(watchdog_timeout=30.0)
     node._on_reference(_window_bytes())
     layout = JointStateLayout([JOINT], positions=1)  # what an angle-only plant publishes
@@ -376,8 +376,8 @@ def _params_files(tmp_path: Path, scenario: str, mode: str, duration: float,
     A realtime loop runs plant and controller under SCHED_FIFO REALTIME_PRIORITY, as on a rig,
     where the machine allows it (else the nodes warn and run with normal scheduling: the
     assertions hold either way, with less margin)."""
-    from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
-    from pendulum_sim.scenario import load_scenario
+    from pendulum_experiment.bringup import RunOptions, node_parameters, write_params_file
+    from pendulum_experiment.scenario import load_scenario
     # the nodes of these tests are started by hand: the plant and the reference wait for the
     # controller only (not for bringup's recordings)
     options = RunOptions(mode=mode, real_time_factor=real_time_factor, bag=recorded, record=False,
@@ -473,9 +473,9 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
 
     from sensor_msgs.msg import JointState
 
-    from pendulum_sim.closed_loop import simulate
+    from pendulum_experiment.closed_loop import simulate
+    from pendulum_experiment.scenario import load_scenario
     from pendulum_sim.instruments import Sensor
-    from pendulum_sim.scenario import load_scenario
 
     duration = 3.0
     scenario = load_scenario("rig_rehearsal")
@@ -553,7 +553,7 @@ def test_injected_bad_measurements_are_rejected_counted_and_recorded(ros_env, tm
 
     from sensor_msgs.msg import JointState
 
-    from pendulum_sim.ros_interface import STREAM_QOS
+    from afsmc_common.runtime import STREAM_QOS
 
     # a watchdog_timeout of 0.5 s, not the default 50 ms: a busy 2-core host stalls the loop's
     # processes for more than 40 ms now and then (that the watchdog catches such a stall is
@@ -638,8 +638,8 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
 
     from sensor_msgs.msg import JointState
 
-    from pendulum_bag.watchdog import watchdog_reaction
-    from pendulum_sim.cdr import JointStateLayout
+    from afsmc_common.codec import JointStateLayout
+    from pendulum_experiment.watchdog import watchdog_reaction
 
     files = _params_files(tmp_path, "rig_rehearsal", "realtime", 600.0)
     bag = tmp_path / "kill.mcap"

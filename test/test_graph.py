@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pendulum_sim.closed_loop import COLUMNS, read_trajectory, run_metrics, simulate
-from pendulum_sim.scenario import load_scenario
+from pendulum_experiment.closed_loop import COLUMNS, read_trajectory, run_metrics, simulate
+from pendulum_experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 NODES = ("pendulum_sim", "afsmc_controller", "orbit_reference")
@@ -67,14 +67,14 @@ def group_members(pgid: int) -> list[int]:
 
 
 class Bringup:
-    """`python -m pendulum_sim.bringup ...` as a child; on exit it and every node it started die."""
+    """`python -m pendulum_experiment.bringup ...` as a child; on exit it and every node it started die."""
 
     def __init__(self, env: dict[str, str], out: Path, *args: str) -> None:
         self.out = out
         env = dict(env)
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "pendulum_sim.bringup", "--out", str(out), *args], env=env,
+            [sys.executable, "-m", "pendulum_experiment.bringup", "--out", str(out), *args], env=env,
             cwd=out.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             start_new_session=True)
         self.stdout = self.stderr = ""
@@ -112,7 +112,7 @@ def assert_no_process_left(run: Bringup) -> None:
 def test_scenario_reaches_the_nodes_unchanged(tmp_path):
     """The params files bringup writes, read back by the nodes' own readers, give the scenario."""
     from afsmc_controller.node import config_from
-    from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
+    from pendulum_experiment.bringup import RunOptions, node_parameters, write_params_file
     from pendulum_sim.node import plant_config_from
 
     scenario = load_scenario("generic_orbit")
@@ -175,8 +175,8 @@ def check_the_run_bag(out: Path, duration: float, metrics: dict) -> None:
     from rosbags.typesys import Stores, get_typestore
 
     from pendulum_bag.bag_data import load_run
-    from pendulum_bag.replay import replay
-    from pendulum_bag.report import run_metrics as bag_metrics
+    from pendulum_experiment.replay import replay
+    from pendulum_experiment.report import run_metrics as bag_metrics
 
     samples = int(round(duration / 1e-3)) + 1
     with AnyReader([out / "run.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
@@ -271,9 +271,9 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import JointState
 
-    from pendulum_bag.watchdog import watchdog_reaction
-    from pendulum_sim.bringup import format_commands
-    from pendulum_sim.cdr import JointStateLayout, header_stamp_ns
+    from afsmc_common.codec import JointStateLayout, header_stamp_ns
+    from pendulum_experiment.bringup import format_commands
+    from pendulum_experiment.watchdog import watchdog_reaction
 
     package_prefix(ros_env)
     watchdog = 0.05  # the controller's default watchdog_timeout [s]
@@ -402,12 +402,12 @@ def test_a_missing_executable_is_named(ros_env, tmp_path):
 def test_cpu_pinning_reaches_every_thread_and_a_bad_cpu_is_refused(ros_env, tmp_path):
     """pin_cpu pins every thread of a node's process (the middleware's too); a CPU this machine
     lacks leaves the affinity alone with a warning; bringup refuses such a --loop-cpu (exit 2)."""
-    from pendulum_sim.bringup import main
+    from pendulum_experiment.bringup import main
 
     cpu = max(os.sched_getaffinity(0))
     script = (
         "import os, rclpy\n"
-        "from pendulum_sim.ros_interface import apply_cpu_pinning\n"
+        "from afsmc_common.runtime import apply_cpu_pinning\n"
         "rclpy.init(); node = rclpy.create_node('pinned')\n"
         f"ok = apply_cpu_pinning(node, {cpu})\n"
         "masks = {tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir('/proc/self/task')}\n"
@@ -427,8 +427,8 @@ def test_cpu_pinning_reaches_every_thread_and_a_bad_cpu_is_refused(ros_env, tmp_
 def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatch):
     """A scenario setting that no node declares (here: a plant node without the sensor's delay
     line) is refused by name before anything starts, exit 2, rather than run differently."""
-    from pendulum_sim import bringup
-    from pendulum_sim.bringup import RunOptions, UnsupportedScenario, main, node_parameters
+    from pendulum_experiment import bringup
+    from pendulum_experiment.bringup import RunOptions, UnsupportedScenario, main, node_parameters
 
     tables = bringup._node_tables()
 
@@ -449,8 +449,8 @@ def test_rows_of_a_delayed_sensor_are_simulates(delay_periods):
     periods: rows k < d with the held zero, row k with the answer to t_k-d, the last rows."""
     from dataclasses import replace
 
-    from pendulum_sim.bringup import Recording, assemble_rows
-    from pendulum_sim.cdr import JointStateLayout, encode_window
+    from afsmc_common.codec import JointStateLayout, encode_window
+    from pendulum_experiment.bringup import Recording, assemble_rows
 
     base = load_scenario("rig_rehearsal")
     scenario = replace(base, plant=replace(base.plant, sensor=replace(base.plant.sensor,
@@ -511,7 +511,7 @@ def test_rig_rehearsal_bringup_equals_simulate(ros_env, tmp_path):
         np.testing.assert_array_equal(rows[name], offline.data[:, i], err_msg=name)
     expected = run_metrics(offline)
     assert json.loads((run.out / "metrics.json").read_text()) == json.loads(json.dumps(expected))
-    from pendulum_sim.cdr import header_stamp_ns
+    from afsmc_common.codec import header_stamp_ns
 
     recorded: dict[str, set[int]] = {}
     with open(run.out / "run.mcap", "rb") as handle:
@@ -523,7 +523,7 @@ def test_rig_rehearsal_bringup_equals_simulate(ros_env, tmp_path):
     # the report from the bag draws the true state over the run's window: per measurement stamp
     # (the command that answers it there, not a period later), so close to bringup's figures
     from pendulum_bag.bag_data import load_run
-    from pendulum_bag.report import run_metrics as bag_metrics
+    from pendulum_experiment.report import run_metrics as bag_metrics
 
     run_of_bag = load_run(run.out / "run.mcap")
     assert run_of_bag.state_source == "true_state"

@@ -36,8 +36,8 @@ from test_graph import (
     package_prefix,
 )
 
-from pendulum_sim.closed_loop import COLUMNS, read_trajectory, simulate
-from pendulum_sim.scenario import load_scenario
+from pendulum_experiment.closed_loop import COLUMNS, read_trajectory, simulate
+from pendulum_experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 MS = 1_000_000
@@ -46,14 +46,15 @@ MS = 1_000_000
 # --- plain calls ----------------------------------------------------------------------------------
 
 def test_a_domain_lock_is_held_once_and_names_its_holder(tmp_path):
-    from pendulum_sim.graph_identity import DomainBusy, claim_free_domain, lock_domain
+    from pendulum_experiment.graph_identity import DomainBusy, claim_free_domain, lock_domain
 
     first = lock_domain(7, "bringup pid 1 (writing runs/a)", tmp_path)
     with pytest.raises(DomainBusy, match=r"bringup pid 1 \(writing runs/a\)"):
         lock_domain(7, "bringup pid 2", tmp_path)
     # another process sees it held too, and it is free again once released
-    probe = ("import sys; from pathlib import Path; from pendulum_sim.graph_identity import lock_domain, "
-             "DomainBusy\ntry:\n    lock_domain(7, 'child', Path(sys.argv[1]))\nexcept DomainBusy as e:\n"
+    probe = ("import sys; from pathlib import Path; "
+             "from pendulum_experiment.graph_identity import lock_domain, DomainBusy\n"
+             "try:\n    lock_domain(7, 'child', Path(sys.argv[1]))\nexcept DomainBusy as e:\n"
              "    print('busy', e)\nelse:\n    print('free')\n")
     held = subprocess.run([sys.executable, "-c", probe, str(tmp_path)], capture_output=True, text=True,
                           env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=60)
@@ -74,7 +75,7 @@ def test_a_domain_lock_is_held_once_and_names_its_holder(tmp_path):
 
 
 def test_domain_ids_are_checked():
-    from pendulum_sim.graph_identity import parse_domain_id
+    from pendulum_experiment.graph_identity import parse_domain_id
 
     assert parse_domain_id(" 42 ") == 42 and parse_domain_id("0") == 0 and parse_domain_id("232") == 232
     for bad in ("233", "-1", "auto", "4.5", ""):
@@ -83,7 +84,7 @@ def test_domain_ids_are_checked():
 
 
 def _census():
-    from pendulum_sim.graph_identity import GraphCensus
+    from pendulum_experiment.graph_identity import GraphCensus
 
     own = ["/pendulum/pendulum_sim", "/pendulum/afsmc_controller", "/pendulum/bringup_recorder"]
     topics = ["/pendulum/joint_states", "/pendulum/command", "/clock"]
@@ -93,7 +94,7 @@ def _census():
 
 
 def test_the_census_tells_another_graph_from_the_run():
-    from pendulum_sim.graph_identity import Endpoint
+    from pendulum_experiment.graph_identity import Endpoint
 
     plant, controller = "/pendulum/pendulum_sim", "/pendulum/afsmc_controller"
     census = _census()
@@ -134,7 +135,7 @@ def test_the_census_tells_another_graph_from_the_run():
 
 
 def test_adoption_waits_for_a_name_that_is_on_the_graph_once():
-    from pendulum_sim.graph_identity import Endpoint
+    from pendulum_experiment.graph_identity import Endpoint
 
     plant = "/pendulum/pendulum_sim"
     census = _census()
@@ -147,7 +148,7 @@ def test_adoption_waits_for_a_name_that_is_on_the_graph_once():
 
 
 def test_a_shared_stream_keeps_only_the_runs_samples():
-    from pendulum_sim.graph_identity import SampleStream
+    from pendulum_experiment.graph_identity import SampleStream
 
     grid = [k * MS for k in range(10)]
     stream = SampleStream(grid)
@@ -176,7 +177,7 @@ def test_a_shared_stream_keeps_only_the_runs_samples():
 
 
 def test_a_short_message_has_no_stamp():
-    from pendulum_sim.cdr import header_stamp_ns, joint_state
+    from afsmc_common.codec import header_stamp_ns, joint_state
 
     for data in (b"", b"\x00\x01\x00\x00", joint_state(5, ["p"], [1.0])[:11]):
         with pytest.raises(ValueError, match="no header stamp"):
@@ -185,7 +186,7 @@ def test_a_short_message_has_no_stamp():
 
 
 def test_a_dead_node_is_reported_by_its_reason_not_a_traceback(tmp_path):
-    from pendulum_sim.bringup import NodeProcess
+    from pendulum_experiment.bringup import NodeProcess
 
     def reason(text: str, name: str = "recorder") -> str:
         log = tmp_path / f"{name}.log"
@@ -206,7 +207,7 @@ def test_a_dead_node_is_reported_by_its_reason_not_a_traceback(tmp_path):
 
 
 def test_the_command_count_compares_the_controllers_with_the_bags(tmp_path):
-    from pendulum_sim.bringup import NodeProcess, command_accounting, format_commands
+    from pendulum_experiment.bringup import NodeProcess, command_accounting, format_commands
 
     logs = {}
     for name, text in (("afsmc_controller", "[INFO] x: 0 measurements rejected; published 3251 commands and "
@@ -306,7 +307,7 @@ def test_foreign_samples_stay_out_of_the_rows_of_a_lockstep_run(ros_env, tmp_pat
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from pendulum_sim.cdr import JointStateLayout, header_stamp_ns
+    from afsmc_common.codec import JointStateLayout, header_stamp_ns
 
     package_prefix(ros_env)
     duration = 6.0
@@ -358,7 +359,7 @@ def test_a_signal_during_the_drain_ends_bringup_with_128_plus_it(ros_env, tmp_pa
     err = tmp_path / "bringup.err"
     env = {**ros_env, "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [ros_env.get("PYTHONPATH")])])}
     with open(err, "w") as stderr:
-        command = [sys.executable, "-m", "pendulum_sim.bringup", "--out", str(tmp_path / "run"),
+        command = [sys.executable, "-m", "pendulum_experiment.bringup", "--out", str(tmp_path / "run"),
                    "--duration", "1"]
         process = subprocess.Popen(command, env=env, cwd=tmp_path, stdout=subprocess.DEVNULL,
                                    stderr=stderr, start_new_session=True)
@@ -394,7 +395,7 @@ def test_a_killed_controller_says_how_many_of_its_commands_the_bag_holds(ros_env
 
     from mcap.reader import make_reader
 
-    from pendulum_sim.bringup import format_commands
+    from pendulum_experiment.bringup import format_commands
 
     package_prefix(ros_env)
     with Bringup(ros_env, tmp_path / "run", "--duration", "600") as run:

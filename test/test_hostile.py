@@ -42,7 +42,7 @@ def _keep_all():
 
 
 def _stamp(data: bytes) -> int:
-    from pendulum_sim.cdr import header_stamp_ns
+    from afsmc_common.codec import header_stamp_ns
     return header_stamp_ns(data)
 
 
@@ -54,7 +54,7 @@ def _signals(data: bytes) -> dict[str, float]:
 
 
 def _command(data: bytes) -> float:
-    from pendulum_sim.cdr import JointStateLayout
+    from afsmc_common.codec import JointStateLayout
     decoded = JointStateLayout([ACTUATOR], positions=1).decode(data)
     assert decoded is not None, "a command in the controller's layout"
     return decoded[1][0]
@@ -191,8 +191,8 @@ DURATION = 2.0  # simulated seconds of each run
 
 
 def _params_files(tmp_path: Path) -> dict[str, Path]:
-    from pendulum_sim.bringup import RunOptions, node_parameters, write_params_file
-    from pendulum_sim.scenario import load_scenario
+    from pendulum_experiment.bringup import RunOptions, node_parameters, write_params_file
+    from pendulum_experiment.scenario import load_scenario
     options = RunOptions(mode="lockstep", real_time_factor=1.0, bag=False, record=False)
     params = node_parameters(load_scenario("generic_orbit"), DURATION, options)
     files = {name: write_params_file(tmp_path / f"{name}.params.yaml", name, "/pendulum", values)
@@ -222,7 +222,7 @@ def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
     def second_reference(schedule: Schedule) -> None:
         from trajectory_msgs.msg import JointTrajectory
 
-        from pendulum_sim.ros_interface import REFERENCE_QOS
+        from afsmc_common.runtime import REFERENCE_QOS
         hostile.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS, raw=True)
 
     def stray_joint_states(schedule: Schedule) -> None:
@@ -278,8 +278,8 @@ def _classes(hostile: Hostile, start_node) -> dict[str, tuple]:
 def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_path, hostile_class):
     from sensor_msgs.msg import JointState
 
-    from pendulum_sim.closed_loop import simulate
-    from pendulum_sim.scenario import load_scenario
+    from pendulum_experiment.closed_loop import simulate
+    from pendulum_experiment.scenario import load_scenario
 
     scenario = load_scenario("generic_orbit")
     offline = simulate(scenario, DURATION)

@@ -15,6 +15,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from afsmc_common.codec import (
+    OutsideWindow,
+    ReferenceWindow,
+    TrajectoryPoint,
+    WindowError,
+    decode_window,
+    encode_window,
+    joint_trajectory,
+)
 from afsmc_controller.reference_supervisor import (
     HISTORY,
     WINDOW_GAP,
@@ -31,15 +40,6 @@ from afsmc_controller.timebase import (
     continues,
     read_joint,
     sequence_number,
-)
-from pendulum_sim.cdr import (
-    OutsideWindow,
-    ReferenceWindow,
-    TrajectoryPoint,
-    WindowError,
-    decode_window,
-    encode_window,
-    joint_trajectory,
 )
 
 MS = 1_000_000

@@ -156,7 +156,7 @@ def test_a_busy_port_is_one_line_and_leaves_no_bag(tmp_path):
 
 
 def test_bringup_refuses_live_view_options_it_cannot_serve(tmp_path):
-    from pendulum_sim.bringup import main
+    from pendulum_experiment.bringup import main
 
     for argv in (["--foxglove", "8765", "--no-bag"], ["--foxglove", "-1"], ["--foxglove-host", "0.0.0.0"]):
         assert main([*argv, "--duration", "1", "--quiet", "--out", str(tmp_path / "x")]) == 2, argv
@@ -192,7 +192,7 @@ def test_a_client_watching_a_bringup_decodes_what_the_bag_holds(ros_env, tmp_pat
     """bringup --foxglove 0: the client reads the recorder's address from its log, subscribes to
     joint_states and controller_state, and decodes (rosbags) at least 100 of each; every one
     equals, bytes and log time, a message the bag holds with its stamp."""
-    from pendulum_sim.cdr import header_stamp_ns
+    from afsmc_common.codec import header_stamp_ns
 
     package_prefix(ros_env)
     duration = 3.0

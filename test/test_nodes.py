@@ -27,12 +27,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from afsmc_controller import node as controller_node  # noqa: E402
-from afsmc_controller.law import AfsmcController  # noqa: E402
-from pendulum_sim import node as plant_node  # noqa: E402
-from pendulum_sim.model import Disturbance  # noqa: E402
-from pendulum_sim.plant import PendulumPlant, PlantConfig, time_from_nanoseconds  # noqa: E402
-from pendulum_sim.ros_interface import (  # noqa: E402
+from afsmc_common.runtime import (  # noqa: E402
     CLOCK_QOS,
     REFERENCE_QOS,
     STREAM_QOS,
@@ -40,6 +35,11 @@ from pendulum_sim.ros_interface import (  # noqa: E402
     set_stamp,
     stamp_to_ns,
 )
+from afsmc_controller import node as controller_node  # noqa: E402
+from afsmc_controller.law import AfsmcController  # noqa: E402
+from pendulum_sim import node as plant_node  # noqa: E402
+from pendulum_sim.model import Disturbance  # noqa: E402
+from pendulum_sim.plant import PendulumPlant, PlantConfig, time_from_nanoseconds  # noqa: E402
 from upo_planner import reference_node  # noqa: E402
 from upo_planner.reference import GenericOrbit  # noqa: E402
 
@@ -95,10 +95,10 @@ def test_config_files_hold_every_parameter_default():
 
 
 def test_params_files_and_node_page_are_derived_from_the_tables():
-    """config/<node>.yaml and docs/nodes.md are what `python -m pendulum_sim.node_docs` writes."""
-    from pendulum_sim.node_docs import expected_files
+    """config/<node>.yaml and docs/nodes.md are what `python -m pendulum_experiment.node_docs` writes."""
+    from pendulum_experiment.node_docs import expected_files
     for path, text in expected_files().items():
-        assert path.read_text() == text, f"{path} is stale: run python -m pendulum_sim.node_docs"
+        assert path.read_text() == text, f"{path} is stale: run python -m pendulum_experiment.node_docs"
 
 
 def test_parameter_descriptors_state_unit_and_range():
@@ -737,8 +737,8 @@ def test_reference_parameters_are_bounded_and_a_failing_window_goes_back(ros_env
 
 def test_offline_bag_offers_the_nodes_qos():
     """simulate's bag states the QoS the nodes offer (so a replay of it behaves like the graph)."""
-    from pendulum_bag import offline
-    from pendulum_sim.ros_interface import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+    from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+    from pendulum_experiment import offline_bag as offline
 
     for ours, nodes in ((offline.STREAM_QOS, STREAM_QOS), (offline.CLOCK_QOS, CLOCK_QOS),
                         (offline.REFERENCE_QOS, REFERENCE_QOS)):

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from pendulum_bag.replay import replay
-from pendulum_sim import cdr
-from pendulum_sim.simulate_cli import main as simulate_main
+from afsmc_common import codec
+from pendulum_experiment.replay import replay
+from pendulum_experiment.simulate_cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -67,19 +67,19 @@ def test_a_changed_command_is_caught_and_bad_files_are_refused(tmp_path):
                     channel.topic, channel.message_encoding, schema_ids[schema.id], channel.metadata)
             data = message.data
             if channel.topic == "/pendulum/command" and not changed and message.log_time > 5e8:
-                data = cdr.joint_state(message.publish_time, ["string_actuator"], [0.0])
+                data = codec.joint_state(message.publish_time, ["string_actuator"], [0.0])
                 changed = True
             writer.add_message(channel_ids[channel.id], message.log_time, data, message.publish_time)
         writer.finish()
     assert replay(tampered).max_difference > 1e-3
     for args, status in (([str(tampered)], 1), ([str(tmp_path / "missing.mcap")], 2)):
-        proc = subprocess.run([sys.executable, "-m", "pendulum_bag.replay", *args], cwd=ROOT,
+        proc = subprocess.run([sys.executable, "-m", "pendulum_experiment.replay", *args], cwd=ROOT,
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == status, proc.stderr
         assert "Traceback" not in proc.stderr
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"not a bag at all" * 10)
-    proc = subprocess.run([sys.executable, "-m", "pendulum_bag.replay", str(garbage)], cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "pendulum_experiment.replay", str(garbage)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stderr.startswith("replay: ")
     assert len(proc.stderr.strip().splitlines()) == 1

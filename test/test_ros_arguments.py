@@ -1,11 +1,11 @@
-"""A node's command line read in plain Python (pendulum_sim.ros_arguments): which params-file
+"""A node's command line read in plain Python (afsmc_common.ros_arguments): which params-file
 entries reach a node, what a file rcl would refuse gets instead, what does not reach the node."""
 
 from __future__ import annotations
 
 import pytest
 
-from pendulum_sim.ros_arguments import (
+from afsmc_common.ros_arguments import (
     ArgumentError,
     CommandLine,
     check_value_types,

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from pendulum_sim.closed_loop import COLUMNS, run_metrics, simulate
-from pendulum_sim.scenario import ScenarioError, load_scenario, scenario_from_mapping
-from pendulum_sim.simulate_cli import main as simulate_main
+from pendulum_experiment.closed_loop import COLUMNS, run_metrics, simulate
+from pendulum_experiment.scenario import ScenarioError, load_scenario, scenario_from_mapping
+from pendulum_experiment.simulate_cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent
 METRIC_KEYS = {"rms_tracking_error", "max_tracking_error", "rms_command", "control_energy", "window"}
@@ -106,7 +106,7 @@ def test_simulate_reports_bad_input_in_one_line(tmp_path):
     bad.write_text("plant: {parameters: {m: -1}}\nreference: {type: generic_orbit}\n")
     for args in (["--scenario", str(bad)], ["--scenario", "missing"],
                  ["--scenario", str(tmp_path / "absent.yaml")], ["--duration", "-1"]):
-        proc = subprocess.run([sys.executable, "-m", "pendulum_sim.simulate_cli", *args,
+        proc = subprocess.run([sys.executable, "-m", "pendulum_experiment.simulate_cli", *args,
                                "--out", str(tmp_path / "x")], capture_output=True, text=True,
                               cwd=ROOT, timeout=60)
         assert proc.returncode == 2, proc.stderr
@@ -122,9 +122,9 @@ def test_run_metrics_of_the_default_window():
 
 
 CORE_MODULES = [
-    "pendulum_sim.model", "pendulum_sim.integrator", "pendulum_sim.plant", "pendulum_sim.scenario",
-    "pendulum_sim.closed_loop", "pendulum_sim.simulate_cli", "afsmc_controller.fuzzy",
-    "afsmc_controller.law", "upo_planner.reference", "pendulum_sim.cdr",
+    "pendulum_sim.model", "pendulum_sim.integrator", "pendulum_sim.plant", "pendulum_experiment.scenario",
+    "pendulum_experiment.closed_loop", "pendulum_experiment.simulate_cli", "afsmc_controller.fuzzy",
+    "afsmc_controller.law", "upo_planner.reference", "afsmc_common.codec",
 ]
 
 

@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from netns import VethLink, netns_available  # noqa: E402
 
-from pendulum_sim.closed_loop import COLUMNS, read_trajectory, run_metrics, simulate  # noqa: E402
-from pendulum_sim.scenario import load_scenario  # noqa: E402
+from pendulum_experiment.closed_loop import COLUMNS, read_trajectory, run_metrics, simulate  # noqa: E402
+from pendulum_experiment.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "two_hosts.py"

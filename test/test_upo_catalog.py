@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from pendulum_experiment.scenario import ScenarioError, scenario_from_mapping
 from pendulum_sim.integrator import integrate_scalar
 from pendulum_sim.model import PendulumParameters, drift
-from pendulum_sim.scenario import ScenarioError, scenario_from_mapping
 from upo_planner.catalog import CatalogError, CatalogModelMismatch, UpoCatalog, load_catalog
 from upo_planner.orbit import PeriodicOrbit
 from upo_planner.reference import reference_from_spec

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from pendulum_experiment.scenario import load_scenario
 from pendulum_sim.model import drift
-from pendulum_sim.scenario import load_scenario
 from upo_planner.catalog import load_catalog
 from upo_planner.reference import GenericOrbit, OrbitReference, reference_from_spec
 from upo_planner.upo_reference import SwitchingReference, UpoReference, smoothstep

@@ -228,7 +228,7 @@ def _orbit_from_mapping(item: Mapping[str, Any], section: StroboscopicSection, w
 
 def resolve_catalog_path(name_or_file: str | os.PathLike = DEFAULT_CATALOG) -> Path:
     """Return the file of a catalog given as a path or as a shipped catalog's name."""
-    from pendulum_sim.scenario import resolve_config_file
+    from pendulum_experiment.scenario import resolve_config_file
 
     return resolve_config_file(name_or_file, CATALOG_DIR, "catalog", CatalogError)
 

@@ -178,8 +178,8 @@ def analysis_parser() -> argparse.ArgumentParser:
 
 
 def _tracking(scenarios: list[str], duration: float, figure: Path, progress: ProgressBar) -> dict:
-    from pendulum_sim.closed_loop import run_metrics, simulate
-    from pendulum_sim.scenario import load_scenario
+    from pendulum_experiment.closed_loop import run_metrics, simulate
+    from pendulum_experiment.scenario import load_scenario
 
     from . import analysis
 

@@ -46,7 +46,7 @@ node runs (`ros2 param set /pendulum/orbit_reference orbit P2a`) switches to the
 from the current sample on, blended over `transition` s so that phi_d, phi_dot_d and phi_ddot_d
 stay continuous (upo_reference.SwitchingReference); generic -> P1 -> P2 in one run is two sets.
 Samples are cached by absolute sample index, so consecutive overlapping windows evaluate each
-time once, and a window is packed into CDR bytes in one call (see pendulum_sim.cdr).
+time once, and a window is packed into CDR bytes in one call (see afsmc_common.codec).
 """
 
 from __future__ import annotations
@@ -61,9 +61,8 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from pendulum_sim.cdr import ClockLayout, encode_window
-from pendulum_sim.plant import LATEST_STAMP_NS, time_from_nanoseconds
-from pendulum_sim.ros_interface import (
+from afsmc_common.codec import ClockLayout, encode_window
+from afsmc_common.runtime import (
     CLOCK_QOS,
     DEFAULT_NAMESPACE,
     REFERENCE_QOS,
@@ -74,6 +73,7 @@ from pendulum_sim.ros_interface import (
     use_sim_time_by_default,
     whole_nanoseconds,
 )
+from pendulum_sim.plant import LATEST_STAMP_NS, time_from_nanoseconds
 
 from .clock_supervisor import ClockSupervisor, ClockVerdict
 from .reference import (
