@@ -18,7 +18,7 @@ CONSOLE_SCRIPTS = [
     "report = pendulum_experiment.report:main",
     "replay = pendulum_experiment.replay:main",
     "upo_search = upo_planner.cli:search_main",
-    "upo_analysis = upo_planner.cli:analysis_main",
+    "upo_analysis = pendulum_experiment.analysis_cli:analysis_main",
 ]
 
 setup(

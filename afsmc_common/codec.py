@@ -38,17 +38,15 @@ from __future__ import annotations
 
 import math
 import struct
-from bisect import bisect_right
 from collections.abc import Sequence
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
-from upo_planner.reference import ReferenceSample
+from .reference_window import ReferenceWindow
+from .stamps import NANOSECONDS_PER_SECOND
 
 #: CDR little-endian encapsulation header
 ENCAPSULATION = b"\x00\x01\x00\x00"
-NANOSECONDS_PER_SECOND = 1_000_000_000
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time or Duration
 _UINT32 = struct.Struct("<I")
 _CLOCK = struct.Struct("<4siI")
@@ -415,59 +413,6 @@ class WindowError(ValueError):
         self.kind = kind
 
 
-class OutsideWindow(ValueError):
-    """A time the reference window does not cover: it has no reference there."""
-
-
-@dataclass(frozen=True)
-class ReferenceWindow:
-    """Samples of phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2] at absolute times [ns].
-
-    `times_ns` is strictly increasing; `start_ns` is the header stamp (the window's t_s).
-    """
-
-    start_ns: int
-    joint_names: tuple[str, ...]
-    times_ns: tuple[int, ...]
-    phi: tuple[float, ...]
-    phi_dot: tuple[float, ...]
-    phi_ddot: tuple[float, ...]
-
-    @property
-    def end_ns(self) -> int:
-        return self.times_ns[-1]
-
-    def covers(self, stamp_ns: int) -> bool:
-        """True when t_0 <= `stamp_ns` <= t_M: the window has a reference there."""
-        return self.times_ns[0] <= stamp_ns <= self.times_ns[-1]
-
-    def sample(self, stamp_ns: int) -> ReferenceSample:
-        """Return the reference at `stamp_ns`; OutsideWindow if the window does not cover it
-        (never an extrapolation, nor another time's values).
-
-        On a sample time (exact ns) the sample's values are returned unchanged. Between samples
-        t_j < t < t_j+1 (h = t_j+1 - t_j [s], x = (t - t_j) / h): phi_d is the cubic Hermite
-        interpolant of (phi_d, phi_dot_d) at both ends, phi_dot_d and phi_ddot_d are linear.
-        """
-        times = self.times_ns
-        if not self.covers(stamp_ns):
-            raise OutsideWindow(f"t = {stamp_ns / NANOSECONDS_PER_SECOND} s is outside the "
-                                f"reference window [{times[0] / NANOSECONDS_PER_SECOND}, "
-                                f"{times[-1] / NANOSECONDS_PER_SECOND}] s")
-        j = bisect_right(times, stamp_ns) - 1
-        if times[j] == stamp_ns:
-            return ReferenceSample(self.phi[j], self.phi_dot[j], self.phi_ddot[j])
-        span_ns = times[j + 1] - times[j]
-        h = span_ns / 1e9
-        x = (stamp_ns - times[j]) / span_ns
-        x2, x3 = x * x, x * x * x
-        phi = ((2.0 * x3 - 3.0 * x2 + 1.0) * self.phi[j] + (x3 - 2.0 * x2 + x) * h * self.phi_dot[j]
-               + (-2.0 * x3 + 3.0 * x2) * self.phi[j + 1] + (x3 - x2) * h * self.phi_dot[j + 1])
-        phi_dot = (1.0 - x) * self.phi_dot[j] + x * self.phi_dot[j + 1]
-        phi_ddot = (1.0 - x) * self.phi_ddot[j] + x * self.phi_ddot[j + 1]
-        return ReferenceSample(phi, phi_dot, phi_ddot)
-
-
 @lru_cache(maxsize=16)
 def _window_values(count: int) -> tuple[float, ...]:
     """The packed values of `count` window points with every sample and time 0 (the lengths)."""
@@ -522,6 +467,41 @@ class _Reader:
         if count > len(self.data):
             raise WindowError(f"bad array length {count}")
         return self.take(f"{count}d", 8 * count, 8)
+
+
+class CdrError(ValueError):
+    """Bytes that are not the CDR message they are read as; the message says why."""
+
+
+class JointStateFields(NamedTuple):
+    """The fields of a sensor_msgs/JointState: header stamp [ns], frame_id and the arrays."""
+
+    stamp_ns: int
+    frame_id: str
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+def decode_joint_state(data: bytes | memoryview) -> JointStateFields:
+    """Return the fields of any little-endian CDR sensor_msgs/JointState (what rclpy's
+    deserialize_message gives, without ROS); CdrError when the bytes are not one."""
+    try:
+        if bytes(data[:2]) != ENCAPSULATION[:2]:
+            raise CdrError(f"not little-endian CDR (encapsulation {bytes(data[:4]).hex()})")
+        reader = _Reader(data)
+        sec, nanosec = reader.take("iI", 8, 4)
+        frame_id = reader.string()
+        (count,) = reader.take("I", 4, 4)
+        if count > len(data):
+            raise CdrError(f"bad name count {count}")
+        names = tuple(reader.string() for _ in range(count))
+        position, velocity, effort = reader.doubles(), reader.doubles(), reader.doubles()
+    except (WindowError, struct.error, UnicodeDecodeError) as error:
+        raise CdrError(f"not a JointState: {error}") from None
+    return JointStateFields(sec * NANOSECONDS_PER_SECOND + nanosec, frame_id, names,
+                            position, velocity, effort)
 
 
 def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> ReferenceWindow:

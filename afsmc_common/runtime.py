@@ -37,8 +37,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from .ros_arguments import ArgumentError, CommandLine
+from .stamps import NANOSECONDS_PER_SECOND
 
-NANOSECONDS_PER_SECOND = 1_000_000_000
 #: wall time [s] a node's teardown may take after SIGINT / SIGTERM; a teardown that hangs (the
 #: middleware's, on a starved machine) is cut off with the threads' tracebacks and status 1
 #: (under bringup's stop_timeout of 5 s, so that the traceback comes before its SIGKILL)
@@ -288,16 +288,6 @@ def stamp_to_ns(stamp: Any) -> int:
 def set_stamp(stamp: Any, nanoseconds: int) -> None:
     """Set a builtin_interfaces/Time to whole nanoseconds (>= 0)."""
     stamp.sec, stamp.nanosec = divmod(nanoseconds, NANOSECONDS_PER_SECOND)
-
-
-def whole_nanoseconds(name: str, seconds: float) -> int:
-    """Return `seconds` as whole nanoseconds; ValueError if it is not finite or not whole."""
-    if not math.isfinite(seconds):
-        raise ValueError(f"{name} must be finite, got {seconds}")
-    nanoseconds = round(seconds * 1e9)
-    if abs(seconds * 1e9 - nanoseconds) > 1e-3:
-        raise ValueError(f"{name} must be a whole number of nanoseconds, got {seconds!r} s")
-    return nanoseconds
 
 
 def use_sim_time_by_default(node: Node) -> None:

@@ -122,7 +122,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from afsmc_common.codec import JointStateLayout, ReferenceWindow
+from afsmc_common.codec import JointStateLayout
+from afsmc_common.reference_window import ReferenceWindow
 from afsmc_common.runtime import (
     DEFAULT_NAMESPACE,
     REFERENCE_QOS,
@@ -140,8 +141,8 @@ from afsmc_common.runtime import (
     stamp_to_ns,
     use_sim_time_by_default,
 )
+from afsmc_common.stamps import time_from_nanoseconds
 from pendulum_sim.model import PendulumParameters
-from pendulum_sim.plant import time_from_nanoseconds
 
 from .law import AfsmcConfig, AfsmcController
 from .reference_supervisor import WINDOW_KINDS, ReferenceBounds, ReferenceSupervisor

@@ -42,7 +42,8 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from afsmc_common.codec import ReferenceWindow, WindowError, decode_window
+from afsmc_common.codec import WindowError, decode_window
+from afsmc_common.reference_window import ReferenceWindow
 
 from .rejections import Rejections
 from .timebase import NS, continues, nearest

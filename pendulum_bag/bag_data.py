@@ -7,7 +7,7 @@ information of the metadata records. A simulated run with a sensor model also ho
 state (true_state): phi and phi_dot are then the true state at each measurement's own stamp,
 the measurement kept as `measured_phi` / `measured_phi_dot`. A rig's angle-only bag has no rate:
 phi_dot is then the controller's estimate, error_rate + phi_dot_ref at that stamp. Messages are
-decoded with rclpy's deserialize_message (no graph is needed); samples are joined by header
+decoded with afsmc_common.codec.decode_joint_state (no ROS needed); samples are joined by header
 stamp, so the arrays line up even when the recorder received the topics in a different order.
 """
 
@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 from mcap.reader import make_reader
 
-from pendulum_sim.plant import time_from_nanoseconds
+from afsmc_common.codec import decode_joint_state
+from afsmc_common.stamps import time_from_nanoseconds
 
 from .bag_reader import BagError, check_file
 
@@ -81,36 +81,9 @@ class BagRun:
         steps = np.diff(self.stamps_ns)
         return float(np.median(steps)) / 1e9 if steps.size else math.nan
 
-    def scenario(self):
-        """The scenario stored in the bag (simulate's `scenario` record), or None."""
-        text = self.metadata.get("scenario", {}).get("yaml")
-        if not text:
-            return None
-        from pendulum_experiment.scenario import ScenarioError, scenario_from_mapping
-
-        try:
-            return scenario_from_mapping(yaml.safe_load(text), name=self.metadata["scenario"].get("name", ""))
-        except (ScenarioError, yaml.YAMLError):
-            return None
-
-    def steady_window(self) -> tuple[float, float]:
-        """The scenario's steady window, else the second half of the run."""
-        scenario = self.scenario()
-        if scenario is not None:
-            return scenario.window(self.duration)
-        start = float(self.t[0]) if len(self.t) else 0.0
-        return (start + 0.5 * self.duration, start + self.duration)
-
-
-def _stamp(message) -> int:
-    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-
 
 def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
     """Read the run in the finished bag `path` (topics under `namespace`)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
     path = check_file(path)
     states: dict[int, tuple[float, float]] = {}
     true_states: dict[int, tuple[float, float]] = {}
@@ -127,8 +100,8 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
             for record in reader.iter_metadata():
                 metadata[record.name] = dict(record.metadata)
             for _, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=True):
-                decoded = deserialize_message(message.data, JointState)
-                stamp = _stamp(decoded)
+                decoded = decode_joint_state(message.data)
+                stamp = decoded.stamp_ns
                 if channel.topic.endswith("/joint_states") or channel.topic.endswith("/true_state"):
                     velocity = decoded.velocity[0] if len(decoded.velocity) else math.nan
                     (states if channel.topic.endswith("/joint_states") else true_states)[stamp] = (

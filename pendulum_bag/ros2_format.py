@@ -23,6 +23,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from afsmc_common.paths import share_directory
+
 #: rosbag2 metadata version written (rosbag2_storage::BagMetadata::version in Jazzy)
 METADATA_VERSION = 9
 #: rmw's RMW_DURATION_INFINITE, INT64_MAX nanoseconds (sec 9223372036, nsec 854775807)
@@ -49,19 +51,16 @@ def split_type_name(type_name: str) -> tuple[str, str]:
 
 
 def _interface_file(type_name: str, suffix: str) -> Path:
-    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
     package, name = split_type_name(type_name)
-    try:
-        share = Path(get_package_share_directory(package))
-    except (PackageNotFoundError, ValueError, OSError) as error:
+    share = share_directory(package)
+    if share is None:
         # not in the ament index (or AMENT_PREFIX_PATH unset): the interpreter's prefix is where
         # the ROS wheels install their share/ directories
         share = Path(sys.prefix) / "share" / package
         if not share.is_dir():
             raise DefinitionNotFoundError(
-                f"package {package} of {type_name} not found ({error}); is AMENT_PREFIX_PATH set?"
-            ) from None
+                f"package {package} of {type_name} not found in AMENT_PREFIX_PATH nor in "
+                f"{sys.prefix}/share; is AMENT_PREFIX_PATH set?")
     path = share / "msg" / f"{name}{suffix}"
     if not path.is_file():
         raise DefinitionNotFoundError(f"no {path} for {type_name}")

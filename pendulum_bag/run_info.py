@@ -18,7 +18,8 @@ from pathlib import Path
 
 import yaml
 
-PACKAGE = "afsmc_pendulum"
+from afsmc_common.paths import PACKAGE
+
 RUN_RECORD = PACKAGE
 
 

@@ -90,7 +90,8 @@ import numpy as np
 import yaml
 
 from afsmc_common.codec import header_stamp_ns
-from pendulum_sim.plant import time_from_nanoseconds
+from afsmc_common.paths import PACKAGE
+from afsmc_common.stamps import time_from_nanoseconds
 
 from .closed_loop import COLUMNS, compute_metrics, write_metrics, write_trajectory
 from .graph_identity import (
@@ -106,7 +107,7 @@ from .graph_identity import (
     owner_text,
     parse_domain_id,
 )
-from .scenario import PACKAGE, Scenario, ScenarioError, load_scenario
+from .scenario import Scenario, ScenarioError, load_scenario
 from .simulate_cli import default_run_dir, format_summary
 
 LOG = logging.getLogger(__name__)

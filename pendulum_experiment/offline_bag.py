@@ -153,7 +153,7 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
     if controlled:
         names, state_rows = controller_state_rows(result)
         reference = scenario.reference
-        from pendulum_sim.plant import time_from_nanoseconds
+        from afsmc_common.stamps import time_from_nanoseconds
 
     with Ros2McapWriter(path, custom_data={"scenario": scenario.name}) as bag:
         bag.add_metadata(RUN_RECORD, run_record("simulate", scenario=scenario.name,

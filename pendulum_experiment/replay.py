@@ -33,12 +33,13 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from afsmc_common.codec import ReferenceWindow, WindowError, decode_window
+from afsmc_common.codec import CdrError, JointStateFields, WindowError, decode_joint_state, decode_window
+from afsmc_common.reference_window import ReferenceWindow
+from afsmc_common.stamps import time_from_nanoseconds
 from afsmc_controller.law import AfsmcConfig, AfsmcController
 from pendulum_bag.bag_reader import BagError, check_file
 from pendulum_bag.mcap_writer import INCOMPLETE_RECORD
 from pendulum_sim.model import PendulumParameters
-from pendulum_sim.plant import time_from_nanoseconds
 
 NAMESPACE = "/pendulum"
 #: the type each replayed topic must hold (name under the namespace -> schema name)
@@ -91,15 +92,8 @@ def _parameter_value(text: str):
         return text
 
 
-def _stamp_of(message) -> int:
-    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-
-
 def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
     """Replay the bag at `path` through a fresh controller (see the module docstring)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
     path = check_file(path)
     topics = [f"{namespace}/{name}" for name in TOPIC_TYPES]
     expected = {f"{namespace}/{name}": type_name for name, type_name in TOPIC_TYPES.items()}
@@ -120,19 +114,18 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
                 if channel.topic == topics[2]:
                     windows.append((message.log_time, decode_window(message.data)))
                     continue
-                decoded = _joint_state(message.data, JointState, deserialize_message, channel.topic,
-                                       message.log_time)
+                decoded = _joint_state(message.data, channel.topic, message.log_time)
                 if channel.topic == topics[3]:
                     signals = dict(zip(decoded.name, decoded.position))
-                    recorded_reference.setdefault(_stamp_of(decoded), tuple(
+                    recorded_reference.setdefault(decoded.stamp_ns, tuple(
                         signals.get(name, math.nan) for name in ("phi_ref", "phi_dot_ref", "phi_ddot_ref")))
                 elif channel.topic == topics[1]:
                     # the first command of a stamp answers it (a stale controller's zero
                     # commands may reuse the stamp of the last sample later)
-                    commands.setdefault(_stamp_of(decoded), float(decoded.position[0]))
+                    commands.setdefault(decoded.stamp_ns, float(decoded.position[0]))
                 else:
                     rate = float(decoded.velocity[0]) if len(decoded.velocity) else None
-                    measurements.append((_stamp_of(decoded), float(decoded.position[0]), rate))
+                    measurements.append((decoded.stamp_ns, float(decoded.position[0]), rate))
                     arrivals.append(message.log_time)
     except (McapError, WindowError, ValueError, IndexError, OSError) as error:
         raise BagError(f"{path}: cannot read it for a replay: {error}") from None
@@ -169,13 +162,13 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
                         metadata.get(INCOMPLETE_RECORD, {}).get("reason"))
 
 
-def _joint_state(data: bytes, message_type, deserialize, topic: str, log_time: int):
+def _joint_state(data: bytes, topic: str, log_time: int) -> JointStateFields:
     """Decode one JointState; BagError naming the topic and log time if the bytes are not one."""
     try:
-        return deserialize(data, message_type)
-    except Exception as error:  # noqa: BLE001 - the C type support raises its own kinds
+        return decode_joint_state(data)
+    except CdrError as error:
         raise BagError(f"{topic}: the message at log time {log_time} ns is not a JointState "
-                       f"({' '.join(str(error).split()).split(', at ')[0]})") from None
+                       f"({error})") from None
 
 
 def _covering_window(windows, window_times, arrival: int, stamp: int) -> ReferenceWindow | None:

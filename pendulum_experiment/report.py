@@ -25,17 +25,39 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from pendulum_bag.bag_data import BagRun, load_run
 from pendulum_bag.bag_reader import BagError
 from pendulum_experiment.closed_loop import compute_metrics
+from pendulum_experiment.scenario import Scenario, ScenarioError, scenario_from_mapping
+
+
+def bag_scenario(run: BagRun) -> Scenario | None:
+    """The scenario stored in the bag (simulate's `scenario` record), or None."""
+    text = run.metadata.get("scenario", {}).get("yaml")
+    if not text:
+        return None
+    try:
+        return scenario_from_mapping(yaml.safe_load(text), name=run.metadata["scenario"].get("name", ""))
+    except (ScenarioError, yaml.YAMLError):
+        return None
+
+
+def steady_window(run: BagRun) -> tuple[float, float]:
+    """The steady window of the bag's scenario, else the second half of the run."""
+    scenario = bag_scenario(run)
+    if scenario is not None:
+        return scenario.window(run.duration)
+    start = float(run.t[0]) if len(run.t) else 0.0
+    return (start + 0.5 * run.duration, start + run.duration)
 
 
 def run_metrics(run: BagRun) -> dict:
     """simulate's metrics of a run read from a bag."""
-    scenario = run.scenario()
+    scenario = bag_scenario(run)
     period = scenario.timing.control_period if scenario is not None else run.control_period
-    return compute_metrics(run.t, run.phi, run.signal("phi_ref"), run.delta_l, run.steady_window(), period)
+    return compute_metrics(run.t, run.phi, run.signal("phi_ref"), run.delta_l, steady_window(run), period)
 
 
 def _figures(runs: Sequence[BagRun], out: Path) -> list[Path]:

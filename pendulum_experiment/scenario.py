@@ -35,13 +35,13 @@ from typing import Any
 
 import yaml
 
+from afsmc_common.paths import resolve_config_file
 from afsmc_controller.law import AfsmcConfig
 from pendulum_sim.instruments import ActuatorConfig, SensorConfig
 from pendulum_sim.model import Disturbance, PendulumParameters
 from pendulum_sim.plant import PlantConfig, Timing
 from upo_planner.reference import OrbitReference, reference_from_spec
 
-PACKAGE = "afsmc_pendulum"
 SCENARIO_DIR = Path("config") / "scenarios"
 
 _TOP_KEYS = {"name", "description", "plant", "controller", "reference", "timing", "duration",
@@ -146,40 +146,6 @@ def scenario_from_mapping(spec: Mapping[str, Any], name: str = "scenario") -> Sc
                     controller=controller, reference=reference, duration=duration,
                     steady_window=window, description=str(spec.get("description", "")).strip(),
                     spec=dict(spec))
-
-
-def config_directories(subdir: str | os.PathLike) -> list[Path]:
-    """Return where shipped files under `subdir` (e.g. config/scenarios) are looked up: the
-    installed share dir, then the source tree."""
-    directories = []
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-        try:
-            directories.append(Path(get_package_share_directory(PACKAGE)) / subdir)
-        except (PackageNotFoundError, OSError, ValueError):
-            pass  # not installed, or no AMENT_PREFIX_PATH: fall back to the source tree
-    except ImportError:
-        pass
-    directories.append(Path(__file__).resolve().parent.parent / subdir)
-    return directories
-
-
-def resolve_config_file(name_or_file: str | os.PathLike, subdir: str | Path, what: str,
-                        error: type[Exception]) -> Path:
-    """Return the file a `what` is given as: a path, or the name of a shipped `subdir/NAME.yaml`
-    (see config_directories); raise `error` naming the known ones when there is none."""
-    candidate = Path(name_or_file)
-    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
-        if not candidate.is_file():
-            raise error(f"{what} file {candidate} does not exist")
-        return candidate
-    searched = config_directories(subdir)
-    for directory in searched:
-        path = directory / f"{name_or_file}.yaml"
-        if path.is_file():
-            return path
-    known = sorted({p.stem for d in searched if d.is_dir() for p in d.glob("*.yaml")})
-    raise error(f"no {what} named {str(name_or_file)!r}; known: {known}")
 
 
 def resolve_scenario_path(name_or_file: str | os.PathLike) -> Path:

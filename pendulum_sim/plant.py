@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from afsmc_common.stamps import LATEST_STAMP_NS, time_from_nanoseconds, whole_nanoseconds
+
 from .instruments import Actuator, ActuatorConfig, Measurement, Sensor, SensorConfig
 from .integrator import integrate_batch, integrate_scalar
 from .model import Disturbance, ModelCoefficients, PendulumParameters
@@ -24,26 +26,7 @@ def _check_finite(name: str, value: float) -> float:
     return float(value)
 
 
-#: the latest time a ROS stamp holds [ns]: builtin_interfaces/Time has int32 seconds (2038-01-19
-#: as a Unix time); every sample of a run must be stamped no later
-LATEST_STAMP_NS = (2**31 - 1) * 1_000_000_000 + 999_999_999
 _LATEST = f"{LATEST_STAMP_NS // 1_000_000_000}.999999999 s"
-
-
-def time_from_nanoseconds(nanoseconds: int) -> float:
-    """Return the time [s] of an integer count of nanoseconds, as every part of the stack does.
-
-    Sample times are whole nanoseconds (they travel as ROS stamps); converting them with this
-    one function makes the offline loop and the ROS graph see bit-identical times.
-    """
-    return nanoseconds / 1e9
-
-
-def _whole_nanoseconds(name: str, seconds: float) -> int:
-    nanoseconds = round(seconds * 1e9)
-    if abs(seconds * 1e9 - nanoseconds) > 1e-3:
-        raise ValueError(f"{name} must be a whole number of nanoseconds, got {seconds!r} s")
-    return nanoseconds
 
 
 @dataclass(frozen=True)
@@ -72,8 +55,8 @@ class Timing:
             raise ValueError(f"t0 must be >= 0 s (ROS time starts at 0), got {t0}")
         object.__setattr__(self, "control_period", period)
         object.__setattr__(self, "t0", t0)
-        object.__setattr__(self, "period_ns", _whole_nanoseconds("control_period", period))
-        object.__setattr__(self, "t0_ns", _whole_nanoseconds("t0", t0))
+        object.__setattr__(self, "period_ns", whole_nanoseconds("control_period", period))
+        object.__setattr__(self, "t0_ns", whole_nanoseconds("t0", t0))
         if self.t0_ns > LATEST_STAMP_NS:
             raise ValueError(f"t0 must be at most {_LATEST} (the latest time a ROS stamp holds, "
                              f"int32 seconds), got {t0:g} s")

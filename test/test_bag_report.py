@@ -16,6 +16,7 @@ from pendulum_bag.bag_data import load_run
 from pendulum_bag.mcap_writer import Ros2McapWriter
 from pendulum_experiment.offline_bag import STREAM_QOS
 from pendulum_experiment.report import main as report_main
+from pendulum_experiment.report import steady_window
 from pendulum_experiment.simulate_cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -74,7 +75,7 @@ def test_bag_data_joins_topics_by_stamp(tmp_path):
     assert np.allclose(run.delta_l, [0.0, 0.01, 0.02, 0.03, 0.04])
     assert np.allclose(run.signal("s"), [0.0, np.nan, -2.0, np.nan, -4.0], equal_nan=True)
     assert run.control_period == pytest.approx(1e-3)
-    assert run.steady_window() == pytest.approx((0.002, 0.004))
+    assert steady_window(run) == pytest.approx((0.002, 0.004))
 
 
 def test_a_sensor_model_bag_reports_the_true_state_and_an_angle_only_rig_the_estimated_rate(tmp_path):

@@ -263,3 +263,32 @@ def test_header_stamp_is_read_in_either_byte_order():
     assert header_stamp_ns(little) == 3_000_000_007
     big = b"\x00\x00\x00\x00" + struct.pack(">iI", 3, 7)
     assert header_stamp_ns(big) == 3_000_000_007
+
+
+def test_decode_joint_state_reads_what_rclpy_reads():
+    """decode_joint_state (the ROS-free reader of bags and replays) gives every field that
+    rclpy's deserialize_message gives, for any names, frame_id and array lengths (NaN and inf
+    included), and a CdrError for bytes that are not a JointState."""
+    import random
+
+    rng = random.Random(11)
+    for _ in range(400):
+        message = JointState()
+        message.header.stamp.sec, message.header.stamp.nanosec = rng.randrange(2**31), rng.randrange(10**9)
+        message.header.frame_id = rng.choice(["", "a", "base_link"])
+        message.name = [rng.choice(["pendulum", "phi_ref", "P_hat_12", ""]) for _ in range(rng.randrange(5))]
+        message.position = [rng.uniform(-1e3, 1e3) for _ in range(rng.randrange(40))]
+        message.velocity = [rng.choice([math.nan, math.inf, rng.random()]) for _ in range(rng.randrange(3))]
+        message.effort = [rng.random() for _ in range(rng.randrange(3))]
+        data = serialize_message(message)
+        fields, expected = codec.decode_joint_state(data), deserialize_message(data, JointState)
+        assert fields.stamp_ns == expected.header.stamp.sec * 1_000_000_000 + expected.header.stamp.nanosec
+        assert (fields.frame_id, fields.name) == (expected.header.frame_id, tuple(expected.name))
+        for got, want in ((fields.position, expected.position), (fields.velocity, expected.velocity),
+                          (fields.effort, expected.effort)):
+            assert len(got) == len(want)
+            assert all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(got, want))
+    for damaged in (b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00" + bytes(20),
+                    b"\x00\x01\x00\x00" + b"\xff" * 40, serialize_message(JointState())[:9]):
+        with pytest.raises(codec.CdrError):
+            codec.decode_joint_state(damaged)

@@ -16,14 +16,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from afsmc_common.codec import (
-    OutsideWindow,
-    ReferenceWindow,
     TrajectoryPoint,
     WindowError,
     decode_window,
     encode_window,
     joint_trajectory,
 )
+from afsmc_common.reference_window import OutsideWindow, ReferenceWindow
 from afsmc_controller.reference_supervisor import (
     HISTORY,
     WINDOW_GAP,

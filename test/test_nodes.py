@@ -35,11 +35,12 @@ from afsmc_common.runtime import (  # noqa: E402
     set_stamp,
     stamp_to_ns,
 )
+from afsmc_common.stamps import time_from_nanoseconds  # noqa: E402
 from afsmc_controller import node as controller_node  # noqa: E402
 from afsmc_controller.law import AfsmcController  # noqa: E402
 from pendulum_sim import node as plant_node  # noqa: E402
 from pendulum_sim.model import Disturbance  # noqa: E402
-from pendulum_sim.plant import PendulumPlant, PlantConfig, time_from_nanoseconds  # noqa: E402
+from pendulum_sim.plant import PendulumPlant, PlantConfig  # noqa: E402
 from upo_planner import reference_node  # noqa: E402
 from upo_planner.reference import GenericOrbit  # noqa: E402
 

@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from pendulum_experiment.analysis_cli import analysis_main
 from pendulum_sim.model import PendulumParameters
 from upo_planner.analysis import bifurcation_sweep, largest_lyapunov_exponent, lyapunov_growth
 from upo_planner.catalog import UpoCatalog, load_catalog
-from upo_planner.cli import analysis_main, search_main
+from upo_planner.cli import search_main
 from upo_planner.search import Candidate, OrbitFinder, OrbitSearchError, parse_periods
 from upo_planner.section import StroboscopicSection
 

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from afsmc_common.paths import resolve_config_file
 from pendulum_sim.model import PendulumParameters
 
 from .orbit import PeriodicOrbit
@@ -228,8 +229,6 @@ def _orbit_from_mapping(item: Mapping[str, Any], section: StroboscopicSection, w
 
 def resolve_catalog_path(name_or_file: str | os.PathLike = DEFAULT_CATALOG) -> Path:
     """Return the file of a catalog given as a path or as a shipped catalog's name."""
-    from pendulum_experiment.scenario import resolve_config_file
-
     return resolve_config_file(name_or_file, CATALOG_DIR, "catalog", CatalogError)
 
 

@@ -9,15 +9,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
-
-class ReferenceSample(NamedTuple):
-    """The desired state at one time: phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2]."""
-
-    phi: float
-    phi_dot: float
-    phi_ddot: float
+from afsmc_common.reference_window import ReferenceSample
 
 
 class ReferenceOutOfBounds(ValueError):

@@ -71,9 +71,8 @@ from afsmc_common.runtime import (
     declare_parameters,
     run_node,
     use_sim_time_by_default,
-    whole_nanoseconds,
 )
-from pendulum_sim.plant import LATEST_STAMP_NS, time_from_nanoseconds
+from afsmc_common.stamps import LATEST_STAMP_NS, time_from_nanoseconds, whole_nanoseconds
 
 from .clock_supervisor import ClockSupervisor, ClockVerdict
 from .reference import (

@@ -29,11 +29,12 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from afsmc_common.reference_window import ReferenceSample
 from pendulum_sim.model import PendulumParameters
 
 from .catalog import DEFAULT_CATALOG, UpoCatalog, load_catalog
 from .orbit import PeriodicOrbit
-from .reference import OrbitReference, ReferenceSample
+from .reference import OrbitReference
 
 
 class UpoReference:
