@@ -1,12 +1,8 @@
-"""What the three nodes share on the ROS side: parameter tables, QoS, stamps and `main`.
-
-Parameters are data (one table of `ParameterSpec` per node): the node declares them from the
-table with a ParameterDescriptor (description with the unit, range where one applies), reads
-them back as plain values, and `config/<node>.yaml` is rendered from and tested against the
-same table, so the node, its documentation and its params file cannot drift apart.
+"""What the three nodes share on the ROS side: declaring a parameter table (tables are data, in
+afsmc_common.parameters), QoS profiles, stamps and `main`.
 
 Stamps travel as whole nanoseconds: `stamp_to_ns` / `set_stamp` convert exactly, and every
-conversion to seconds goes through `pendulum_sim.plant.time_from_nanoseconds`.
+conversion to seconds goes through `afsmc_common.stamps.time_from_nanoseconds`.
 """
 
 from __future__ import annotations
@@ -18,8 +14,7 @@ import re
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import rclpy
@@ -36,6 +31,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from . import contract
+from .parameters import (
+    ParameterSpec,
+    ParameterTable,
+    plain_value,
+    yaml_scalar,
+    yaml_value,
+)
 from .ros_arguments import ArgumentError, CommandLine
 from .stamps import NANOSECONDS_PER_SECOND
 
@@ -45,93 +48,57 @@ from .stamps import NANOSECONDS_PER_SECOND
 TEARDOWN_TIMEOUT = 4.0
 
 #: every node runs in this namespace unless remapped with --ros-args -r __ns:=/other
-DEFAULT_NAMESPACE = "pendulum"
+DEFAULT_NAMESPACE = contract.NAMESPACE
+STREAM_DEPTH, CLOCK_DEPTH = contract.STREAM.depth, contract.CLOCK.depth
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
 
-#: history of joint_states, command, controller_state: 5 s at 1 kHz. A reliable keep-last
-#: writer drops what a reader has not acknowledged once its history is full, so the depth is
-#: what a passive reader (a recorder on a loaded machine) may fall behind without losing a
-#: sample; with 100 a reader stalled for 1 s lost 813 of 8000 samples, with 3000 none.
-STREAM_DEPTH = 5000
-#: joint_states, command, controller_state: reliable and deep enough that lockstep loses nothing
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
-                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+def qos_profile(qos: contract.Qos) -> QoSProfile:
+    """The rclpy QoSProfile of a contract Qos (keep_last its depth)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos.depth,
+                      reliability=_RELIABILITY[qos.reliability], durability=_DURABILITY[qos.durability])
+
+
+#: joint_states, command, controller_state, true_state (see afsmc_common.contract)
+STREAM_QOS = qos_profile(contract.STREAM)
 #: reference windows: the latest one is kept for a late-joining controller
-REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                           reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+REFERENCE_QOS = qos_profile(contract.REFERENCE)
 #: /clock as the plant publishes it (the time source subscribes best effort, depth 1)
-#: history of /clock: 1 s at 1 kHz, so that a recorder that stalls for a moment loses none
-CLOCK_DEPTH = 1000
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=CLOCK_DEPTH,
-                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = qos_profile(contract.CLOCK)
 
 #: the command line of the node `run_node` is starting, for `declare_parameters` to check
 _COMMAND_LINE: CommandLine | None = None
 
 _TYPES = {
-    "bool": (ParameterType.PARAMETER_BOOL, bool),
-    "int": (ParameterType.PARAMETER_INTEGER, int),
-    "double": (ParameterType.PARAMETER_DOUBLE, float),
-    "string": (ParameterType.PARAMETER_STRING, str),
-    "double_array": (ParameterType.PARAMETER_DOUBLE_ARRAY, tuple),
+    "bool": ParameterType.PARAMETER_BOOL,
+    "int": ParameterType.PARAMETER_INTEGER,
+    "double": ParameterType.PARAMETER_DOUBLE,
+    "string": ParameterType.PARAMETER_STRING,
+    "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
 }
 
 
-@dataclass(frozen=True)
-class ParameterSpec:
-    """One declared parameter: name, type, default, unit, description and bounds.
-
-    `kind` is one of bool, int, double, string, double_array. `minimum` / `maximum` become the
-    descriptor's floating_point_range or integer_range (inclusive, as ROS ranges are; a strict
-    bound such as lambda > 0 is stated in the description and enforced by the node's check).
-    `read_only` parameters are fixed once the node has started.
-    """
-
-    name: str
-    kind: str
-    default: Any
-    unit: str
-    description: str
-    minimum: float | None = None
-    maximum: float | None = None
-    read_only: bool = False
-    choices: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        if self.kind not in _TYPES:
-            raise ValueError(f"parameter {self.name}: unknown kind {self.kind!r}")
-        python_type = _TYPES[self.kind][1]
-        if not isinstance(self.default, python_type) or (self.kind != "bool"
-                                                          and isinstance(self.default, bool)):
-            raise TypeError(f"parameter {self.name}: default {self.default!r} is not {self.kind}")
-
-    @property
-    def value(self) -> Any:
-        """The default as rclpy declares it (arrays as lists)."""
-        return list(self.default) if self.kind == "double_array" else self.default
-
-    @property
-    def descriptor(self) -> ParameterDescriptor:
-        text = self.description
-        if self.unit:
-            text = f"{text} [{self.unit}]"
-        if self.choices:
-            text = f"{text}; one of {', '.join(self.choices)}"
-        descriptor = ParameterDescriptor(name=self.name, type=_TYPES[self.kind][0],
-                                         description=text, read_only=self.read_only)
-        if self.minimum is not None or self.maximum is not None:
-            if self.kind == "int":
-                descriptor.integer_range = [IntegerRange(
-                    from_value=int(self.minimum if self.minimum is not None else -2 ** 63),
-                    to_value=int(self.maximum if self.maximum is not None else 2 ** 63 - 1), step=0)]
-            elif self.kind == "double":
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=float(self.minimum if self.minimum is not None else -math.inf),
-                    to_value=float(self.maximum if self.maximum is not None else math.inf), step=0.0)]
-        return descriptor
-
-
-ParameterTable = Sequence[ParameterSpec]
+def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The ParameterDescriptor of `spec`: description with the unit (and the choices), type,
+    read_only, and the bounds as an integer or floating-point range (inclusive)."""
+    text = spec.description
+    if spec.unit:
+        text = f"{text} [{spec.unit}]"
+    if spec.choices:
+        text = f"{text}; one of {', '.join(spec.choices)}"
+    result = ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind], description=text,
+                                 read_only=spec.read_only)
+    if spec.minimum is not None or spec.maximum is not None:
+        if spec.kind == "int":
+            result.integer_range = [IntegerRange(
+                from_value=int(spec.minimum if spec.minimum is not None else -2 ** 63),
+                to_value=int(spec.maximum if spec.maximum is not None else 2 ** 63 - 1), step=0)]
+        elif spec.kind == "double":
+            result.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.minimum if spec.minimum is not None else -math.inf),
+                to_value=float(spec.maximum if spec.maximum is not None else math.inf), step=0.0)]
+    return result
 
 
 def declare_parameters(node: Node, table: ParameterTable) -> dict[str, Any]:
@@ -151,15 +118,15 @@ def declare_parameters(node: Node, table: ParameterTable) -> dict[str, Any]:
         if given is not None:
             given = overrides[spec.name] = _as_declared_type(spec, given)
         try:
-            node.declare_parameter(spec.name, spec.value, spec.descriptor)
+            node.declare_parameter(spec.name, spec.value, descriptor(spec))
         except InvalidParameterTypeException:
             raise ValueError(f"parameter {spec.name} takes {_a(spec.kind)}, got {given.value!r} "
                              f"({_a(given.type_.name.lower())})") from None
         except InvalidParameterValueException as error:
             if "out of range" not in str(error):
                 raise ValueError(f"parameter {spec.name}: {one_line(error)}") from None
-            low = "-inf" if spec.minimum is None else _yaml_scalar(spec.minimum)
-            high = "inf" if spec.maximum is None else _yaml_scalar(spec.maximum)
+            low = "-inf" if spec.minimum is None else yaml_scalar(spec.minimum)
+            high = "inf" if spec.maximum is None else yaml_scalar(spec.maximum)
             unit = f" {spec.unit}" if spec.unit else ""
             raise ValueError(f"parameter {spec.name} = {given.value!r}{unit} is outside its range "
                              f"[{low}, {high}]{unit}") from None
@@ -179,7 +146,7 @@ def _as_declared_type(spec: ParameterSpec, given: Parameter) -> Parameter:
     if given.type_ == Parameter.Type.NOT_SET:  # [] or {}: rcl gives no type
         raise ValueError(f"parameter {spec.name} takes {_a(spec.kind)}, got an empty value "
                          f"([] or {{}}, which ROS cannot type); give one, e.g. "
-                         f"{spec.name}:={_yaml_value(spec).replace(' ', '')}")
+                         f"{spec.name}:={yaml_value(spec).replace(' ', '')}")
     if spec.kind == "double" and given.type_ == Parameter.Type.INTEGER:
         return Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
     if spec.kind == "double_array" and given.type_ == Parameter.Type.INTEGER_ARRAY:
@@ -194,90 +161,9 @@ def _overrides(node: Node) -> dict[str, Parameter]:
     return getattr(node, "_parameter_overrides", {})
 
 
-def plain_value(value: Any) -> Any:
-    """Return a parameter value as plain Python: arrays as tuples of floats."""
-    if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
-        return value
-    return tuple(float(v) for v in value)
-
-
 def changed_values(parameters: Iterable[Parameter]) -> dict[str, Any]:
     """Return {name: plain value} of the parameters an on-set callback is asked to accept."""
     return {p.name: plain_value(p.value) for p in parameters}
-
-
-def check_finite(values: Mapping[str, Any]) -> None:
-    """Raise ValueError naming the first double (or double array) value that is NaN or infinite."""
-    for name, value in values.items():
-        items = value if isinstance(value, tuple) else (value,)
-        for item in items:
-            if isinstance(item, float) and not math.isfinite(item):
-                raise ValueError(f"{name} must be finite, got {value}")
-
-
-def group(values: Mapping[str, Any], prefix: str) -> dict[str, Any]:
-    """Return the values named `prefix.x` as {x: value} (e.g. model.a -> a)."""
-    start = prefix + "."
-    return {name[len(start):]: value for name, value in values.items() if name.startswith(start)}
-
-
-def params_file_text(node_names: str, table: ParameterTable, header: str = "") -> str:
-    """Render `table` as a ROS params file (`/**:` by default) with each default, unit and bound.
-
-    Dotted names (model.a) are written nested, the way rcl's YAML parser joins them again.
-    """
-    lines = [f"# {line}".rstrip() for line in header.strip().splitlines()]
-    lines += [f"{node_names}:", "  ros__parameters:"]
-    open_groups: list[str] = []
-    for spec in table:
-        *groups, leaf = spec.name.split(".")
-        common = 0
-        while common < min(len(groups), len(open_groups)) and groups[common] == open_groups[common]:
-            common += 1
-        open_groups = open_groups[:common]
-        for level in range(common, len(groups)):
-            lines.append("    " + "  " * level + f"{groups[level]}:")
-            open_groups.append(groups[level])
-        indent = "    " + "  " * len(groups)
-        comment = spec.description + (f" [{spec.unit}]" if spec.unit else "")
-        if spec.minimum is not None or spec.maximum is not None:
-            comment += f", range [{_yaml_scalar(spec.minimum) if spec.minimum is not None else '-inf'}, " \
-                       f"{_yaml_scalar(spec.maximum) if spec.maximum is not None else 'inf'}]"
-        if spec.choices:
-            comment += f", one of {', '.join(spec.choices)}"
-        if spec.read_only:
-            comment += ", read-only after start"
-        lines.append(f"{indent}# {comment}")
-        lines.append(f"{indent}{leaf}: {_yaml_value(spec)}")
-    return "\n".join(lines) + "\n"
-
-
-def _yaml_scalar(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace('"', '\\"') + '"'
-    return str(value)
-
-
-def _yaml_value(spec: ParameterSpec) -> str:
-    if spec.kind == "double_array":
-        return "[" + ", ".join(repr(float(v)) for v in spec.default) + "]"
-    return _yaml_scalar(spec.default)
-
-
-def flatten_params(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Return a nested `ros__parameters` mapping as {dotted.name: value}."""
-    flat: dict[str, Any] = {}
-    for key, value in mapping.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(flatten_params(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
 
 
 def stamp_to_ns(stamp: Any) -> int:
@@ -295,22 +181,6 @@ def use_sim_time_by_default(node: Node) -> None:
     or in a params file (see `_overrides`)."""
     if "use_sim_time" not in _overrides(node):
         node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
-
-
-def realtime_priority_spec() -> ParameterSpec:
-    """The `realtime_priority` parameter of the nodes on the hot loop."""
-    return ParameterSpec("realtime_priority", "int", 0, "",
-                         "SCHED_FIFO priority of every thread of the process (1..99; 0: normal "
-                         "scheduling); needs CAP_SYS_NICE, else a warning", minimum=0, maximum=99,
-                         read_only=True)
-
-
-def pin_cpu_spec() -> ParameterSpec:
-    """The `pin_cpu` parameter of the nodes on the hot loop."""
-    return ParameterSpec("pin_cpu", "int", -1, "",
-                         "CPU (0-based) that every thread of the process is pinned to (-1: any); "
-                         "plant and controller on one CPU spare a 1 kHz loop the cross-CPU wake-ups",
-                         minimum=-1, maximum=4095, read_only=True)
 
 
 def apply_cpu_pinning(node: Node, cpu: int) -> bool:

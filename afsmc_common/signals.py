@@ -1,5 +1,5 @@
 """The signal names of ``controller_state`` (no ROS import): written once, read by the node,
-the offline bag writer and the readers.
+the offline bag writer, the recorder's live view and the readers.
 
 Each message's ``name`` is SIGNALS followed by ``P_hat_0 .. P_hat_{N-1}``; docs/bags.md gives
 every signal's unit and meaning.
@@ -7,9 +7,10 @@ every signal's unit and meaning.
 
 from __future__ import annotations
 
-from .reference_supervisor import WINDOW_KINDS
-from .timebase import MEASUREMENT_KINDS
-
+#: why a measurement is rejected, in controller_state's order (rejected_<kind>)
+MEASUREMENT_KINDS = ("nonfinite", "joint", "layout", "backwards", "ahead", "foreign", "lone", "law")
+#: why a reference window is rejected, in controller_state's order (rejected_<kind>)
+WINDOW_KINDS = ("window_malformed", "window_joint", "window_bounds", "window_foreign")
 #: the measurement kinds of the first counters (the others follow output_enabled)
 REJECTION_KINDS = ("nonfinite", "joint", "layout", "backwards")
 #: the law's signals, between phi_ref and f_hat

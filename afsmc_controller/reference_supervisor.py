@@ -48,8 +48,6 @@ from afsmc_common.reference_window import ReferenceWindow
 from .rejections import Rejections
 from .timebase import NS, continues, nearest
 
-#: why a reference window is rejected, in controller_state's order (rejected_<kind>)
-WINDOW_KINDS = ("window_malformed", "window_joint", "window_bounds", "window_foreign")
 #: accepted windows of the latched publisher kept for delayed measurements
 HISTORY = 8
 #: the most sequence numbers the latched reference publisher may skip between two windows (the

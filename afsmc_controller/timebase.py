@@ -50,8 +50,6 @@ from typing import NamedTuple
 
 from .rejections import Rejections
 
-#: why a measurement is rejected, in controller_state's order (rejected_<kind>)
-MEASUREMENT_KINDS = ("nonfinite", "joint", "layout", "backwards", "ahead", "foreign", "lone", "law")
 #: the watchdog checks the silence this many times per timeout
 WATCHDOG_CHECKS = 10
 #: stale from a silence of the timeout less this many check periods (see the module docstring)

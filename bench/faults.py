@@ -83,7 +83,7 @@ def ros_environment() -> dict[str, str]:
 def default_watchdog_timeout() -> float:
     """The controller's declared default of watchdog_timeout [s] (afsmc_controller.node)."""
     try:
-        from afsmc_controller.node import PARAMETERS
+        from afsmc_controller.node_parameters import PARAMETERS
     except ImportError:
         return WATCHDOG_TIMEOUT
     return next((float(p.default) for p in PARAMETERS if p.name == "watchdog_timeout"), WATCHDOG_TIMEOUT)

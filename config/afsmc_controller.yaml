@@ -1,4 +1,4 @@
-# Parameters of afsmc_controller (the AFSMC law, Eqs. 3-7), with their defaults.
+# Parameters of afsmc_controller (the AFSMC law, Eqs. 3, 4, 6 and the adaptation law), with their defaults.
 # Use: ros2 run afsmc_pendulum afsmc_controller --ros-args --params-file config/afsmc_controller.yaml
 # Generated from the node's PARAMETERS by `python -m pendulum_experiment.node_docs`;
 # test/test_nodes.py checks that they agree.

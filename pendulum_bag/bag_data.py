@@ -21,12 +21,13 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
+from afsmc_common import contract
 from afsmc_common.codec import decode_joint_state
 from afsmc_common.stamps import time_from_nanoseconds
 
 from .bag_reader import BagError, check_file
 
-NAMESPACE = "/pendulum"
+NAMESPACE = "/" + contract.NAMESPACE
 
 
 @dataclass

@@ -31,6 +31,8 @@ import argparse
 import logging
 from collections.abc import Mapping, Sequence
 
+from afsmc_common.signals import SIGNALS
+
 from . import ros2_format
 from .ros2_format import QosProfile
 
@@ -195,12 +197,12 @@ def foxglove_layout(namespace: str = "/pendulum", signals: Sequence[str] | None 
     (rejected measurements, stale, watchdog trips, output enabled), each time plot over the last
     `window` s of receive time; a raw view of controller_state beside them.
 
-    `signals` are the names of controller_state's positions in order (default: the controller
-    node's SIGNALS); a plot takes a signal by its index there, since Foxglove's message paths
-    select array elements by index only.
+    `signals` are the names of controller_state's positions in order (default:
+    afsmc_common.signals.SIGNALS); a plot takes a signal by its index there, since Foxglove's
+    message paths select array elements by index only.
     """
     if signals is None:
-        from afsmc_controller.node import SIGNALS as signals
+        signals = SIGNALS
     prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
     joint_states, state = f"{prefix}/joint_states", f"{prefix}/controller_state"
 

@@ -56,8 +56,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
+from afsmc_common import contract
 from afsmc_common.ros_arguments import ArgumentError
-from afsmc_common.runtime import StopSignals, init_rclpy, shut_down, spin_until_stopped
+from afsmc_common.runtime import StopSignals, init_rclpy, qos_profile, shut_down, spin_until_stopped
 
 from . import live_view
 from .mcap_writer import BagWriteError, Ros2McapWriter
@@ -118,17 +119,15 @@ MATCHED = "matched"
 MATCH_CHECK_PERIOD = 0.02
 
 
-def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
-    """The stack's topics (DESIGN.md section 3): (topic, type, the QoS its publisher offers)."""
-    from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+#: the contract's topics subscribed up front; true_state is found by discovery (subscribed up
+#: front it would add an empty channel to the bag of every run with an ideal sensor)
+_SUBSCRIBED_UP_FRONT = (contract.JOINT_STATES, contract.COMMAND, contract.CONTROLLER_STATE,
+                        contract.REFERENCE_WINDOWS, contract.CLOCK_TOPIC)
 
-    prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    joint_state = "sensor_msgs/msg/JointState"
-    return [(f"{prefix}/joint_states", joint_state, STREAM_QOS),
-            (f"{prefix}/command", joint_state, STREAM_QOS),
-            (f"{prefix}/controller_state", joint_state, STREAM_QOS),
-            (f"{prefix}/reference", "trajectory_msgs/msg/JointTrajectory", REFERENCE_QOS),
-            ("/clock", "rosgraph_msgs/msg/Clock", CLOCK_QOS)]
+
+def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
+    """The stack's topics (afsmc_common.contract): (topic, type, the QoS its publisher offers)."""
+    return [(topic.resolved(namespace), topic.type, qos_profile(topic.qos)) for topic in _SUBSCRIBED_UP_FRONT]
 
 
 def in_namespace(topic: str, namespace: str) -> bool:

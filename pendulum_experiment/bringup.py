@@ -89,6 +89,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from afsmc_common import contract
 from afsmc_common.codec import header_stamp_ns
 from afsmc_common.paths import PACKAGE
 from afsmc_common.stamps import time_from_nanoseconds
@@ -121,7 +122,7 @@ BAG_RECORDER_SUBSCRIBER = "pendulum_recorder_subscriptions"
 #: executable (console script) of each process, as `ros2 run afsmc_pendulum <exe>` names it
 EXECUTABLES = {PLANT: "pendulum_sim", CONTROLLER: "afsmc_controller", REFERENCE: "orbit_reference",
                BAG_RECORDER: "recorder"}
-JOINT_NAME, ACTUATOR_NAME = "pendulum", "string_actuator"
+JOINT_NAME, ACTUATOR_NAME = contract.JOINT_NAME, contract.ACTUATOR_NAME
 #: the controller_state signals a trajectory row takes, by trajectory column
 STATE_SIGNALS = {"phi_ref": "phi_ref", "phi_dot_ref": "phi_dot_ref", "phi_ddot_ref": "phi_ddot_ref",
                  "delta_l": "delta_l", "s": "s", "p_hat": "p_hat"}
@@ -186,7 +187,7 @@ class RunOptions:
     """How bringup runs a scenario (command-line options, SI units, wall times in s)."""
 
     mode: str = "lockstep"
-    namespace: str = "/pendulum"
+    namespace: str = "/" + contract.NAMESPACE
     lockstep_timeout: float = 2.0
     real_time_factor: float = 0.0
     graph_timeout: float = 60.0
@@ -204,9 +205,9 @@ REQUIRED = object()  # marks a parameter every node of the contract must declare
 
 def _node_tables() -> dict[str, dict]:
     """Return {node name: {parameter name: ParameterSpec}}: what each node declares."""
-    from afsmc_controller.node import PARAMETERS as controller_table
-    from pendulum_sim.node import PARAMETERS as plant_table
-    from upo_planner.reference_node import PARAMETERS as reference_table
+    from afsmc_controller.node_parameters import PARAMETERS as controller_table
+    from pendulum_sim.node_parameters import PARAMETERS as plant_table
+    from upo_planner.node_parameters import PARAMETERS as reference_table
     return {name: {spec.name: spec for spec in table}
             for name, table in ((PLANT, plant_table), (CONTROLLER, controller_table),
                                 (REFERENCE, reference_table))}
@@ -231,7 +232,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
     parameter can still run the scenario when the scenario leaves it at that value)."""
     from afsmc_controller.law import AfsmcConfig
     from pendulum_sim.instruments import ActuatorConfig, SensorConfig
-    from upo_planner.reference_node import REFERENCE_OPTIONS
+    from upo_planner.node_parameters import REFERENCE_OPTIONS
 
     timing, plant = scenario.timing, scenario.plant
     wanted: dict[str, dict] = {}
@@ -588,10 +589,10 @@ class GraphRecorder:
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
         stream_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-        self.topic = {name: f"{self.namespace}/{name}"
-                      for name in ("joint_states", "true_state", "command", "controller_state",
-                                   "reference")}
-        self.topic["clock"] = "/clock"
+        self.topic = {topic.name: topic.resolved(self.namespace)
+                      for topic in (contract.JOINT_STATES, contract.TRUE_STATE, contract.COMMAND,
+                                    contract.CONTROLLER_STATE, contract.REFERENCE_WINDOWS)}
+        self.topic["clock"] = contract.CLOCK_TOPIC.name
         self.subscriptions = {}
         if record or drive_commands:
             self.subscriptions["joint_states"] = self.node.create_subscription(

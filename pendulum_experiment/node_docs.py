@@ -2,15 +2,20 @@
 
     python -m pendulum_experiment.node_docs      # rewrites config/<node>.yaml and docs/nodes.md
 
-The tables (PARAMETERS in each node module) are the one place a parameter is declared; the
-files this writes are derived from them, and test/test_nodes.py checks that they agree.
+The tables (PARAMETERS in each <package>/node_parameters.py, no ROS import) are the one place a
+parameter is declared; the files this writes are derived from them, and test/test_nodes.py
+checks that they agree.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from afsmc_common.runtime import CLOCK_DEPTH, STREAM_DEPTH, ParameterSpec, params_file_text
+from afsmc_common import contract
+from afsmc_common.parameters import ParameterSpec, params_file_text
+from afsmc_controller import node_parameters as controller_parameters
+from pendulum_sim import node_parameters as plant_parameters
+from upo_planner import node_parameters as reference_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -79,47 +84,18 @@ The defaults below are the `config/<node>.yaml` params files (`--ros-args --para
 """
 
 
-_STREAM = f"reliable, volatile, keep_last {STREAM_DEPTH}"
-#: (topic, type and content, from -> to, QoS)
-TOPICS = (
-    ("joint_states", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity "
-     "[phi_dot] rad/s (empty when the sensor measures the angle only), stamp = sample time t_k "
-     "(acquisition time; t_k-d with a delay of d periods)", "pendulum_sim -> afsmc_controller", _STREAM),
-    ("command", "sensor_msgs/JointState: name [string_actuator], position [delta_l] m, stamp = "
-     "the stamp of the measurement it answers", "afsmc_controller -> pendulum_sim", _STREAM),
-    ("reference", "trajectory_msgs/JointTrajectory: joint [pendulum], stamp = window start t_s, "
-     "points j = 0..M at j * sample_period with [phi_d], [phi_dot_d], [phi_ddot_d]",
-     "orbit_reference -> afsmc_controller", "reliable, transient_local, depth 1"),
-    ("controller_state", "sensor_msgs/JointState: stamp = the measurement's, name = signal "
-     "names, position = values (phi_ref, phi_dot_ref, phi_ddot_ref, error, error_rate, s, p_hat, "
-     "gain, u_hat, u, delta_l_raw, delta_l, f_hat, rejected_measurements, rejected_nonfinite, "
-     "rejected_joint, rejected_layout, rejected_backwards, stale, watchdog_trips, output_enabled, "
-     "rejected_ahead, rejected_foreign, rejected_lone, rejected_law, rejected_windows, "
-     "rejected_window_malformed, rejected_window_joint, rejected_window_bounds, "
-     "rejected_window_foreign, uncovered_measurements, window_fallbacks, P_hat_0..P_hat_{N-1}; "
-     "docs/bags.md says what each is)",
-     "afsmc_controller -> recorder", _STREAM),
-    ("true_state", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity [phi_dot] "
-     "rad/s, the true state at every sample, stamp = t_k; only with publish_true_state "
-     "(simulation only, no rig has it)", "pendulum_sim -> bringup, recorder", _STREAM),
-    ("/clock", "rosgraph_msgs/Clock = t_k, at every sample (or every `clock_period`)",
-     "pendulum_sim -> the nodes on sim time", f"reliable, volatile, keep_last {CLOCK_DEPTH}"),
-)
-
-
 def _topics_table() -> str:
     rows = ["| topic | type and content | from -> to | QoS |", "|---|---|---|---|"]
-    rows += [f"| `{topic}` | {content} | {route} | {qos} |" for topic, content, route, qos in TOPICS]
+    rows += [f"| `{t.name}` | {t.type.replace('/msg/', '/')}: {t.content} | {t.publisher} -> "
+             f"{t.subscribers} | {t.qos.describe()} |" for t in contract.TOPICS]
     return "\n".join(rows)
 
 
 def _tables() -> list[tuple[str, str, tuple[ParameterSpec, ...]]]:
-    from afsmc_controller import node as controller_node
-    from pendulum_sim import node as plant_node
-    from upo_planner import reference_node
-    return [("pendulum_sim", "the simulated pendulum, Eq. 1", plant_node.PARAMETERS),
-            ("afsmc_controller", "the AFSMC law, Eqs. 3-7", controller_node.PARAMETERS),
-            ("orbit_reference", "the streamed reference windows", reference_node.PARAMETERS)]
+    return [("pendulum_sim", "the simulated pendulum, Eq. 1", plant_parameters.PARAMETERS),
+            ("afsmc_controller", "the AFSMC law, Eqs. 3, 4, 6 and the adaptation law",
+             controller_parameters.PARAMETERS),
+            ("orbit_reference", "the streamed reference windows", reference_parameters.PARAMETERS)]
 
 
 def _value(spec: ParameterSpec) -> str:

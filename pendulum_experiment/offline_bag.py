@@ -30,50 +30,38 @@ from collections.abc import Mapping
 
 import yaml
 
-from afsmc_common import codec
-from afsmc_controller.signals import COUNTERS, SIGNALS
+from afsmc_common import codec, contract
+from afsmc_common.signals import COUNTERS, SIGNALS
 from pendulum_bag.mcap_writer import Ros2McapWriter
 from pendulum_bag.ros2_format import DURATION_INFINITE_NS, QosProfile
 from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
 from pendulum_experiment.closed_loop import MEASURED_COLUMNS, RunResult
 
-NAMESPACE = "/pendulum"
-JOINT_NAME = "pendulum"
-ACTUATOR_NAME = "string_actuator"
+NAMESPACE = "/" + contract.NAMESPACE
+JOINT_NAME = contract.JOINT_NAME
+ACTUATOR_NAME = contract.ACTUATOR_NAME
 #: the signal order of controller_state, followed by P_hat_0 .. P_hat_{N-1}
 CONTROLLER_SIGNALS = SIGNALS
 
-TYPES = {
-    "/clock": "rosgraph_msgs/msg/Clock",
-    f"{NAMESPACE}/joint_states": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/true_state": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/command": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/controller_state": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/reference": "trajectory_msgs/msg/JointTrajectory",
-}
+_WRITTEN = (contract.CLOCK_TOPIC, contract.JOINT_STATES, contract.TRUE_STATE, contract.COMMAND,
+            contract.CONTROLLER_STATE, contract.REFERENCE_WINDOWS)
+TYPES = {topic.resolved(): topic.type for topic in _WRITTEN}
 
 
-def _offered(depth: int, reliability: str, durability: str) -> QosProfile:
-    # what a publisher with these policies and otherwise default QoS offers, as discovery reports
-    # it: deadline, lifespan and lease "infinite"
-    return QosProfile(history="keep_last", depth=depth, reliability=reliability,
-                      durability=durability, deadline_ns=DURATION_INFINITE_NS,
+def _offered(qos: contract.Qos) -> QosProfile:
+    # what a publisher with the contract's policies and otherwise default QoS offers, as
+    # discovery reports it: deadline, lifespan and lease "infinite"
+    return QosProfile(history="keep_last", depth=qos.depth, reliability=qos.reliability,
+                      durability=qos.durability, deadline_ns=DURATION_INFINITE_NS,
                       lifespan_ns=DURATION_INFINITE_NS,
                       liveliness_lease_duration_ns=DURATION_INFINITE_NS)
 
 
-#: the QoS of the topic contract (DESIGN.md section 3)
-STREAM_QOS = _offered(5000, "reliable", "volatile")  # ros_interface.STREAM_DEPTH
-REFERENCE_QOS = _offered(1, "reliable", "transient_local")
-CLOCK_QOS = _offered(1000, "reliable", "volatile")  # ros_interface.CLOCK_DEPTH
-QOS = {
-    "/clock": CLOCK_QOS,
-    f"{NAMESPACE}/joint_states": STREAM_QOS,
-    f"{NAMESPACE}/true_state": STREAM_QOS,
-    f"{NAMESPACE}/command": STREAM_QOS,
-    f"{NAMESPACE}/controller_state": STREAM_QOS,
-    f"{NAMESPACE}/reference": REFERENCE_QOS,
-}
+#: the QoS of the topic contract
+STREAM_QOS = _offered(contract.STREAM)
+REFERENCE_QOS = _offered(contract.REFERENCE)
+CLOCK_QOS = _offered(contract.CLOCK)
+QOS = {topic.resolved(): _offered(topic.qos) for topic in _WRITTEN}
 
 
 def controller_state_rows(result: RunResult) -> tuple[list[str], list[list[float]]]:

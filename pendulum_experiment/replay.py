@@ -33,6 +33,7 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from afsmc_common import contract
 from afsmc_common.codec import CdrError, JointStateFields, WindowError, decode_joint_state, decode_window
 from afsmc_common.reference_window import ReferenceWindow
 from afsmc_common.stamps import time_from_nanoseconds
@@ -41,11 +42,10 @@ from pendulum_bag.bag_reader import BagError, check_file
 from pendulum_bag.mcap_writer import INCOMPLETE_RECORD
 from pendulum_sim.model import PendulumParameters
 
-NAMESPACE = "/pendulum"
+NAMESPACE = "/" + contract.NAMESPACE
 #: the type each replayed topic must hold (name under the namespace -> schema name)
-TOPIC_TYPES = {"joint_states": "sensor_msgs/msg/JointState", "command": "sensor_msgs/msg/JointState",
-               "reference": "trajectory_msgs/msg/JointTrajectory",
-               "controller_state": "sensor_msgs/msg/JointState"}
+TOPIC_TYPES = {topic.name: topic.type for topic in (contract.JOINT_STATES, contract.COMMAND,
+                                                    contract.REFERENCE_WINDOWS, contract.CONTROLLER_STATE)}
 
 
 @dataclass

@@ -111,9 +111,9 @@ def assert_no_process_left(run: Bringup) -> None:
 
 def test_scenario_reaches_the_nodes_unchanged(tmp_path):
     """The params files bringup writes, read back by the nodes' own readers, give the scenario."""
-    from afsmc_controller.node import config_from
+    from afsmc_controller.node_parameters import config_from
     from pendulum_experiment.bringup import RunOptions, node_parameters, write_params_file
-    from pendulum_sim.node import plant_config_from
+    from pendulum_sim.node_parameters import plant_config_from
 
     scenario = load_scenario("generic_orbit")
     params = node_parameters(scenario, 10.0, RunOptions())

@@ -23,17 +23,16 @@ from afsmc_common.codec import (
     joint_trajectory,
 )
 from afsmc_common.reference_window import OutsideWindow, ReferenceWindow
+from afsmc_common.signals import MEASUREMENT_KINDS, WINDOW_KINDS
 from afsmc_controller.reference_supervisor import (
     HISTORY,
     WINDOW_GAP,
-    WINDOW_KINDS,
     ReferenceBounds,
     ReferenceSupervisor,
 )
 from afsmc_controller.rejections import Rejections
 from afsmc_controller.timebase import (
     MEASUREMENT_GAP,
-    MEASUREMENT_KINDS,
     TimeBase,
     Verdict,
     continues,

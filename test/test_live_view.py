@@ -164,7 +164,7 @@ def test_bringup_refuses_live_view_options_it_cannot_serve(tmp_path):
 
 
 def test_the_layout_in_docs_is_live_views_on_the_controllers_signals():
-    from afsmc_controller.node import SIGNALS
+    from afsmc_common.signals import SIGNALS
     from pendulum_bag.live_view import foxglove_layout
 
     shipped = json.loads((ROOT / "docs" / "foxglove_layout.json").read_text())
@@ -242,5 +242,5 @@ def test_a_client_watching_a_bringup_decodes_what_the_bag_holds(ros_env, tmp_pat
             assert np.array_equal(in_bag.velocity, message.velocity, equal_nan=True)
     # the live view's messages are the run's: joint_states of the plant, the controller's signals
     first = store.deserialize_cdr(client.received.messages["/pendulum/controller_state"][-1][1], JOINT_STATE)
-    from afsmc_controller.node import SIGNALS
+    from afsmc_common.signals import SIGNALS
     assert list(first.name[:len(SIGNALS)]) == list(SIGNALS)

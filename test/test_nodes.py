@@ -27,14 +27,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from afsmc_common.runtime import (  # noqa: E402
-    CLOCK_QOS,
-    REFERENCE_QOS,
-    STREAM_QOS,
-    flatten_params,
-    set_stamp,
-    stamp_to_ns,
-)
+from afsmc_common.parameters import flatten_params  # noqa: E402
+from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS, descriptor, set_stamp, stamp_to_ns  # noqa: E402
 from afsmc_common.stamps import time_from_nanoseconds  # noqa: E402
 from afsmc_controller import node as controller_node  # noqa: E402
 from afsmc_controller.law import AfsmcController  # noqa: E402
@@ -105,14 +99,14 @@ def test_params_files_and_node_page_are_derived_from_the_tables():
 def test_parameter_descriptors_state_unit_and_range():
     for table in TABLES.values():
         for spec in table:
-            descriptor = spec.descriptor
-            assert descriptor.name == spec.name and descriptor.description
+            described = descriptor(spec)
+            assert described.name == spec.name and described.description
             if spec.unit:
-                assert f"[{spec.unit}]" in descriptor.description
+                assert f"[{spec.unit}]" in described.description
             if spec.minimum is not None and spec.kind == "double":
-                assert descriptor.floating_point_range[0].from_value == spec.minimum
+                assert described.floating_point_range[0].from_value == spec.minimum
             if spec.minimum is not None and spec.kind == "int":
-                assert descriptor.integer_range[0].from_value == spec.minimum
+                assert described.integer_range[0].from_value == spec.minimum
     by_name = {spec.name: spec for spec in controller_node.PARAMETERS}
     assert by_name["surface_slope"].default == 10.0 and by_name["centres"].kind == "double_array"
     assert by_name["nominal.I"].read_only and not by_name["boundary_layer"].read_only

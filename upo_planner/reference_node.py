@@ -54,20 +54,19 @@ from __future__ import annotations
 import math
 import time
 
-import yaml
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
+from afsmc_common import contract
 from afsmc_common.codec import ClockLayout, encode_window
+from afsmc_common.parameters import check_finite
 from afsmc_common.runtime import (
     CLOCK_QOS,
     DEFAULT_NAMESPACE,
     REFERENCE_QOS,
-    ParameterSpec,
-    check_finite,
     declare_parameters,
     run_node,
     use_sim_time_by_default,
@@ -75,8 +74,8 @@ from afsmc_common.runtime import (
 from afsmc_common.stamps import LATEST_STAMP_NS, time_from_nanoseconds, whole_nanoseconds
 
 from .clock_supervisor import ClockSupervisor, ClockVerdict
+from .node_parameters import BOUNDS, LIVE_PARAMETERS, MAX_WINDOW_POINTS, PARAMETERS, reference_options
 from .reference import (
-    REFERENCE_TYPES,
     OrbitReference,
     ReferenceBounds,
     ReferenceOutOfBounds,
@@ -86,64 +85,12 @@ from .upo_reference import SwitchingReference
 
 NODE_NAME = "orbit_reference"
 
-#: the parameters whose change switches the streamed reference live
-LIVE_PARAMETERS = ("reference_type", "amplitude", "frequency", "catalog", "orbit", "options", "transition")
-
-#: reference type -> the parameters of this node passed to its factory as options
-REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", "frequency"),
-                                                 "upo": ("catalog", "orbit")}
-
-#: what every streamed sample is checked against (module docstring)
-BOUNDS = ReferenceBounds()
-#: the most points a window may have (window / sample_period + 1)
-MAX_WINDOW_POINTS = 100_001
 #: how much of a switch's blend is checked before it is taken [s], beside the first window
 SWITCH_CHECK_SPAN = 5.0
 #: the most samples of a blend that are checked (beyond the first window, evenly spread)
 SWITCH_CHECK_POINTS = 10_000
 #: wall time between two warnings of one kind [s]
 WARN_PERIOD = 5.0
-
-PARAMETERS: tuple[ParameterSpec, ...] = (
-    ParameterSpec("reference_type", "string", "generic_orbit", "",
-                  "kind of reference streamed", choices=tuple(sorted(REFERENCE_TYPES))),
-    ParameterSpec("amplitude", "double", 2.3, "rad",
-                  "amplitude A of the generic orbit phi_d = A sin(2 pi f t)",
-                  minimum=-BOUNDS.phi, maximum=BOUNDS.phi),
-    ParameterSpec("frequency", "double", 1.0, "Hz",
-                  "frequency f of the generic orbit (> 0)", minimum=0.0, maximum=20.0),
-    ParameterSpec("catalog", "string", "upo_catalog", "",
-                  "UPO catalog (a shipped name or a file) of reference_type upo"),
-    ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo"),
-    ParameterSpec("options", "string", "", "",
-                  "the reference's options as a YAML mapping (e.g. a switching schedule); when "
-                  "set, they replace the typed options above"),
-    ParameterSpec("transition", "double", 2.0, "s",
-                  "blend time of a live switch (> 0): setting any reference parameter above "
-                  "while the node runs switches to the new reference from the current time, "
-                  "phi_d and its derivatives continuous", minimum=0.0, maximum=600.0),
-    ParameterSpec("window", "double", 1.0, "s",
-                  "length of each streamed window (> 0, a whole multiple of sample_period, "
-                  f"at most {MAX_WINDOW_POINTS - 1} of them)",
-                  minimum=0.0, maximum=60.0, read_only=True),
-    ParameterSpec("publish_period", "double", 0.1, "s",
-                  "ROS time between two windows (> 0)", minimum=0.0, maximum=60.0, read_only=True),
-    ParameterSpec("sample_period", "double", 0.001, "s",
-                  "time between two points of a window (> 0, whole nanoseconds)",
-                  minimum=0.0, maximum=1.0, read_only=True),
-    ParameterSpec("joint_name", "string", "pendulum", "", "joint the reference is for",
-                  read_only=True),
-    ParameterSpec("wait_for_subscribers", "int", 0, "",
-                  "the first window waits until this many subscriptions have met the reference "
-                  "publisher (>= 0; a launcher that records the run counts its recorder), so "
-                  "that no window of the run goes unheard", minimum=0, read_only=True),
-    ParameterSpec("clock_restart_after", "double", 2.0, "s",
-                  "wall time without a /clock taken after which a /clock that went back is a "
-                  "restart, streamed from (> 0); until then one behind the newest is ignored and "
-                  "counted; more than the longest gap of the plant's /clock", minimum=0.0,
-                  maximum=3600.0),
-)
-
 
 def checked_samples(reference: OrbitReference, indices: range, sample_ns: int,
                     bounds: ReferenceBounds = BOUNDS) -> dict[int, tuple[float, float, float]]:
@@ -156,20 +103,6 @@ def checked_samples(reference: OrbitReference, indices: range, sample_ns: int,
         bounds.check(values, t)
         samples[index] = values
     return samples
-
-
-def reference_options(kind: str, values: dict) -> dict:
-    """Return the options of reference `kind`: the `options` YAML mapping when it is set,
-    else the typed parameters REFERENCE_OPTIONS names for the kind."""
-    if values["options"].strip():
-        try:
-            options = yaml.safe_load(values["options"])
-        except yaml.YAMLError as error:
-            raise ValueError(f"options is not YAML: {error}") from None
-        if not isinstance(options, dict) or "type" in options:
-            raise ValueError(f"options must be a YAML mapping without 'type', got {values['options']!r}")
-        return options
-    return {name: values[name] for name in REFERENCE_OPTIONS.get(kind, ())}
 
 
 class WindowTiming:
@@ -231,7 +164,8 @@ class OrbitReferenceNode(Node):
         self.clock_supervisor = ClockSupervisor(self._restart_after_ns(values["clock_restart_after"]),
                                       tolerance_ns=self.timing.sample_ns,
                                       latest_ns=self._latest_ns)
-        self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+        self._publisher = self.create_publisher(JointTrajectory, contract.REFERENCE_WINDOWS.name,
+                                                REFERENCE_QOS)
         self._sim_time = self.get_parameter("use_sim_time").value
         self._now_ns: int | None = None  # the newest time taken ([ns], /clock or system)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -240,7 +174,7 @@ class OrbitReferenceNode(Node):
             # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
             # which can stall when the clock runs many times faster than the wall)
             self.create_subscription(
-                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
+                Clock, contract.CLOCK_TOPIC.name, self._on_clock, CLOCK_QOS, raw=True)
         else:
             self._timer = self.create_timer(time_from_nanoseconds(self._check_period_ns()),
                                             self._on_timer)
