@@ -11,7 +11,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(INSTALL)/afsmc_pendulum:$(CURDIR)/$(VENV
 export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
 export MPLBACKEND ?= Agg
 
-.PHONY: setup build demo test bench lint clean
+.PHONY: setup build demo test test-core bench lint clean
 
 setup: $(STAMP) build
 
@@ -41,6 +41,11 @@ demo: setup
 
 test: setup
 	$(VPY) -m pytest -q test
+
+# the ROS-free layer alone: the tests not marked `ros`, with every ROS import refused (no
+# colcon build needed: scenarios come from the source tree, .msg files from the venv's share/)
+test-core: $(STAMP)
+	AFSMC_TEST_CORE=1 $(VPY) -m pytest -q -m "not ros" test
 
 bench: setup
 	$(VPY) bench/core.py

@@ -54,7 +54,9 @@ def offline_run(tmp_path_factory):
     ("rosgraph_msgs/msg/Clock", ["builtin_interfaces/Time"]),
 ])
 def test_message_definition_as_rosbag2_writes_it(type_name, dependencies):
-    from ament_index_python.packages import get_package_share_directory
+    # the .msg files as the ROS wheels install them (an ament prefix's share/<package>/msg)
+    def get_package_share_directory(package: str) -> Path:
+        return Path(sys.prefix) / "share" / package
 
     text = ros2_format.message_definition(type_name)
     package, name = type_name.split("/msg/")
@@ -124,6 +126,7 @@ def test_serialized_metadata_is_rosbag2_bag_metadata():
 
 # --- the offline run's bag -------------------------------------------------------------------
 
+@pytest.mark.ros
 def test_offline_bag_decodes_with_rosbags(offline_run):
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState

@@ -170,6 +170,7 @@ def test_recorder_rejects_a_bad_metadata_file(ros_env, tmp_path, processes):
     assert err.strip().splitlines() == [f"recorder: metadata file {info} must hold a mapping, got list"]
 
 
+@pytest.mark.ros
 def test_a_stop_signal_is_a_request_not_an_exception():
     """The recorder's (and the nodes') SIGINT / SIGTERM only set a flag: a KeyboardInterrupt
     raised inside a bag writer's record once tore a chunk (a record of channel 20997 amid the

@@ -8,6 +8,7 @@ import math
 import struct
 
 import pytest
+from conftest import ROS
 
 pytest.importorskip("rclpy")
 
@@ -28,6 +29,8 @@ from afsmc_common.codec import (  # noqa: E402
 )
 from pendulum_experiment.offline_bag import CONTROLLER_SIGNALS  # noqa: E402
 from upo_planner.reference import GenericOrbit  # noqa: E402
+
+pytestmark = ROS
 
 MS = 1_000_000
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

@@ -20,9 +20,12 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import ROS
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from node_harness import ROOT, NodeProcess, Probe
+
+pytestmark = ROS
 
 MS = 1_000_000
 #: the stamp of the injected measurements: off the sample grid, older than the loop's samples

@@ -442,6 +442,7 @@ def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatc
     assert not any(tmp_path.iterdir())  # refused before anything was started or written
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("delay_periods", [0, 2])
 def test_rows_of_a_delayed_sensor_are_simulates(delay_periods):
     """bringup's rows from what its recording holds (true_state(t_k), controller_state of the

@@ -18,6 +18,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
+from conftest import ROS
 from hostile import (
     EMPTY,
     MS,
@@ -31,6 +32,8 @@ from hostile import (
     window,
 )
 from node_harness import NodeProcess
+
+pytestmark = ROS
 
 JOINT, ACTUATOR = "pendulum", "string_actuator"
 

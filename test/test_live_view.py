@@ -72,6 +72,7 @@ def advertised(channel: dict) -> tuple:
             dict(channel.get("metadata") or {}))
 
 
+@pytest.mark.ros
 def test_served_bag_gives_the_client_the_bags_channels_bytes_and_log_times(tmp_path):
     from pendulum_bag.live_view import LiveView, ServedBag
     from pendulum_bag.mcap_writer import Ros2McapWriter
@@ -110,6 +111,7 @@ def test_served_bag_gives_the_client_the_bags_channels_bytes_and_log_times(tmp_p
     bag.close()  # closing twice is a no-op
 
 
+@pytest.mark.ros
 def test_a_client_that_stops_reading_does_not_hold_the_recorder(tmp_path):
     """Its queue overflows (the SDK drops its oldest messages): every write still returns."""
     from pendulum_bag.live_view import LiveView, ServedBag
@@ -133,6 +135,7 @@ def test_a_client_that_stops_reading_does_not_hold_the_recorder(tmp_path):
         assert make_reader(handle).get_summary().statistics.message_count == 20_000
 
 
+@pytest.mark.ros
 def test_a_busy_port_is_one_line_and_leaves_no_bag(tmp_path):
     from pendulum_bag.live_view import LiveView, LiveViewError
     from pendulum_bag.recorder import main as recorder_main

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import ROS
 
 pytest.importorskip("rclpy")
 
@@ -37,6 +38,8 @@ from pendulum_sim.model import Disturbance  # noqa: E402
 from pendulum_sim.plant import PendulumPlant, PlantConfig  # noqa: E402
 from upo_planner import reference_node  # noqa: E402
 from upo_planner.reference import GenericOrbit  # noqa: E402
+
+pytestmark = ROS
 
 MS = 1_000_000  # ns
 TABLES = {"pendulum_sim": plant_node.PARAMETERS, "afsmc_controller": controller_node.PARAMETERS,

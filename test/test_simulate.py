@@ -121,28 +121,6 @@ def test_run_metrics_of_the_default_window():
     assert len(result.data) == 2001
 
 
-CORE_MODULES = [
-    "pendulum_sim.model", "pendulum_sim.integrator", "pendulum_sim.plant", "pendulum_experiment.scenario",
-    "pendulum_experiment.closed_loop", "pendulum_experiment.simulate_cli", "afsmc_controller.fuzzy",
-    "afsmc_controller.law", "upo_planner.reference", "afsmc_common.codec",
-]
-
-
-def test_core_modules_import_no_ros():
-    code = (
-        "import sys, importlib\n"
-        f"for name in {CORE_MODULES!r}: importlib.import_module(name)\n"
-        "bad = sorted(m for m in sys.modules if m.split('.')[0] in {'rclpy', 'sensor_msgs', "
-        "'std_msgs', 'trajectory_msgs', 'rosgraph_msgs', 'builtin_interfaces', 'rosidl_runtime_py'}"
-        " or m.endswith('_msgs'))\n"
-        "print(','.join(bad))\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                          timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == ""
-
-
 def test_rig_rehearsal_stabilises_the_upo_within_the_actuator_limits(tmp_path):
     rows, metrics = _run(tmp_path, "rig_rehearsal", 30.0)
     scenario = load_scenario("rig_rehearsal")
