@@ -1,4 +1,4 @@
-"""Zero-order TSK inference over the sliding variable s (Eq. 7 of the paper), no ROS import.
+"""Zero-order TSK inference over the sliding variable s (Eq. (6) of the paper), no ROS import.
 
 The N fuzzy sets over s are triangular inside and trapezoidal at the two shoulders: set r peaks
 at its centre c_r and falls linearly to zero at the neighbouring centres; the first set is 1 for
@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -69,3 +70,25 @@ class FuzzyPartition:
         psi[rows, r] = 1.0 - w
         psi[rows, r + 1] = w
         return psi
+
+
+def tsk_output(left: Any, right: Any, w: Any) -> Any:
+    """Return p_hat = P_hat^T Psi(s) of Eq. (6): between two centres only the sets r and r + 1
+    fire, with Psi_r = 1 - w and Psi_r+1 = w, so p_hat = (1 - w) P_hat_r + w P_hat_r+1 [rad/s^2]
+    (`left` = P_hat_r, `right` = P_hat_r+1; floats or numpy arrays)."""
+    return (1.0 - w) * left + w * right
+
+
+def adaptation_step(left: Any, right: Any, w: Any, increment: Any, bound: float,
+                    clip: Callable[[Any, float, float], Any]) -> tuple[Any, Any]:
+    """Return P_hat_r, P_hat_r+1 after one step of the adaptation law dP_hat/dt = gamma s Psi(s)
+    (written after Eq. (6) in the paper): each moves by `increment` = gamma s dt [rad/s^2] times
+    its Psi, then is projected onto [-bound, bound] by `clip` (min/max on floats, np.clip on
+    arrays)."""
+    return (clip(left + increment * (1.0 - w), -bound, bound),
+            clip(right + increment * w, -bound, bound))
+
+
+def clip_scalar(x: float, low: float, high: float) -> float:
+    """min(max(x, low), high): the projection of the scalar path."""
+    return min(max(x, low), high)

@@ -1,13 +1,16 @@
-"""The adaptive fuzzy sliding mode control law of Eqs. (3)-(7) of the paper (no ROS import).
+"""The adaptive fuzzy sliding mode control law of Eqs. (3), (4), (6) of the paper (no ROS import).
 
 For phi_ddot = f + h u + p, tracking phi_d:
 
     e = phi - phi_d,  s = e_dot + lambda e                                  (sliding variable)
-    p_hat = P_hat^T Psi(s)                                                  (TSK compensator, Eq. 7)
+    p_hat = P_hat^T Psi(s)                                                  (TSK output, Eq. (6))
     u_hat = h_hat^-1 (-f_hat - p_hat + phi_ddot_d - lambda e_dot)           (equivalent control)
-    K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat|               (gain, Eq. 6)
-    u = u_hat - K sat(s / boundary_layer)                                   (Eq. 3, sgn -> sat)
+    K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat|               (gain, Eq. (4))
+    u = u_hat - K sat(s / boundary_layer)                                   (Eq. (3), sgn -> sat)
     dP_hat/dt = adaptation_rate s Psi(s), each |P_hat_r| <= projection_bound  (adaptation law)
+
+The gain K makes the sliding condition 1/2 d(s^2)/dt <= -eta |s| hold (Eq. (5)); the sliding
+variable and the adaptation law are written inline in the paper, without numbers.
 
 and the command sent to the string actuator is delta_l = -u [m].
 
@@ -52,7 +55,7 @@ from pendulum_sim.model import (
 )
 
 from .estimation import VelocityObserver
-from .fuzzy import FuzzyPartition, validate_centres
+from .fuzzy import FuzzyPartition, adaptation_step, clip_scalar, tsk_output, validate_centres
 
 DEFAULT_CENTRES = (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
 
@@ -63,7 +66,7 @@ class AfsmcConfig:
 
     Attributes:
         surface_slope: lambda of s = e_dot + lambda e [1/s], > 0
-        reaching_rate: eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| [rad/s^2], > 0
+        reaching_rate: eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (Eq. (5)) [rad/s^2], > 0
         adaptation_rate: gamma of dP_hat/dt = gamma s Psi(s) [1/s], > 0 (the paper's gamma = 1)
         gain_margin: H, bound of h_hat/h in [1/H, H] [-], >= 1 (H = 1: h_hat = h)
         boundary_layer: thickness of the saturation sat(s / boundary_layer) [rad/s], > 0
@@ -185,7 +188,7 @@ def equivalent_control(f_hat: Any, p_hat: Any, phi_ddot_d: Any, error_rate: Any,
 
 
 def switching_gain(p_hat: Any, u_hat: Any, config: AfsmcConfig, h_hat: float) -> Any:
-    """Return K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat| [m] (Eq. 6)."""
+    """Return K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat| [m] (Eq. (4))."""
     H = config.gain_margin
     return (H / h_hat * (config.reaching_rate + abs(p_hat) + config.disturbance_bound
                          + config.uncertainty_bound)
@@ -273,7 +276,7 @@ class AfsmcController:
         P_hat = self.adaptive_vector
         if config.fuzzy_enabled:
             r, w = self.partition.bracket(s)
-            p_hat = (1.0 - w) * P_hat[r] + w * P_hat[r + 1]
+            p_hat = tsk_output(P_hat[r], P_hat[r + 1], w)
         else:
             p_hat = 0.0
         f_hat = drift(phi, phi_dot, t, self._coefficients, SCALAR_MATH)
@@ -285,10 +288,9 @@ class AfsmcController:
         delta_l = limit_output(-u, self.last_command, config)
         limited = delta_l != -u
         if config.fuzzy_enabled and not limited:
-            rate = config.adaptation_rate * s * config.control_period
-            bound = config.projection_bound
-            P_hat[r] = min(max(P_hat[r] + rate * (1.0 - w), -bound), bound)
-            P_hat[r + 1] = min(max(P_hat[r + 1] + rate * w, -bound), bound)
+            increment = config.adaptation_rate * s * config.control_period
+            P_hat[r], P_hat[r + 1] = adaptation_step(P_hat[r], P_hat[r + 1], w, increment,
+                                                     config.projection_bound, clip_scalar)
         self.last_command = delta_l
         return ControlOutput(t, delta_l, u, u_hat, gain, s, error, error_rate, f_hat, p_hat,
                              tuple(P_hat), -u, phi_dot, limited, True)
@@ -339,7 +341,7 @@ class BatchAfsmcController:
         if config.fuzzy_enabled:
             r, w = self.partition.bracket_batch(s)
             rows = self._rows
-            p_hat = (1.0 - w) * P_hat[rows, r] + w * P_hat[rows, r + 1]
+            p_hat = tsk_output(P_hat[rows, r], P_hat[rows, r + 1], w)
         else:
             p_hat = np.zeros(self.size)
         f_hat = drift(phi, phi_dot, t, self._coefficients, xp)
@@ -347,8 +349,7 @@ class BatchAfsmcController:
         gain = switching_gain(p_hat, u_hat, config, self.h_hat)
         u = u_hat - gain * np.clip(s / config.boundary_layer, -1.0, 1.0)
         if config.fuzzy_enabled:
-            rate = config.adaptation_rate * s * config.control_period
-            bound = config.projection_bound
-            P_hat[rows, r] = np.clip(P_hat[rows, r] + rate * (1.0 - w), -bound, bound)
-            P_hat[rows, r + 1] = np.clip(P_hat[rows, r + 1] + rate * w, -bound, bound)
+            increment = config.adaptation_rate * s * config.control_period
+            P_hat[rows, r], P_hat[rows, r + 1] = adaptation_step(
+                P_hat[rows, r], P_hat[rows, r + 1], w, increment, config.projection_bound, np.clip)
         return {"delta_l": -u, "u": u, "u_hat": u_hat, "gain": gain, "s": s, "p_hat": p_hat}

@@ -31,8 +31,8 @@ Topics (relative, in the node's namespace, /pendulum by default):
   error                       rad        e = phi - phi_d
   error_rate                  rad/s      e_dot = phi_dot - phi_dot_d
   s                           rad/s      sliding variable s = e_dot + lambda e
-  p_hat                       rad/s^2    TSK compensator output P_hat^T Psi(s)
-  gain                        m          switching gain K (Eq. 6)
+  p_hat                       rad/s^2    TSK output P_hat^T Psi(s) (Eq. 6)
+  gain                        m          switching gain K (Eq. 4)
   u_hat                       m          equivalent control
   u                           m          u = u_hat - K sat(s / boundary_layer)
   delta_l_raw                 m          -u before the output limits

@@ -30,7 +30,7 @@ first measurement until the run starts), so no sample of the run goes unrecorded
 without a controller starts no controller node: bringup then answers each sample with
 delta_l = 0 (the uncontrolled plant of `simulate`).
 
-Modes (DESIGN.md section 3): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
+Modes (docs/architecture.md): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
 the plant on its wall-clock timer (delta_l in a row is the controller's answer to that sample,
 or to t_k-d with a delayed sensor, which the plant applies from when it arrives), and bringup
 reports the command latency that the plant measured (publishing t_k -> receiving its command)

@@ -109,7 +109,7 @@ def test_output_limits_freeze_the_adaptation():
     assert all(p == 0.0 for p in controller.adaptive_vector)  # anti-windup: nothing integrated
 
 
-def test_law_matches_equations_3_and_6():
+def test_law_matches_equations_3_and_4():
     config = AfsmcConfig(gain_margin=1.5)
     controller = AfsmcController(config)
     t, phi, phi_dot, ref = 0.3, 0.4, -1.2, (0.35, -1.0, 2.0)

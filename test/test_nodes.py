@@ -1,8 +1,8 @@
 """Node-level tests of the ROS graph: each node alone, driven and observed by an rclpy probe.
 
 Each test starts its node(s) as separate processes in a ROS domain of its own (the `ros_env`
-fixture) and checks the topic contract of DESIGN.md section 3 against the offline core: the
-plant's states and the controller's commands are compared bit for bit with PendulumPlant and
+fixture) and checks the topic contract (afsmc_common/contract.py, docs/nodes.md) against the
+offline core: the plant's states and the controller's commands are compared bit for bit with PendulumPlant and
 AfsmcController fed the same inputs.
 """
 

@@ -48,7 +48,8 @@ def test_generic_orbit_is_tracked_and_the_adaptive_term_earns_its_place(tmp_path
     assert afsmc["control_energy"] == pytest.approx(sum(x * x for x in held) * 1e-3, rel=1e-9)
 
 
-# Eq. (1) with the table of DESIGN.md section 2, written out independently of the package.
+# Eq. (1) with the parameter table of de Paula, Savi & Pereira-Pinto (2006), written out
+# independently of the package.
 A, B, d, D, m, I, k = 1.6e-1, 6.0e-2, 4.8e-2, 9.5e-2, 1.47e-2, 1.738e-4, 2.47
 ZETA, MU, G, OMEGA = 2.368e-5, 1.272e-4, 9.81, 5.61
 

@@ -1,6 +1,7 @@
 # The paper's first case (Fig. 1): track the generic orbit phi_d = 2.3 sin(2 pi t) with the AFSMC,
-# under model uncertainty. The controller knows the nominal table of DESIGN.md; the true plant
-# differs from it, and a disturbance p(t) acts that the controller's model does not contain:
+# under model uncertainty. The controller knows the nominal table (PendulumParameters, the
+# model.* defaults of docs/nodes.md); the true plant differs from it, and a disturbance p(t)
+# acts that the controller's model does not contain:
 #   - viscous damping zeta +30 % and dry friction mu +30 % (the magnetic damper and the bearing
 #     are the least certain parts of the rig), lumped mass m +2 %;
 #   - p(t) = 2.0 + 0.5 sin(0.5 t) rad/s^2, a slowly varying torque (e.g. a spring preload
