@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from .model import ARRAY_MATH, SCALAR_MATH, MathBackend, ModelCoefficients
+from .model import ARRAY_MATH, SCALAR_MATH, MathBackend, ModelCoefficients, drift_function
 
 Integrator = Callable[..., tuple[Any, Any]]
 
@@ -25,15 +25,13 @@ def _make_rk4(xp: MathBackend) -> Integrator:
 
     def integrate(phi, phi_dot, t0, dt, substeps, u, c, p_terms):
         """Advance (phi, phi_dot) from t0 by `substeps` RK4 steps of dt [s] with u [m] held."""
-        h, damping, stiffness, friction, gravity, a2_plus_b2, two_ab, a_minus_b, omega = c
+        f = drift_function(c, xp)
         bias, amplitude, frequency, phase = p_terms
-        held = h * u + bias
+        held = c.input_gain * u + bias
 
         def acceleration(t, x, v):
-            # drift(x, v, t) + h u + p(t), term by term as in model.drift / disturbance_value
-            return (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
-                    - damping * v - stiffness * x - friction * sign(v) - gravity * sin(x)
-                    + held + amplitude * sin(frequency * t + phase))
+            # Eq. (2): f(x, v, t) + h u + p(t), p as in model.disturbance_value
+            return f(x, v, t) + held + amplitude * sin(frequency * t + phase)
 
         half = 0.5 * dt
         sixth = dt / 6.0

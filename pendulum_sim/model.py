@@ -170,23 +170,32 @@ class ModelCoefficients(NamedTuple):
         return cls(*_stack_columns([p.coefficients() for p in parameters]))
 
 
-def forcing(t: Any, c: ModelCoefficients, xp: MathBackend = SCALAR_MATH) -> Any:
-    """Return the string elongation of the motor, sqrt(a^2 + b^2 - 2ab cos(omega t)) - (a - b) [m]."""
-    return xp.sqrt(c.a2_plus_b2 - c.two_ab * xp.cos(c.omega * t)) - c.a_minus_b
+def drift_function(c: ModelCoefficients, xp: MathBackend = SCALAR_MATH) -> Callable[[Any, Any, Any], Any]:
+    """Return f(phi, phi_dot, t) of Eq. (2) [rad/s^2], the right-hand side of Eq. (1) with
+    u = 0 and p = 0, for the coefficients `c` (floats, or arrays of the batch path):
+
+    f = h (sqrt(a^2 + b^2 - 2ab cos wt) - (a - b)) - (zeta/I) phi_dot - (kd^2/2I) phi
+        - (mu/I) sgn(phi_dot) - (mgD/2I) sin(phi)
+
+    The one place Eq. (1) is written: the integrator's RK4 stages, the UPO section's tangent
+    integration, the controller's nominal model and `drift` call it. A closure over the
+    unpacked coefficients, since the RK4 loops call it four times per step.
+    """
+    h, damping, stiffness, friction, gravity, a2_plus_b2, two_ab, a_minus_b, omega = c
+    sin, cos, sqrt, sign = xp
+
+    def f(phi: Any, phi_dot: Any, t: Any) -> Any:
+        return (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
+                - damping * phi_dot - stiffness * phi - friction * sign(phi_dot) - gravity * sin(phi))
+
+    return f
 
 
 def drift(phi: Any, phi_dot: Any, t: Any, c: ModelCoefficients,
           xp: MathBackend = SCALAR_MATH) -> Any:
-    """Return f(phi_dot, phi, t) of Eq. (2) [rad/s^2]: phi_ddot with u = 0 and p = 0.
-
-    f = h (sqrt(a^2 + b^2 - 2ab cos wt) - (a - b)) - (zeta/I) phi_dot - (kd^2/2I) phi
-        - (mu/I) sgn(phi_dot) - (mgD/2I) sin(phi)
-    """
-    return (c.input_gain * forcing(t, c, xp)
-            - c.damping * phi_dot
-            - c.stiffness * phi
-            - c.friction * xp.sign(phi_dot)
-            - c.gravity * xp.sin(phi))
+    """Return f(phi_dot, phi, t) of Eq. (2) [rad/s^2]: phi_ddot with u = 0 and p = 0 (see
+    `drift_function`)."""
+    return drift_function(c, xp)(phi, phi_dot, t)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ from pendulum_sim.model import (
     ModelCoefficients,
     PendulumParameters,
     drift,
-    forcing,
     sgn,
 )
 from pendulum_sim.plant import BatchPendulumPlant, PendulumPlant, PlantConfig, Timing
@@ -33,7 +32,7 @@ def test_drift_at_rest_is_the_forcing_alone():
     # at phi = phi_dot = 0 only the motor term acts, and it vanishes at t = 0 (sqrt((a-b)^2) = a-b)
     assert drift(0.0, 0.0, 0.0, c) == pytest.approx(0.0, abs=1e-12)
     t = math.pi / p.omega  # motor half a turn on: elongation 2b
-    assert forcing(t, c) == pytest.approx(2 * p.b, rel=1e-12)
+    assert drift(0.0, 0.0, t, c) / c.input_gain == pytest.approx(2 * p.b, rel=1e-12)
     assert drift(0.0, 0.0, t, c) == pytest.approx(p.input_gain * 2 * p.b, rel=1e-12)
     assert p.input_gain == pytest.approx(341.08, rel=1e-4)
 

@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from pendulum_sim.integrator import integrate_batch, integrate_scalar
-from pendulum_sim.model import ModelCoefficients, PendulumParameters
+from pendulum_sim.model import ARRAY_MATH, ModelCoefficients, PendulumParameters, drift_function
 
 #: RK4 steps per forcing period by default: dt = T / 1120 = 1.0001e-3 s at omega = 5.61 rad/s
 DEFAULT_STEPS_PER_PERIOD = 1120
@@ -149,7 +149,7 @@ def integrate_tangent(phi: np.ndarray, phi_dot: np.ndarray, jacobian: np.ndarray
     linear interpolation) also applies S = diag(1, a+/a-) corrected to first order for where in
     the step it acts: M <- [S + (1 - theta) dt (A S - S A)] M, A the Jacobian at the crossing.
     """
-    h, damping, stiffness, friction, gravity, a2_plus_b2, two_ab, a_minus_b, omega = c
+    damping, stiffness, friction, gravity = c.damping, c.stiffness, c.friction, c.gravity
     phi = np.array(phi, dtype=float)
     phi_dot = np.array(phi_dot, dtype=float)
     m = np.array(jacobian, dtype=float)
@@ -158,11 +158,12 @@ def integrate_tangent(phi: np.ndarray, phi_dot: np.ndarray, jacobian: np.ndarray
     grazing = np.zeros(phi.shape, dtype=int)
     half = 0.5 * dt
     sixth = dt / 6.0
-    sin, cos, sqrt, sign = np.sin, np.cos, np.sqrt, np.sign
+    cos, sign = np.cos, np.sign
+
+    f = drift_function(c, ARRAY_MATH)
 
     def acceleration(t, x, v):
-        return (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
-                - damping * v - stiffness * x - friction * sign(v) - gravity * sin(x))
+        return f(x, v, t)
 
     for i in range(steps):
         t = t0 + i * dt
@@ -198,8 +199,7 @@ def integrate_tangent(phi: np.ndarray, phi_dot: np.ndarray, jacobian: np.ndarray
             theta = phi_dot[j] / (phi_dot[j] - new_phi_dot[j])
             t_c = t + theta * dt
             x_c = phi[j] + theta * (new_phi[j] - phi[j])
-            smooth = (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t_c)) - a_minus_b)
-                      - stiffness * x_c - gravity * sin(x_c))
+            smooth = f(x_c, np.zeros_like(x_c), t_c)  # f at phi_dot = 0: no damping, no friction
             before = smooth - friction * sign(phi_dot[j])
             after = smooth - friction * sign(new_phi_dot[j])
             transversal = before * after > 0.0
