@@ -20,6 +20,31 @@ from .model import ARRAY_MATH, SCALAR_MATH, MathBackend, ModelCoefficients, drif
 Integrator = Callable[..., tuple[Any, Any]]
 
 
+def rk4_step(phi: Any, phi_dot: Any, t: Any, dt: float,
+             acceleration: Callable[[Any, Any, Any], Any]) -> tuple[Any, Any, Any, Any, Any]:
+    """One classical RK4 step of dt [s] of phi_ddot = acceleration(t, phi, phi_dot) from t:
+    return (phi, phi_dot) at t + dt and the stage positions x2, x3, x4 (for a tangent map).
+
+    k1 = (v, a(t, x, v)), k2 = k(t + dt/2, x + dt/2 k1x, v + dt/2 k1v), k3 likewise from k2,
+    k4 = k(t + dt, x + dt k3x, v + dt k3v); x <- x + dt/6 (k1 + 2 k2 + 2 k3 + k4).
+    """
+    half = 0.5 * dt
+    tm = t + half
+    k1v = acceleration(t, phi, phi_dot)
+    x2 = phi + half * phi_dot
+    k2x = phi_dot + half * k1v
+    k2v = acceleration(tm, x2, k2x)
+    x3 = phi + half * k2x
+    k3x = phi_dot + half * k2v
+    k3v = acceleration(tm, x3, k3x)
+    x4 = phi + dt * k3x
+    k4x = phi_dot + dt * k3v
+    k4v = acceleration(t + dt, x4, k4x)
+    sixth = dt / 6.0
+    return (phi + sixth * (phi_dot + 2.0 * k2x + 2.0 * k3x + k4x),
+            phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v), x2, x3, x4)
+
+
 def _make_rk4(xp: MathBackend) -> Integrator:
     sin, cos, sqrt, sign = xp
 
@@ -33,21 +58,8 @@ def _make_rk4(xp: MathBackend) -> Integrator:
             # Eq. (2): f(x, v, t) + h u + p(t), p as in model.disturbance_value
             return f(x, v, t) + held + amplitude * sin(frequency * t + phase)
 
-        half = 0.5 * dt
-        sixth = dt / 6.0
         for i in range(substeps):
-            t = t0 + i * dt
-            tm = t + half
-            k1x = phi_dot
-            k1v = acceleration(t, phi, phi_dot)
-            k2x = phi_dot + half * k1v
-            k2v = acceleration(tm, phi + half * k1x, k2x)
-            k3x = phi_dot + half * k2v
-            k3v = acceleration(tm, phi + half * k2x, k3x)
-            k4x = phi_dot + dt * k3v
-            k4v = acceleration(t + dt, phi + dt * k3x, k4x)
-            phi = phi + sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-            phi_dot = phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+            phi, phi_dot, _, _, _ = rk4_step(phi, phi_dot, t0 + i * dt, dt, acceleration)
         return phi, phi_dot
 
     return integrate

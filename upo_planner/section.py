@@ -32,7 +32,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from pendulum_sim.integrator import integrate_batch, integrate_scalar
+from pendulum_sim.integrator import integrate_batch, integrate_scalar, rk4_step
 from pendulum_sim.model import ARRAY_MATH, ModelCoefficients, PendulumParameters, drift_function
 
 #: RK4 steps per forcing period by default: dt = T / 1120 = 1.0001e-3 s at omega = 5.61 rad/s
@@ -167,20 +167,7 @@ def integrate_tangent(phi: np.ndarray, phi_dot: np.ndarray, jacobian: np.ndarray
 
     for i in range(steps):
         t = t0 + i * dt
-        tm = t + half
-        k1x = phi_dot
-        k1v = acceleration(t, phi, phi_dot)
-        x2 = phi + half * k1x
-        k2x = phi_dot + half * k1v
-        k2v = acceleration(tm, x2, k2x)
-        x3 = phi + half * k2x
-        k3x = phi_dot + half * k2v
-        k3v = acceleration(tm, x3, k3x)
-        x4 = phi + dt * k3x
-        k4x = phi_dot + dt * k3v
-        k4v = acceleration(t + dt, x4, k4x)
-        new_phi = phi + sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-        new_phi_dot = phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        new_phi, new_phi_dot, x2, x3, x4 = rk4_step(phi, phi_dot, t, dt, acceleration)
 
         d1x = dv
         d1v = (-stiffness - gravity * cos(phi))[:, None] * dx - damping * dv
