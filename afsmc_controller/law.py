@@ -39,7 +39,7 @@ The defaults that the paper leaves open, and why:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, NamedTuple
 
@@ -195,9 +195,10 @@ def switching_gain(p_hat: Any, u_hat: Any, config: AfsmcConfig, h_hat: float) ->
             + (H - 1.0) * abs(u_hat))
 
 
-def saturation(x: float) -> float:
-    """Return sat(x) = x for |x| <= 1, sgn(x) beyond: the smooth stand-in for sgn(s)."""
-    return min(max(x, -1.0), 1.0)
+def saturation(x: Any, clip: Callable[[Any, float, float], Any] = clip_scalar) -> Any:
+    """Return sat(x) = x for |x| <= 1, sgn(x) beyond: the smooth stand-in for sgn(s) of Eq. (3)
+    (`clip`: min/max on floats, np.clip on the batch path's arrays)."""
+    return clip(x, -1.0, 1.0)
 
 
 class AfsmcController:
@@ -347,7 +348,7 @@ class BatchAfsmcController:
         f_hat = drift(phi, phi_dot, t, self._coefficients, xp)
         u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, config.surface_slope, self.h_hat)
         gain = switching_gain(p_hat, u_hat, config, self.h_hat)
-        u = u_hat - gain * np.clip(s / config.boundary_layer, -1.0, 1.0)
+        u = u_hat - gain * saturation(s / config.boundary_layer, np.clip)
         if config.fuzzy_enabled:
             increment = config.adaptation_rate * s * config.control_period
             P_hat[rows, r], P_hat[rows, r + 1] = adaptation_step(
