@@ -83,14 +83,23 @@ class BagRun:
         return float(np.median(steps)) / 1e9 if steps.size else math.nan
 
 
-def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
-    """Read the run in the finished bag `path` (topics under `namespace`)."""
-    path = check_file(path)
-    states: dict[int, tuple[float, float]] = {}
-    true_states: dict[int, tuple[float, float]] = {}
-    commands: dict[int, float] = {}
-    controller: dict[int, dict[str, float]] = {}
-    metadata: dict[str, dict[str, str]] = {}
+@dataclass
+class _Messages:
+    """A bag's JointState topics by header stamp, and its metadata records."""
+
+    states: dict[int, tuple[float, float]] = field(default_factory=dict)
+    true_states: dict[int, tuple[float, float]] = field(default_factory=dict)
+    commands: dict[int, float] = field(default_factory=dict)
+    controller: dict[int, dict[str, float]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+
+def _read_messages(path: Path, namespace: str) -> _Messages:
+    """Read the bag's joint_states, true_state, command and controller_state under
+    `namespace` (BagError naming the file if it cannot be read)."""
+    read = _Messages()
+    states, true_states, commands, controller = read.states, read.true_states, read.commands, read.controller
+    metadata = read.metadata
     topics = {f"{namespace}/joint_states", f"{namespace}/true_state", f"{namespace}/command",
               f"{namespace}/controller_state"}
     try:
@@ -118,6 +127,15 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
     except Exception as error:  # noqa: BLE001 - the mcap library raises many kinds
         raise BagError(f"{path}: cannot read the bag ({type(error).__name__}: {error}); "
                        "if it was cut short, run `recover` on it first") from None
+    return read
+
+
+def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
+    """Read the run in the finished bag `path` (topics under `namespace`)."""
+    path = check_file(path)
+    read = _read_messages(path, namespace)
+    states, true_states, commands, controller = read.states, read.true_states, read.commands, read.controller
+    metadata = read.metadata
     if not states:
         raise BagError(f"{path}: no {namespace}/joint_states messages")
     stamps = np.array(sorted(states), dtype=np.int64)

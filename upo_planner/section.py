@@ -149,17 +149,12 @@ def integrate_tangent(phi: np.ndarray, phi_dot: np.ndarray, jacobian: np.ndarray
     linear interpolation) also applies S = diag(1, a+/a-) corrected to first order for where in
     the step it acts: M <- [S + (1 - theta) dt (A S - S A)] M, A the Jacobian at the crossing.
     """
-    damping, stiffness, friction, gravity = c.damping, c.stiffness, c.friction, c.gravity
     phi = np.array(phi, dtype=float)
     phi_dot = np.array(phi_dot, dtype=float)
     m = np.array(jacobian, dtype=float)
     dx, dv = m[:, 0, :].copy(), m[:, 1, :].copy()  # rows of M: d phi / d x0, d phi_dot / d x0
     crossings = np.zeros(phi.shape, dtype=int)
     grazing = np.zeros(phi.shape, dtype=int)
-    half = 0.5 * dt
-    sixth = dt / 6.0
-    cos, sign = np.cos, np.sign
-
     f = drift_function(c, ARRAY_MATH)
 
     def acceleration(t, x, v):
@@ -168,41 +163,60 @@ def integrate_tangent(phi: np.ndarray, phi_dot: np.ndarray, jacobian: np.ndarray
     for i in range(steps):
         t = t0 + i * dt
         new_phi, new_phi_dot, x2, x3, x4 = rk4_step(phi, phi_dot, t, dt, acceleration)
-
-        d1x = dv
-        d1v = (-stiffness - gravity * cos(phi))[:, None] * dx - damping * dv
-        d2x = dv + half * d1v
-        d2v = (-stiffness - gravity * cos(x2))[:, None] * (dx + half * d1x) - damping * d2x
-        d3x = dv + half * d2v
-        d3v = (-stiffness - gravity * cos(x3))[:, None] * (dx + half * d2x) - damping * d3x
-        d4x = dv + dt * d3v
-        d4v = (-stiffness - gravity * cos(x4))[:, None] * (dx + dt * d3x) - damping * d4x
-        dx = dx + sixth * (d1x + 2.0 * d2x + 2.0 * d3x + d4x)
-        dv = dv + sixth * (d1v + 2.0 * d2v + 2.0 * d3v + d4v)
-
-        crossed = sign(phi_dot) * sign(new_phi_dot) < 0.0
+        dx, dv = _tangent_step(dx, dv, (phi, x2, x3, x4), dt, c)
+        crossed = np.sign(phi_dot) * np.sign(new_phi_dot) < 0.0
         if saltation and np.any(crossed):
             j = np.nonzero(crossed)[0]
-            theta = phi_dot[j] / (phi_dot[j] - new_phi_dot[j])
-            t_c = t + theta * dt
-            x_c = phi[j] + theta * (new_phi[j] - phi[j])
-            smooth = f(x_c, np.zeros_like(x_c), t_c)  # f at phi_dot = 0: no damping, no friction
-            before = smooth - friction * sign(phi_dot[j])
-            after = smooth - friction * sign(new_phi_dot[j])
-            transversal = before * after > 0.0
-            grazing[j[~transversal]] += 1
-            ratio = np.where(transversal, after / np.where(before == 0.0, 1.0, before), 1.0)
-            a_x = -stiffness - gravity * cos(x_c)
-            lag = ((1.0 - theta) * dt)[:, None]
-            sx, sv = dx[j], dv[j]
-            dx[j] = sx + lag * (ratio - 1.0)[:, None] * sv
-            dv[j] = ratio[:, None] * sv + lag * (a_x * (1.0 - ratio))[:, None] * sx
+            grazed = _saltation(dx, dv, j, phi, phi_dot, new_phi, new_phi_dot, t, dt, c, f)
+            grazing[j[grazed]] += 1
             crossings[j] += 1
         elif np.any(crossed):
             crossings[crossed] += 1
         phi, phi_dot = new_phi, new_phi_dot
     m = np.stack([dx, dv], axis=1)
     return TangentResult(phi, phi_dot, m, crossings, grazing)
+
+
+def _tangent_step(dx: np.ndarray, dv: np.ndarray, stages: tuple[np.ndarray, ...], dt: float,
+                  c: ModelCoefficients) -> tuple[np.ndarray, np.ndarray]:
+    """The rows (d phi, d phi_dot) of the tangent map after one RK4 step whose stage positions
+    are `stages` = (x1, x2, x3, x4), sgn frozen (see integrate_tangent)."""
+    half, sixth = 0.5 * dt, dt / 6.0
+    damping, stiffness, gravity, cos = c.damping, c.stiffness, c.gravity, np.cos
+    x1, x2, x3, x4 = stages
+    d1x = dv
+    d1v = (-stiffness - gravity * cos(x1))[:, None] * dx - damping * dv
+    d2x = dv + half * d1v
+    d2v = (-stiffness - gravity * cos(x2))[:, None] * (dx + half * d1x) - damping * d2x
+    d3x = dv + half * d2v
+    d3v = (-stiffness - gravity * cos(x3))[:, None] * (dx + half * d2x) - damping * d3x
+    d4x = dv + dt * d3v
+    d4v = (-stiffness - gravity * cos(x4))[:, None] * (dx + dt * d3x) - damping * d4x
+    return (dx + sixth * (d1x + 2.0 * d2x + 2.0 * d3x + d4x),
+            dv + sixth * (d1v + 2.0 * d2v + 2.0 * d3v + d4v))
+
+
+def _saltation(dx: np.ndarray, dv: np.ndarray, j: np.ndarray, phi: np.ndarray, phi_dot: np.ndarray,
+               new_phi: np.ndarray, new_phi_dot: np.ndarray, t: float, dt: float,
+               c: ModelCoefficients, f) -> np.ndarray:
+    """Apply the saltation of the friction switch to the rows j of the tangent map (in place),
+    for states whose phi_dot changed sign over the step; return which of them grazed (phi_ddot
+    of one sign on both sides: no jump applied)."""
+    sign = np.sign
+    theta = phi_dot[j] / (phi_dot[j] - new_phi_dot[j])
+    t_c = t + theta * dt
+    x_c = phi[j] + theta * (new_phi[j] - phi[j])
+    smooth = f(x_c, np.zeros_like(x_c), t_c)  # f at phi_dot = 0: no damping, no friction
+    before = smooth - c.friction * sign(phi_dot[j])
+    after = smooth - c.friction * sign(new_phi_dot[j])
+    transversal = before * after > 0.0
+    ratio = np.where(transversal, after / np.where(before == 0.0, 1.0, before), 1.0)
+    a_x = -c.stiffness - c.gravity * np.cos(x_c)
+    lag = ((1.0 - theta) * dt)[:, None]
+    sx, sv = dx[j], dv[j]
+    dx[j] = sx + lag * (ratio - 1.0)[:, None] * sv
+    dv[j] = ratio[:, None] * sv + lag * (a_x * (1.0 - ratio))[:, None] * sx
+    return ~transversal
 
 
 def section_jacobian(section: StroboscopicSection, states: np.ndarray, periods: np.ndarray | int,
