@@ -25,7 +25,7 @@ import json
 import math
 import sys
 from bisect import bisect_right
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -92,20 +92,31 @@ def _parameter_value(text: str):
         return text
 
 
-def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
-    """Replay the bag at `path` through a fresh controller (see the module docstring)."""
-    path = check_file(path)
+@dataclass
+class _Recorded:
+    """What a replay reads from a bag: the measurements with their arrival (log) times, the
+    commands and the reference the controller recorded by stamp, the windows in log-time order."""
+
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    measurements: list[tuple[int, float, float | None]] = field(default_factory=list)
+    arrivals: list[int] = field(default_factory=list)
+    commands: dict[int, float] = field(default_factory=dict)
+    recorded_reference: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    windows: list[tuple[int, ReferenceWindow]] = field(default_factory=list)
+
+
+def _read_for_replay(path: Path, namespace: str) -> _Recorded:
+    """Read the topics of TOPIC_TYPES under `namespace`; BagError naming the file when it
+    cannot be read or a topic holds another type."""
     topics = [f"{namespace}/{name}" for name in TOPIC_TYPES]
     expected = {f"{namespace}/{name}": type_name for name, type_name in TOPIC_TYPES.items()}
-    recorded_reference: dict[int, tuple[float, float, float]] = {}
-    measurements: list[tuple[int, float, float | None]] = []
-    commands: dict[int, float] = {}
-    windows: list[tuple[int, ReferenceWindow]] = []  # (log time, window), in log-time order
-    arrivals: list[int] = []  # log time of each measurement
+    read = _Recorded()
+    measurements, arrivals, commands = read.measurements, read.arrivals, read.commands
+    recorded_reference, windows = read.recorded_reference, read.windows
     try:
         with path.open("rb") as stream:
             reader = make_reader(stream)
-            metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+            read.metadata.update({record.name: dict(record.metadata) for record in reader.iter_metadata()})
             for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                 type_name = schema.name if schema is not None else "no schema"
                 if type_name != expected[channel.topic]:
@@ -131,22 +142,30 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
         raise BagError(f"{path}: cannot read it for a replay: {error}") from None
     if not commands:
         raise BagError(f"{path}: no commands recorded on {topics[1]}")
+    return read
+
+
+def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
+    """Replay the bag at `path` through a fresh controller (see the module docstring)."""
+    path = check_file(path)
+    read = _read_for_replay(path, namespace)
+    metadata, commands, windows = read.metadata, read.commands, read.windows
     config, nominal = controller_from_metadata(metadata, namespace)
     controller = AfsmcController(config, nominal)
     window_times = [log_time for log_time, _ in windows]
     stamps, recorded, replayed = [], [], []
     unanswered = from_controller_state = 0
     last_stamp = None
-    for (stamp, phi, phi_dot), arrival in zip(measurements, arrivals):
+    for (stamp, phi, phi_dot), arrival in zip(read.measurements, read.arrivals):
         if last_stamp is not None and stamp <= last_stamp:
             continue  # the node answers each stamp once
         window = _covering_window(windows, window_times, arrival, stamp)
         if window is not None:
             reference = window.sample(stamp)
-        elif all(math.isfinite(x) for x in recorded_reference.get(stamp, (math.nan,))):
+        elif all(math.isfinite(x) for x in read.recorded_reference.get(stamp, (math.nan,))):
             # the bag lacks the window (a recorder that met the reference node late): the
             # reference as the controller recorded it for this stamp
-            reference = recorded_reference[stamp]
+            reference = read.recorded_reference[stamp]
             from_controller_state += 1
         else:
             unanswered += 1
