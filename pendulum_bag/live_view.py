@@ -28,6 +28,7 @@ counters.
 from __future__ import annotations
 
 import argparse
+import copy
 import logging
 from collections.abc import Mapping, Sequence
 
@@ -189,6 +190,22 @@ def start_from_options(options: argparse.Namespace) -> LiveView | None:
 
 # --- the Foxglove layout of docs/live_view.md --------------------------------------------------
 
+#: where the panels of foxglove_layout sit: phase portrait over tracking error on the left,
+#: command and sliding variable over the counters and the raw controller_state on the right
+_ARRANGEMENT = {
+    "direction": "row",
+    "first": {"direction": "column", "first": "Plot!phase_portrait",
+              "second": "Plot!tracking_error", "splitPercentage": 60},
+    "second": {"direction": "column",
+               "first": {"direction": "column", "first": "Plot!delta_l",
+                         "second": "Plot!sliding_variable"},
+               "second": {"direction": "row", "first": "Plot!counters",
+                          "second": "RawMessages!controller_state"},
+               "splitPercentage": 65},
+    "splitPercentage": 45,
+}
+
+
 def foxglove_layout(namespace: str = "/pendulum", signals: Sequence[str] | None = None,
                     window: float = 10.0) -> dict:
     """Return the Foxglove layout (the JSON that Foxglove's "Import from file" reads) of a run
@@ -236,20 +253,8 @@ def foxglove_layout(namespace: str = "/pendulum", signals: Sequence[str] | None 
                                          "diffMethod": "custom", "diffTopicPath": "",
                                          "showFullMessageForDiff": False, "expansion": "all"},
     }
-    layout = {
-        "direction": "row",
-        "first": {"direction": "column", "first": "Plot!phase_portrait",
-                  "second": "Plot!tracking_error", "splitPercentage": 60},
-        "second": {"direction": "column",
-                   "first": {"direction": "column", "first": "Plot!delta_l",
-                             "second": "Plot!sliding_variable"},
-                   "second": {"direction": "row", "first": "Plot!counters",
-                              "second": "RawMessages!controller_state"},
-                   "splitPercentage": 65},
-        "splitPercentage": 45,
-    }
     return {"configById": config, "globalVariables": {}, "userNodes": {}, "linkedGlobalVariables": [],
-            "playbackConfig": {"speed": 1}, "layout": layout}
+            "playbackConfig": {"speed": 1}, "layout": copy.deepcopy(_ARRANGEMENT)}
 
 
 def main(argv: list[str] | None = None) -> int:
