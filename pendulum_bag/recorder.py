@@ -323,7 +323,9 @@ def main(args: list[str] | None = None) -> int:
         return _record(options, argv, stop)
 
 
-def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> int:
+def _open_bag(options: argparse.Namespace) -> tuple[Ros2McapWriter | live_view.ServedBag, dict] | int:
+    """Check the options, start the live view if asked, open the bag: (writer, the metadata
+    file's records), or the exit status after a one-line error (2 bad input, 1 write error)."""
     try:
         if not options.chunk_interval > 0.0 or not options.discovery_period > 0.0:
             raise ValueError("--chunk-interval and --discovery-period must be > 0 s")
@@ -348,6 +350,14 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
     if live is not None:  # the bag's topics and messages also go to the live view
         writer = live_view.ServedBag(writer, live)
         print(f"recorder: serving the live view on {live.url}", file=sys.stderr, flush=True)
+    return writer, records
+
+
+def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> int:
+    opened = _open_bag(options)
+    if isinstance(opened, int):
+        return opened
+    writer, records = opened
     counts: dict[str, int] = {}
     node = None
     try:
