@@ -1,13 +1,16 @@
-"""The adaptive fuzzy sliding mode control law of Eqs. (3)-(7) of the paper (no ROS import).
+"""The adaptive fuzzy sliding mode control law of Eqs. (3), (4), (6) of the paper (no ROS import).
 
 For phi_ddot = f + h u + p, tracking phi_d:
 
     e = phi - phi_d,  s = e_dot + lambda e                                  (sliding variable)
-    p_hat = P_hat^T Psi(s)                                                  (TSK compensator, Eq. 7)
+    p_hat = P_hat^T Psi(s)                                                  (TSK output, Eq. (6))
     u_hat = h_hat^-1 (-f_hat - p_hat + phi_ddot_d - lambda e_dot)           (equivalent control)
-    K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat|               (gain, Eq. 6)
-    u = u_hat - K sat(s / boundary_layer)                                   (Eq. 3, sgn -> sat)
+    K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat|               (gain, Eq. (4))
+    u = u_hat - K sat(s / boundary_layer)                                   (Eq. (3), sgn -> sat)
     dP_hat/dt = adaptation_rate s Psi(s), each |P_hat_r| <= projection_bound  (adaptation law)
+
+The gain K makes the sliding condition 1/2 d(s^2)/dt <= -eta |s| hold (Eq. (5)); the sliding
+variable and the adaptation law are written inline in the paper, without numbers.
 
 and the command sent to the string actuator is delta_l = -u [m].
 
@@ -36,7 +39,7 @@ The defaults that the paper leaves open, and why:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from types import SimpleNamespace
 from typing import Any, NamedTuple
@@ -53,7 +56,7 @@ from pendulum_sim.model import (
 )
 
 from .estimation import VelocityObserver
-from .fuzzy import FuzzyPartition, validate_centres
+from .fuzzy import FuzzyPartition, adaptation_step, clip_scalar, tsk_output, validate_centres
 
 DEFAULT_CENTRES = (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
 
@@ -64,7 +67,7 @@ class AfsmcConfig:
 
     Attributes:
         surface_slope: lambda of s = e_dot + lambda e [1/s], > 0
-        reaching_rate: eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| [rad/s^2], > 0
+        reaching_rate: eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (Eq. (5)) [rad/s^2], > 0
         adaptation_rate: gamma of dP_hat/dt = gamma s Psi(s) [1/s], > 0 (the paper's gamma = 1)
         gain_margin: H, bound of h_hat/h in [1/H, H] [-], >= 1 (H = 1: h_hat = h)
         boundary_layer: thickness of the saturation sat(s / boundary_layer) [rad/s], > 0
@@ -209,16 +212,17 @@ def equivalent_control(f_hat: Any, p_hat: Any, phi_ddot_d: Any, error_rate: Any,
 
 
 def switching_gain(p_hat: Any, u_hat: Any, config: AfsmcConfig, h_hat: float) -> Any:
-    """Return K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat| [m] (Eq. 6)."""
+    """Return K = H h_hat^-1 (eta + |p_hat| + P + F) + (H - 1) |u_hat| [m] (Eq. (4))."""
     H = config.gain_margin
     return (H / h_hat * (config.reaching_rate + abs(p_hat) + config.disturbance_bound
                          + config.uncertainty_bound)
             + (H - 1.0) * abs(u_hat))
 
 
-def saturation(x: float) -> float:
-    """Return sat(x) = x for |x| <= 1, sgn(x) beyond: the smooth stand-in for sgn(s)."""
-    return min(max(x, -1.0), 1.0)
+def saturation(x: Any, clip: Callable[[Any, float, float], Any] = clip_scalar) -> Any:
+    """Return sat(x) = x for |x| <= 1, sgn(x) beyond: the smooth stand-in for sgn(s) of Eq. (3)
+    (`clip`: min/max on floats, np.clip on the batch path's arrays)."""
+    return clip(x, -1.0, 1.0)
 
 
 class AfsmcController:
@@ -297,7 +301,7 @@ class AfsmcController:
         P_hat = self.adaptive_vector
         if config.fuzzy_enabled:
             r, w = self.partition.bracket(s)
-            p_hat = (1.0 - w) * P_hat[r] + w * P_hat[r + 1]
+            p_hat = tsk_output(P_hat[r], P_hat[r + 1], w)
         else:
             p_hat = 0.0
         f_hat = drift(phi, phi_dot, t, self._coefficients, SCALAR_MATH)
@@ -309,10 +313,9 @@ class AfsmcController:
         delta_l = limit_output(-u, self.last_command, config)
         limited = delta_l != -u
         if config.fuzzy_enabled and not limited:
-            rate = config.adaptation_rate * s * config.control_period
-            bound = config.projection_bound
-            P_hat[r] = min(max(P_hat[r] + rate * (1.0 - w), -bound), bound)
-            P_hat[r + 1] = min(max(P_hat[r + 1] + rate * w, -bound), bound)
+            increment = config.adaptation_rate * s * config.control_period
+            P_hat[r], P_hat[r + 1] = adaptation_step(P_hat[r], P_hat[r + 1], w, increment,
+                                                     config.projection_bound, clip_scalar)
         self.last_command = delta_l
         return ControlOutput(t, delta_l, u, u_hat, gain, s, error, error_rate, f_hat, p_hat,
                              tuple(P_hat), -u, phi_dot, limited, True)
@@ -395,14 +398,14 @@ class BatchAfsmcController:
                 p_hat = np.zeros(self.size)
             else:
                 r, w = self.partition.bracket_batch(s)
-                p_hat = (1.0 - w) * P_hat[rows, r] + w * P_hat[rows, r + 1]
+                p_hat = tsk_output(P_hat[rows, r], P_hat[rows, r + 1], w)
                 if fuzzy is not True:
                     p_hat = np.where(fuzzy, p_hat, 0.0)
             f_hat = drift(phi, phi_dot, t, self._coefficients, xp)
             u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, settings.surface_slope,
                                        self.h_hat)
             gain = switching_gain(p_hat, u_hat, settings, self.h_hat)
-            u = u_hat - gain * np.clip(s / settings.boundary_layer, -1.0, 1.0)
+            u = u_hat - gain * saturation(s / settings.boundary_layer, np.clip)
             accepted = inputs_finite & np.isfinite(s + u)
             delta_l = np.where(accepted, limit_output_batch(-u, self.last_command, settings,
                                                             self.config.control_period),
@@ -412,11 +415,12 @@ class BatchAfsmcController:
             adapt = accepted & ~limited
             if fuzzy is not True:
                 adapt &= fuzzy
-            rate = settings.adaptation_rate * s * self.config.control_period
-            bound = settings.projection_bound
+            increment = settings.adaptation_rate * s * self.config.control_period
             low, high = P_hat[rows, r], P_hat[rows, r + 1]
-            P_hat[rows, r] = np.where(adapt, np.clip(low + rate * (1.0 - w), -bound, bound), low)
-            P_hat[rows, r + 1] = np.where(adapt, np.clip(high + rate * w, -bound, bound), high)
+            new_low, new_high = adaptation_step(low, high, w, increment, settings.projection_bound,
+                                                np.clip)
+            P_hat[rows, r] = np.where(adapt, new_low, low)
+            P_hat[rows, r + 1] = np.where(adapt, new_high, high)
         self.rejected += ~accepted
         self.last_command = delta_l
         if not accepted.all():

@@ -33,8 +33,8 @@ sys.path.insert(0, str(ROOT))
 
 from pendulum_ensemble.batch import run_members  # noqa: E402
 from pendulum_ensemble.study import EnsembleSpec, GridAxis, member_spec  # noqa: E402
-from pendulum_sim.closed_loop import simulate  # noqa: E402
-from pendulum_sim.scenario import load_scenario, scenario_from_mapping  # noqa: E402
+from pendulum_experiment.closed_loop import simulate  # noqa: E402
+from pendulum_experiment.scenario import load_scenario, scenario_from_mapping  # noqa: E402
 
 
 def grid_arguments(side: int) -> list[str]:

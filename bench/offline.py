@@ -11,7 +11,7 @@
    its fuzzy term at 1 kHz, the generic orbit: the arithmetic of bench/core.py's bare loop),
    compiled here with gcc -O2, and the ratio C / simulate (1 would be the machine's floor).
 3. The CDR fast path against rclpy: one reference window of 2001 points (2 s at 1 kHz) encoded
-   by `cdr.encode_window`, by `cdr.window_rows` (many windows at once, per window), and by
+   by `codec.encode_window`, by `codec.window_rows` (many windows at once, per window), and by
    rclpy (building the JointTrajectory message, then `serialize_message`).
 
 Targets (issue of the offline path): simulate at most 40 ms per simulated second.
@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from core import CONFIG, DISTURBANCE, NOMINAL, PLANT  # noqa: E402
 
-from pendulum_sim import cdr  # noqa: E402
+from afsmc_common import codec  # noqa: E402
 
 C_LOOP = r"""
 #include <math.h>
@@ -135,16 +135,16 @@ def c_loop_seconds(binary: Path, steps: int) -> float:
 def simulate_seconds(duration: float, out: Path) -> float:
     """Wall time [s] of the `simulate` command for `duration` simulated seconds, with its bag."""
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "pendulum_sim.simulate_cli", "--scenario", "generic_orbit",
+    subprocess.run([sys.executable, "-m", "pendulum_experiment.simulate_cli", "--scenario", "generic_orbit",
                     "--duration", str(duration), "--out", str(out), "--quiet"], check=True, cwd=ROOT)
     return time.perf_counter() - start
 
 
 def in_process_seconds(duration: float, out: Path) -> tuple[float, float]:
     """(closed loop, bag) wall time [s] of a generic_orbit run of `duration` s in this process."""
-    from pendulum_bag.offline import write_offline_run
-    from pendulum_sim.closed_loop import simulate
-    from pendulum_sim.scenario import load_scenario
+    from pendulum_experiment.offline_bag import write_offline_run
+    from pendulum_experiment.closed_loop import simulate
+    from pendulum_experiment.scenario import load_scenario
 
     scenario = load_scenario("generic_orbit")
     start = time.perf_counter()
@@ -155,7 +155,7 @@ def in_process_seconds(duration: float, out: Path) -> tuple[float, float]:
 
 
 def window_encodings(repeats: int) -> dict[str, float]:
-    """Median seconds to encode one 2001-point window: cdr.encode_window, cdr.window_rows per
+    """Median seconds to encode one 2001-point window: codec.encode_window, codec.window_rows per
     window (50 at once), rclpy message building and serialize_message."""
     from rclpy.serialization import serialize_message
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -171,10 +171,10 @@ def window_encodings(repeats: int) -> dict[str, float]:
                                        "rclpy serialize": []}
     for _ in range(repeats):
         start = time.perf_counter()
-        fast = cdr.encode_window(0, "pendulum", offsets, *lists)
+        fast = codec.encode_window(0, "pendulum", offsets, *lists)
         samples["encode_window"].append(time.perf_counter() - start)
         start = time.perf_counter()
-        rows = cdr.window_rows(np.zeros(batch, dtype=np.int64), "pendulum", offsets,
+        rows = codec.window_rows(np.zeros(batch, dtype=np.int64), "pendulum", offsets,
                                *(np.tile(column, (batch, 1)) for column in (phi, phi_dot, phi_ddot)))
         samples["window_rows"].append((time.perf_counter() - start) / batch)
         start = time.perf_counter()
@@ -193,7 +193,7 @@ def window_encodings(repeats: int) -> dict[str, float]:
         start = time.perf_counter()
         serialized = serialize_message(message)
         samples["rclpy serialize"].append(time.perf_counter() - start)
-    decoded = cdr.decode_window(serialized)  # rclpy's padding is not zeroed: compare values
+    decoded = codec.decode_window(serialized)  # rclpy's padding is not zeroed: compare values
     assert rows[0].tobytes() == fast and decoded.phi == tuple(lists[0]), "the encoders disagree"
     return {name: statistics.median(values) for name, values in samples.items()}
 

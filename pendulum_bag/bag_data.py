@@ -7,7 +7,7 @@ information of the metadata records. A simulated run with a sensor model also ho
 state (true_state): phi and phi_dot are then the true state at each measurement's own stamp,
 the measurement kept as `measured_phi` / `measured_phi_dot`. A rig's angle-only bag has no rate:
 phi_dot is then the controller's estimate, error_rate + phi_dot_ref at that stamp. Messages are
-decoded with rclpy's deserialize_message (no graph is needed); samples are joined by header
+decoded with afsmc_common.codec.decode_joint_state (no ROS needed); samples are joined by header
 stamp, so the arrays line up even when the recorder received the topics in a different order.
 """
 
@@ -19,14 +19,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 from mcap.reader import make_reader
 
-from pendulum_sim.plant import time_from_nanoseconds
+from afsmc_common import contract
+from afsmc_common.codec import decode_joint_state
+from afsmc_common.stamps import time_from_nanoseconds
 
 from .bag_reader import BagError, check_file
 
-NAMESPACE = "/pendulum"
+NAMESPACE = "/" + contract.NAMESPACE
 
 
 @dataclass
@@ -81,42 +82,24 @@ class BagRun:
         steps = np.diff(self.stamps_ns)
         return float(np.median(steps)) / 1e9 if steps.size else math.nan
 
-    def scenario(self):
-        """The scenario stored in the bag (simulate's `scenario` record), or None."""
-        text = self.metadata.get("scenario", {}).get("yaml")
-        if not text:
-            return None
-        from pendulum_sim.scenario import ScenarioError, scenario_from_mapping
 
-        try:
-            return scenario_from_mapping(yaml.safe_load(text), name=self.metadata["scenario"].get("name", ""))
-        except (ScenarioError, yaml.YAMLError):
-            return None
+@dataclass
+class _Messages:
+    """A bag's JointState topics by header stamp, and its metadata records."""
 
-    def steady_window(self) -> tuple[float, float]:
-        """The scenario's steady window, else the second half of the run."""
-        scenario = self.scenario()
-        if scenario is not None:
-            return scenario.window(self.duration)
-        start = float(self.t[0]) if len(self.t) else 0.0
-        return (start + 0.5 * self.duration, start + self.duration)
+    states: dict[int, tuple[float, float]] = field(default_factory=dict)
+    true_states: dict[int, tuple[float, float]] = field(default_factory=dict)
+    commands: dict[int, float] = field(default_factory=dict)
+    controller: dict[int, dict[str, float]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
-def _stamp(message) -> int:
-    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-
-
-def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
-    """Read the run in the finished bag `path` (topics under `namespace`)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
-    path = check_file(path)
-    states: dict[int, tuple[float, float]] = {}
-    true_states: dict[int, tuple[float, float]] = {}
-    commands: dict[int, float] = {}
-    controller: dict[int, dict[str, float]] = {}
-    metadata: dict[str, dict[str, str]] = {}
+def _read_messages(path: Path, namespace: str) -> _Messages:
+    """Read the bag's joint_states, true_state, command and controller_state under
+    `namespace` (BagError naming the file if it cannot be read)."""
+    read = _Messages()
+    states, true_states, commands, controller = read.states, read.true_states, read.commands, read.controller
+    metadata = read.metadata
     topics = {f"{namespace}/joint_states", f"{namespace}/true_state", f"{namespace}/command",
               f"{namespace}/controller_state"}
     try:
@@ -127,8 +110,8 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
             for record in reader.iter_metadata():
                 metadata[record.name] = dict(record.metadata)
             for _, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=True):
-                decoded = deserialize_message(message.data, JointState)
-                stamp = _stamp(decoded)
+                decoded = decode_joint_state(message.data)
+                stamp = decoded.stamp_ns
                 if channel.topic.endswith("/joint_states") or channel.topic.endswith("/true_state"):
                     velocity = decoded.velocity[0] if len(decoded.velocity) else math.nan
                     (states if channel.topic.endswith("/joint_states") else true_states)[stamp] = (
@@ -144,6 +127,15 @@ def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
     except Exception as error:  # noqa: BLE001 - the mcap library raises many kinds
         raise BagError(f"{path}: cannot read the bag ({type(error).__name__}: {error}); "
                        "if it was cut short, run `recover` on it first") from None
+    return read
+
+
+def load_run(path: str | Path, namespace: str = NAMESPACE) -> BagRun:
+    """Read the run in the finished bag `path` (topics under `namespace`)."""
+    path = check_file(path)
+    read = _read_messages(path, namespace)
+    states, true_states, commands, controller = read.states, read.true_states, read.commands, read.controller
+    metadata = read.metadata
     if not states:
         raise BagError(f"{path}: no {namespace}/joint_states messages")
     stamps = np.array(sorted(states), dtype=np.int64)

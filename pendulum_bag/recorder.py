@@ -61,10 +61,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from pendulum_sim.health import Health, Level
-from pendulum_sim.managed import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, diagnostic_array
-from pendulum_sim.ros_arguments import ArgumentError
-from pendulum_sim.ros_interface import StopSignals, init_rclpy, shut_down, spin_until_stopped
+from afsmc_common import contract
+from afsmc_common.health import Health, Level
+from afsmc_common.managed import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, diagnostic_array
+from afsmc_common.ros_arguments import ArgumentError
+from afsmc_common.runtime import StopSignals, init_rclpy, qos_profile, shut_down, spin_until_stopped
 
 from . import live_view
 from .mcap_writer import BagWriteError, Ros2McapWriter
@@ -125,17 +126,15 @@ MATCHED = "matched"
 MATCH_CHECK_PERIOD = 0.02
 
 
-def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
-    """The stack's topics (DESIGN.md section 3): (topic, type, the QoS its publisher offers)."""
-    from pendulum_sim.ros_interface import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+#: the contract's topics subscribed up front; true_state is found by discovery (subscribed up
+#: front it would add an empty channel to the bag of every run with an ideal sensor)
+_SUBSCRIBED_UP_FRONT = (contract.JOINT_STATES, contract.COMMAND, contract.CONTROLLER_STATE,
+                        contract.REFERENCE_WINDOWS, contract.CLOCK_TOPIC)
 
-    prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    joint_state = "sensor_msgs/msg/JointState"
-    return [(f"{prefix}/joint_states", joint_state, STREAM_QOS),
-            (f"{prefix}/command", joint_state, STREAM_QOS),
-            (f"{prefix}/controller_state", joint_state, STREAM_QOS),
-            (f"{prefix}/reference", "trajectory_msgs/msg/JointTrajectory", REFERENCE_QOS),
-            ("/clock", "rosgraph_msgs/msg/Clock", CLOCK_QOS)]
+
+def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
+    """The stack's topics (afsmc_common.contract): (topic, type, the QoS its publisher offers)."""
+    return [(topic.resolved(namespace), topic.type, qos_profile(topic.qos)) for topic in _SUBSCRIBED_UP_FRONT]
 
 
 def in_namespace(topic: str, namespace: str) -> bool:
@@ -365,7 +364,9 @@ def main(args: list[str] | None = None) -> int:
         return _record(options, argv, stop)
 
 
-def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> int:
+def _open_bag(options: argparse.Namespace) -> tuple[Ros2McapWriter | live_view.ServedBag, dict] | int:
+    """Check the options, start the live view if asked, open the bag: (writer, the metadata
+    file's records), or the exit status after a one-line error (2 bad input, 1 write error)."""
     try:
         if not options.chunk_interval > 0.0 or not options.discovery_period > 0.0:
             raise ValueError("--chunk-interval and --discovery-period must be > 0 s")
@@ -390,6 +391,14 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
     if live is not None:  # the bag's topics and messages also go to the live view
         writer = live_view.ServedBag(writer, live)
         print(f"recorder: serving the live view on {live.url}", file=sys.stderr, flush=True)
+    return writer, records
+
+
+def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> int:
+    opened = _open_bag(options)
+    if isinstance(opened, int):
+        return opened
+    writer, records = opened
     counts: dict[str, int] = {}
     node = None
     try:

@@ -1,7 +1,7 @@
 """The closed loop of many members of one scenario at once, on the batch engine (no ROS import).
 
 `run_members` steps BatchPendulumPlant, BatchAfsmcController and the scenario's reference
-together exactly as `pendulum_sim.closed_loop.simulate` steps their scalar twins (sample k at
+together exactly as `pendulum_experiment.closed_loop.simulate` steps their scalar twins (sample k at
 t_k: the command from the state at t_k, held over [t_k, t_k + T] by the actuator while RK4
 integrates), with the same arithmetic, so each member's figures are those `simulate` gives for
 that member's scenario (`study.member_spec`). It keeps no trajectory: the metrics of
@@ -26,7 +26,7 @@ import numpy as np
 
 from afsmc_controller.law import BatchAfsmcController
 from pendulum_sim.plant import BatchPendulumPlant
-from pendulum_sim.scenario import Scenario
+from pendulum_experiment.scenario import Scenario
 
 from .study import EnsembleError, Member, member_parts
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import yaml
 
-from pendulum_sim.scenario import ScenarioError, load_scenario, resolve_config_file
+from pendulum_experiment.scenario import ScenarioError, load_scenario, resolve_config_file
 
 from . import report
 from .batch import DIVERGENCE_BOUND, METRICS, check_scenario

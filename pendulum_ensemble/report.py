@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from pendulum_sim.scenario import Scenario
+from pendulum_experiment.scenario import Scenario
 
 from .batch import MARKS, METRICS, MemberResults
 from .study import EnsembleSpec, Member, quantity, scale_factor

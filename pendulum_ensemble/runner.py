@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from pendulum_sim.scenario import Scenario
+from pendulum_experiment.scenario import Scenario
 
 from .batch import DIVERGENCE_BOUND, MemberResults, run_members
 from .study import EnsembleError, Member

@@ -20,15 +20,15 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from afsmc_common import codec
 from pendulum_bag import ros2_format
 from pendulum_bag.bag_reader import BagError, scan
 from pendulum_bag.mcap_writer import MessageBatch, Ros2McapWriter
-from pendulum_bag.offline import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
 from pendulum_bag.recover import recover
 from pendulum_bag.ros2_format import QosProfile
-from pendulum_sim import cdr
-from pendulum_sim.closed_loop import simulate
-from pendulum_sim.scenario import load_scenario
+from pendulum_experiment.closed_loop import simulate
+from pendulum_experiment.offline_bag import CONTROLLER_SIGNALS, STREAM_QOS, write_offline_run
+from pendulum_experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -54,7 +54,9 @@ def offline_run(tmp_path_factory):
     ("rosgraph_msgs/msg/Clock", ["builtin_interfaces/Time"]),
 ])
 def test_message_definition_as_rosbag2_writes_it(type_name, dependencies):
-    from ament_index_python.packages import get_package_share_directory
+    # the .msg files as the ROS wheels install them (an ament prefix's share/<package>/msg)
+    def get_package_share_directory(package: str) -> Path:
+        return Path(sys.prefix) / "share" / package
 
     text = ros2_format.message_definition(type_name)
     package, name = type_name.split("/msg/")
@@ -124,6 +126,7 @@ def test_serialized_metadata_is_rosbag2_bag_metadata():
 
 # --- the offline run's bag -------------------------------------------------------------------
 
+@pytest.mark.ros
 def test_offline_bag_decodes_with_rosbags(offline_run):
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
@@ -237,7 +240,7 @@ def test_offline_bag_messages_are_reproducible(offline_run, tmp_path):
 
 
 def test_simulate_writes_run_mcap(tmp_path):
-    from pendulum_sim.simulate_cli import main
+    from pendulum_experiment.simulate_cli import main
 
     assert main(["--scenario", "generic_orbit", "--duration", "0.3", "--out", str(tmp_path), "--quiet"]) == 0
     with Reader(tmp_path / "run.mcap") as reader:
@@ -295,7 +298,7 @@ def test_recover_reads_past_a_damaged_record(tmp_path):
     with Ros2McapWriter(path) as writer:
         writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
         for k in range(100):
-            writer.write("/clock", cdr.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
+            writer.write("/clock", codec.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
             if k == 50:  # what the torn record reads as
                 writer._writer.add_message(channel_id=20997, log_time=k * 1_000_000 + 1,
                                            data=b"\x00" * 64, publish_time=0)
@@ -321,7 +324,7 @@ def test_writer_file_is_streamable_while_open(tmp_path):
     writer = Ros2McapWriter(path)
     writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
     for k in range(2500):  # 2.5 s at 1 kHz
-        writer.write("/clock", cdr.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
+        writer.write("/clock", codec.clock(k * 1_000_000), k * 1_000_000, k * 1_000_000)
     streamed = _stream_messages(path)
     assert len(streamed) == 2000  # the chunks [0, 1) s and [1, 2) s; [2, 2.5) s still open
     writer.close()
@@ -369,7 +372,7 @@ def test_idle_chunk_is_flushed_by_wall_time(tmp_path):
     with Ros2McapWriter(path) as writer:
         writer.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
         for k in range(10):
-            writer.write("/clock", cdr.clock(k), k, k)
+            writer.write("/clock", codec.clock(k), k, k)
         writer.flush_if_older_than(5.0)
         assert _stream_messages(path) == []
         time.sleep(0.3)
@@ -414,7 +417,7 @@ def _write_mixed(path, batches, *, bulk, chunk_size):
                                  ("/clock", "rosgraph_msgs/msg/Clock"),
                                  ("/pendulum/reference", "trajectory_msgs/msg/JointTrajectory")):
             bag.add_topic(topic, type_name, [STREAM_QOS])
-        bag.write("/clock", cdr.clock(0), 0, 0)
+        bag.write("/clock", codec.clock(0), 0, 0)
         if bulk:
             bag.write_batch(batches)
         else:
@@ -423,7 +426,7 @@ def _write_mixed(path, batches, *, bulk, chunk_size):
             for log, g, i in entries:
                 batch = batches[g]
                 bag.write(batch.topic, batch.messages[i].tobytes(), log, int(batch.publish_times_ns[i]))
-        bag.write("/clock", cdr.clock(3_000_000_000), 3_000_000_000, 3_000_000_000)
+        bag.write("/clock", codec.clock(3_000_000_000), 3_000_000_000, 3_000_000_000)
     return path.read_bytes()
 
 
@@ -455,7 +458,7 @@ def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_pe
     bulk): the reference the bulk path must equal byte for byte."""
     import math as m
 
-    from pendulum_bag.offline import QOS, TYPES, controller_state_rows
+    from pendulum_experiment.offline_bag import QOS, TYPES, controller_state_rows
     from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
     from pendulum_sim.plant import time_from_nanoseconds
 
@@ -482,8 +485,8 @@ def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_pe
         given = result.measured
         for k in range(len(result.data)):
             stamp = timing.stamp_ns(k)
-            bag.write("/clock", cdr.clock(stamp), stamp, stamp)
-            state = cdr.joint_state(stamp, ["pendulum"], [phi[k]], [phi_dot[k]])
+            bag.write("/clock", codec.clock(stamp), stamp, stamp)
+            state = codec.joint_state(stamp, ["pendulum"], [phi[k]], [phi_dot[k]])
             if true_state:
                 bag.write("/pendulum/true_state", state, stamp, stamp)
             if given is None:
@@ -492,7 +495,7 @@ def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_pe
             elif given[k, 0] >= 0:
                 measured_stamp = timing.stamp_ns(int(given[k, 0]))
                 rate = given[k, 2]
-                bag.write("/pendulum/joint_states", cdr.joint_state(
+                bag.write("/pendulum/joint_states", codec.joint_state(
                     measured_stamp, ["pendulum"], [given[k, 1]], [] if m.isnan(rate) else [rate]),
                     stamp, measured_stamp)
             else:
@@ -503,15 +506,15 @@ def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_pe
                 points = []
                 for j in range(window_points):
                     sample = scenario.reference.sample(time_from_nanoseconds(stamp + j * period_ns))
-                    points.append(cdr.TrajectoryPoint([sample.phi], [sample.phi_dot], [sample.phi_ddot],
+                    points.append(codec.TrajectoryPoint([sample.phi], [sample.phi_dot], [sample.phi_ddot],
                                                       j * period_ns))
-                window = cdr.joint_trajectory(stamp, ["pendulum"], points)
+                window = codec.joint_trajectory(stamp, ["pendulum"], points)
                 bag.write("/pendulum/reference", window, stamp, stamp)
             if measured_stamp is None:
                 continue
-            bag.write("/pendulum/command", cdr.joint_state(measured_stamp, ["string_actuator"], [delta_l[k]]),
+            bag.write("/pendulum/command", codec.joint_state(measured_stamp, ["string_actuator"], [delta_l[k]]),
                       stamp, measured_stamp)
-            bag.write("/pendulum/controller_state", cdr.joint_state(measured_stamp, names, state_rows[k]),
+            bag.write("/pendulum/controller_state", codec.joint_state(measured_stamp, names, state_rows[k]),
                       stamp, measured_stamp)
 
 
@@ -521,7 +524,7 @@ def test_offline_bag_in_bulk_is_the_bag_written_message_by_message(tmp_path, nam
     byte (ideal sensing; an angle-only delayed sensor with its true_state; no controller)."""
     import datetime as dt
 
-    import pendulum_bag.offline as offline
+    import pendulum_experiment.offline_bag as offline
     import pendulum_bag.run_info as run_info
 
     class Fixed(dt.datetime):

@@ -1,4 +1,4 @@
-"""`pendulum_sim.cdr` against two independent codecs, both ways: rosbags (strict about length and
+"""`afsmc_common.codec` against two independent codecs, both ways: rosbags (strict about length and
 padding) and rclpy's own serialiser (what the nodes exchange). The generic encoders of the bag,
 the fixed layouts of the hot loop and the reference windows write the same bytes."""
 
@@ -9,6 +9,7 @@ import struct
 
 import numpy as np
 import pytest
+from conftest import ROS
 
 pytest.importorskip("rclpy")
 
@@ -19,16 +20,18 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from pendulum_bag.offline import CONTROLLER_SIGNALS  # noqa: E402
-from pendulum_sim import cdr  # noqa: E402
-from pendulum_sim.cdr import (  # noqa: E402
+from afsmc_common import codec  # noqa: E402
+from afsmc_common.codec import (  # noqa: E402
     ClockLayout,
     JointStateLayout,
     WindowError,
     decode_window,
     encode_window,
 )
+from pendulum_experiment.offline_bag import CONTROLLER_SIGNALS  # noqa: E402
 from upo_planner.reference import GenericOrbit  # noqa: E402
+
+pytestmark = ROS
 
 MS = 1_000_000
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -54,8 +57,8 @@ JOINT_STATE_CASES = [
 
 @pytest.mark.parametrize("stamp, names, position, velocity, effort", JOINT_STATE_CASES)
 def test_joint_state_cdr_is_what_an_independent_encoder_writes(stamp, names, position, velocity, effort):
-    data = cdr.joint_state(stamp, names, position, velocity, effort)
-    assert data == cdr.joint_state_generic(stamp, names, position, velocity, effort)
+    data = codec.joint_state(stamp, names, position, velocity, effort)
+    assert data == codec.joint_state_generic(stamp, names, position, velocity, effort)
     assert rosbags_round_trip(data, JOINT_STATE) == data  # strict about length
     message = deserialize_message(data, JointState)
     assert (message.header.stamp.sec, message.header.stamp.nanosec) == divmod(stamp, 10**9)
@@ -74,13 +77,13 @@ def test_serialize_message_pads_empty_float64_sequences():
     empty float64[] even though nothing is written there, and leaves the extra tail
     uninitialised; the stream itself is the exact CDR."""
     one_joint = JointState(name=["pendulum"], position=[1.0], velocity=[2.0])
-    ours = cdr.joint_state(0, ["pendulum"], [1.0], [2.0])
+    ours = codec.joint_state(0, ["pendulum"], [1.0], [2.0])
     theirs = bytes(serialize_message(one_joint))
     assert (len(ours), len(theirs)) == (72, 76)
-    assert len(bytes(serialize_message(JointState()))) - len(cdr.joint_state(0, [], [])) == 8
+    assert len(bytes(serialize_message(JointState()))) - len(codec.joint_state(0, [], [])) == 8
     full = JointState(name=["a"], position=[1.0], velocity=[2.0], effort=[3.0])
     # with no empty float64[] the lengths agree (the padding bytes inside are not zeroed by rclpy)
-    assert len(bytes(serialize_message(full))) == len(cdr.joint_state(0, ["a"], [1.0], [2.0], [3.0]))
+    assert len(bytes(serialize_message(full))) == len(codec.joint_state(0, ["a"], [1.0], [2.0], [3.0]))
     with pytest.raises(Exception, match="size mismatch"):
         TYPESTORE.deserialize_cdr(theirs, JOINT_STATE)
     # the decoders take rclpy's longer buffer
@@ -88,23 +91,23 @@ def test_serialize_message_pads_empty_float64_sequences():
 
 
 def test_trajectory_and_clock_cdr():
-    points = [cdr.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
-    data = cdr.joint_trajectory(3_000_000_001, ["pendulum"], points)
-    assert data == cdr.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
+    points = [codec.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
+    data = codec.joint_trajectory(3_000_000_001, ["pendulum"], points)
+    assert data == codec.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
     assert rosbags_round_trip(data, TRAJECTORY) == data
     message = deserialize_message(data, JointTrajectory)
     assert list(message.joint_names) == ["pendulum"]
     assert [p.positions[0] for p in message.points] == [0.1 * j for j in range(5)]
     assert message.points[4].time_from_start.nanosec == 4_000_000
-    mixed = [cdr.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), cdr.TrajectoryPoint([], [1.0], [], 6)]
-    data = cdr.joint_trajectory(9, ["a", "b"], mixed, "frame")
+    mixed = [codec.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), codec.TrajectoryPoint([], [1.0], [], 6)]
+    data = codec.joint_trajectory(9, ["a", "b"], mixed, "frame")
     assert rosbags_round_trip(data, TRAJECTORY) == data
     message = deserialize_message(data, JointTrajectory)
     assert message.header.frame_id == "frame" and list(message.joint_names) == ["a", "b"]
     assert [(list(p.positions), list(p.velocities), list(p.accelerations), list(p.effort))
             for p in message.points] == [([1.0, 2.0], [], [3.0], [4.0]), ([], [1.0], [], [])]
     assert [p.time_from_start.nanosec for p in message.points] == [5, 6]
-    clock = cdr.clock(5_000_000_007)
+    clock = codec.clock(5_000_000_007)
     assert rosbags_round_trip(clock, "rosgraph_msgs/msg/Clock") == clock
     assert deserialize_message(clock, Clock).clock.nanosec == 7
     assert clock == ClockLayout.encode(5_000_000_007)
@@ -194,8 +197,8 @@ def test_window_bytes_are_a_joint_trajectory():
     assert window.times_ns == tuple(1_500 * MS + o for o in offsets)
     assert (window.phi, window.phi_dot, window.phi_ddot) == (tuple(phi), tuple(phi_dot), tuple(phi_ddot))
     # exactly the bag's encoding of those points, and what rosbags writes
-    points = [cdr.TrajectoryPoint([p], [v], [a], o) for p, v, a, o in zip(phi, phi_dot, phi_ddot, offsets)]
-    assert data == cdr.joint_trajectory(1_500 * MS, ["pendulum"], points)
+    points = [codec.TrajectoryPoint([p], [v], [a], o) for p, v, a, o in zip(phi, phi_dot, phi_ddot, offsets)]
+    assert data == codec.joint_trajectory(1_500 * MS, ["pendulum"], points)
     assert rosbags_round_trip(data, TRAJECTORY) == data
 
 
@@ -258,7 +261,7 @@ def test_window_sample_is_exact_on_samples_and_hermite_between():
 
 
 def test_header_stamp_is_read_in_either_byte_order():
-    from pendulum_sim.cdr import header_stamp_ns, joint_state
+    from afsmc_common.codec import header_stamp_ns, joint_state
 
     little = joint_state(3_000_000_007, ["pendulum"], [1.0], [2.0])
     assert header_stamp_ns(little) == 3_000_000_007
@@ -271,24 +274,53 @@ def test_rows_encoders_give_the_bytes_of_the_one_message_encoders():
     stamps, values (NaN and signed zeros too) and shapes."""
     rng = np.random.default_rng(7)
     count = 40
-    stamps = rng.integers(0, cdr.NANOSECONDS_PER_SECOND * 2**31, count)
+    stamps = rng.integers(0, codec.NANOSECONDS_PER_SECOND * 2**31, count)
     values = rng.normal(size=(count, 30))
     values[::7, 0], values[1::9, 1] = math.nan, -0.0
     for names, position, velocity in ((["pendulum"], values[:, :1], values[:, 1:2]),
                                       (["pendulum"], values[:, :1], None),
                                       ([f"signal_{i}" for i in range(23)], values[:, :23], None),
                                       (["a", "bb"], values[:, :2], values[:, 2:4])):
-        rows = cdr.joint_state_rows(stamps, names, position, velocity)
+        rows = codec.joint_state_rows(stamps, names, position, velocity)
         for i in range(count):
-            assert rows[i].tobytes() == cdr.joint_state(int(stamps[i]), names, position[i],
+            assert rows[i].tobytes() == codec.joint_state(int(stamps[i]), names, position[i],
                                                         [] if velocity is None else velocity[i])
-    clocks = cdr.clock_rows(stamps)
-    assert all(clocks[i].tobytes() == cdr.clock(int(stamps[i])) for i in range(count))
+    clocks = codec.clock_rows(stamps)
+    assert all(clocks[i].tobytes() == codec.clock(int(stamps[i])) for i in range(count))
     offsets = [j * 1_000_000 for j in range(101)]
     phi, phi_dot, phi_ddot = (rng.normal(size=(3, 101)) for _ in range(3))
-    windows = cdr.window_rows(stamps[:3], "pendulum", offsets, phi, phi_dot, phi_ddot)
+    windows = codec.window_rows(stamps[:3], "pendulum", offsets, phi, phi_dot, phi_ddot)
     for i in range(3):
-        assert windows[i].tobytes() == cdr.encode_window(int(stamps[i]), "pendulum", offsets,
+        assert windows[i].tobytes() == codec.encode_window(int(stamps[i]), "pendulum", offsets,
                                                          phi[i], phi_dot[i], phi_ddot[i])
     with pytest.raises(ValueError, match="int32 seconds"):
-        cdr.clock_rows(np.array([2**31 * cdr.NANOSECONDS_PER_SECOND]))
+        codec.clock_rows(np.array([2**31 * codec.NANOSECONDS_PER_SECOND]))
+
+
+def test_decode_joint_state_reads_what_rclpy_reads():
+    """decode_joint_state (the ROS-free reader of bags and replays) gives every field that
+    rclpy's deserialize_message gives, for any names, frame_id and array lengths (NaN and inf
+    included), and a CdrError for bytes that are not a JointState."""
+    import random
+
+    rng = random.Random(11)
+    for _ in range(400):
+        message = JointState()
+        message.header.stamp.sec, message.header.stamp.nanosec = rng.randrange(2**31), rng.randrange(10**9)
+        message.header.frame_id = rng.choice(["", "a", "base_link"])
+        message.name = [rng.choice(["pendulum", "phi_ref", "P_hat_12", ""]) for _ in range(rng.randrange(5))]
+        message.position = [rng.uniform(-1e3, 1e3) for _ in range(rng.randrange(40))]
+        message.velocity = [rng.choice([math.nan, math.inf, rng.random()]) for _ in range(rng.randrange(3))]
+        message.effort = [rng.random() for _ in range(rng.randrange(3))]
+        data = serialize_message(message)
+        fields, expected = codec.decode_joint_state(data), deserialize_message(data, JointState)
+        assert fields.stamp_ns == expected.header.stamp.sec * 1_000_000_000 + expected.header.stamp.nanosec
+        assert (fields.frame_id, fields.name) == (expected.header.frame_id, tuple(expected.name))
+        for got, want in ((fields.position, expected.position), (fields.velocity, expected.velocity),
+                          (fields.effort, expected.effort)):
+            assert len(got) == len(want)
+            assert all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(got, want))
+    for damaged in (b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00" + bytes(20),
+                    b"\x00\x01\x00\x00" + b"\xff" * 40, serialize_message(JointState())[:9]):
+        with pytest.raises(codec.CdrError):
+            codec.decode_joint_state(damaged)

@@ -15,31 +15,29 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from afsmc_common.codec import (
+    TrajectoryPoint,
+    WindowError,
+    decode_window,
+    encode_window,
+    joint_trajectory,
+)
+from afsmc_common.reference_window import OutsideWindow, ReferenceWindow
+from afsmc_common.signals import MEASUREMENT_KINDS, WINDOW_KINDS
 from afsmc_controller.reference_supervisor import (
     HISTORY,
     WINDOW_GAP,
-    WINDOW_KINDS,
     ReferenceBounds,
     ReferenceSupervisor,
 )
 from afsmc_controller.rejections import Rejections
 from afsmc_controller.timebase import (
     MEASUREMENT_GAP,
-    MEASUREMENT_KINDS,
     TimeBase,
     Verdict,
     continues,
     read_joint,
     sequence_number,
-)
-from pendulum_sim.cdr import (
-    OutsideWindow,
-    ReferenceWindow,
-    TrajectoryPoint,
-    WindowError,
-    decode_window,
-    encode_window,
-    joint_trajectory,
 )
 
 MS = 1_000_000

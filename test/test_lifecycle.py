@@ -55,7 +55,7 @@ def _ok(result) -> bool:
 
 def test_controller_transitions_build_arm_zero_and_release(private_context):
     from afsmc_controller.node import AfsmcControllerNode
-    from pendulum_sim.health import Level
+    from afsmc_common.health import Level
 
     node = _make(private_context, AfsmcControllerNode)
     node._command_publisher = commands = Published()
@@ -103,7 +103,7 @@ def test_controller_transitions_build_arm_zero_and_release(private_context):
 
 def test_a_refused_configure_leaves_the_controller_unconfigured_with_the_reason(private_context):
     from afsmc_controller.node import AfsmcControllerNode
-    from pendulum_sim.health import Level
+    from afsmc_common.health import Level
 
     node = _make(private_context, AfsmcControllerNode, watchdog_timeout=0.01, control_period=0.006)
     assert not _ok(node.trigger_configure())
@@ -118,7 +118,7 @@ def test_controller_diagnostics_report_the_watchdog_rejections_and_adaptation(pr
     from rclpy.serialization import deserialize_message
 
     from afsmc_controller.node import AfsmcControllerNode
-    from pendulum_sim.health import Level
+    from afsmc_common.health import Level
 
     node = _make(private_context, AfsmcControllerNode, watchdog_timeout=0.05)
     node._command_publisher = Published()
@@ -151,7 +151,7 @@ def test_controller_diagnostics_report_the_watchdog_rejections_and_adaptation(pr
 
 
 def test_plant_transitions_publish_step_and_stop(private_context):
-    from pendulum_sim.health import Level
+    from afsmc_common.health import Level
     from pendulum_sim.node import PendulumSimNode
 
     node = _make(private_context, PendulumSimNode)
@@ -175,7 +175,7 @@ def test_plant_transitions_publish_step_and_stop(private_context):
 
 
 def test_plant_diagnostics_give_the_late_share_and_latency_of_the_last_period(private_context):
-    from pendulum_sim.health import Level
+    from afsmc_common.health import Level
     from pendulum_sim.node import PendulumSimNode
 
     node = _make(private_context, PendulumSimNode, mode="realtime")
@@ -256,7 +256,7 @@ def test_a_best_effort_driver_drives_a_controller_armed_through_its_lifecycle(ro
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
 
-    from pendulum_sim.ros_interface import STREAM_QOS, stamp_to_ns
+    from afsmc_common.runtime import STREAM_QOS, stamp_to_ns
 
     common = ["-p", "use_sim_time:=false"]
     with NodeProcess("afsmc_controller", ros_env, tmp_path,
@@ -338,7 +338,7 @@ def test_recorder_diagnostics_count_messages_and_what_a_lone_publisher_lost():
     from types import SimpleNamespace
 
     from pendulum_bag.recorder import RecorderNode
-    from pendulum_sim.health import Level
+    from afsmc_common.health import Level
 
     recorder = SimpleNamespace(lost={}, _last_sequence={}, _recorded={"/a": None, "/b": None},
                                received={"/a": 7, "/b": 3}, not_recorded=0, write_failure=None)

@@ -72,6 +72,7 @@ def advertised(channel: dict) -> tuple:
             dict(channel.get("metadata") or {}))
 
 
+@pytest.mark.ros
 def test_served_bag_gives_the_client_the_bags_channels_bytes_and_log_times(tmp_path):
     from pendulum_bag.live_view import LiveView, ServedBag
     from pendulum_bag.mcap_writer import Ros2McapWriter
@@ -110,6 +111,7 @@ def test_served_bag_gives_the_client_the_bags_channels_bytes_and_log_times(tmp_p
     bag.close()  # closing twice is a no-op
 
 
+@pytest.mark.ros
 def test_a_client_that_stops_reading_does_not_hold_the_recorder(tmp_path):
     """Its queue overflows (the SDK drops its oldest messages): every write still returns."""
     from pendulum_bag.live_view import LiveView, ServedBag
@@ -133,6 +135,7 @@ def test_a_client_that_stops_reading_does_not_hold_the_recorder(tmp_path):
         assert make_reader(handle).get_summary().statistics.message_count == 20_000
 
 
+@pytest.mark.ros
 def test_a_busy_port_is_one_line_and_leaves_no_bag(tmp_path):
     from pendulum_bag.live_view import LiveView, LiveViewError
     from pendulum_bag.recorder import main as recorder_main
@@ -156,7 +159,7 @@ def test_a_busy_port_is_one_line_and_leaves_no_bag(tmp_path):
 
 
 def test_bringup_refuses_live_view_options_it_cannot_serve(tmp_path):
-    from pendulum_sim.bringup import main
+    from pendulum_experiment.bringup import main
 
     for argv in (["--foxglove", "8765", "--no-bag"], ["--foxglove", "-1"], ["--foxglove-host", "0.0.0.0"]):
         assert main([*argv, "--duration", "1", "--quiet", "--out", str(tmp_path / "x")]) == 2, argv
@@ -164,7 +167,7 @@ def test_bringup_refuses_live_view_options_it_cannot_serve(tmp_path):
 
 
 def test_the_layout_in_docs_is_live_views_on_the_controllers_signals():
-    from afsmc_controller.node import SIGNALS
+    from afsmc_common.signals import SIGNALS
     from pendulum_bag.live_view import foxglove_layout
 
     shipped = json.loads((ROOT / "docs" / "foxglove_layout.json").read_text())
@@ -192,7 +195,7 @@ def test_a_client_watching_a_bringup_decodes_what_the_bag_holds(ros_env, tmp_pat
     """bringup --foxglove 0: the client reads the recorder's address from its log, subscribes to
     joint_states and controller_state, and decodes (rosbags) at least 100 of each; every one
     equals, bytes and log time, a message the bag holds with its stamp."""
-    from pendulum_sim.cdr import header_stamp_ns
+    from afsmc_common.codec import header_stamp_ns
 
     package_prefix(ros_env)
     duration = 3.0
@@ -242,5 +245,5 @@ def test_a_client_watching_a_bringup_decodes_what_the_bag_holds(ros_env, tmp_pat
             assert np.array_equal(in_bag.velocity, message.velocity, equal_nan=True)
     # the live view's messages are the run's: joint_states of the plant, the controller's signals
     first = store.deserialize_cdr(client.received.messages["/pendulum/controller_state"][-1][1], JOINT_STATE)
-    from afsmc_controller.node import SIGNALS
+    from afsmc_common.signals import SIGNALS
     assert list(first.name[:len(SIGNALS)]) == list(SIGNALS)

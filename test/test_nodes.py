@@ -1,8 +1,8 @@
 """Node-level tests of the ROS graph: each node alone, driven and observed by an rclpy probe.
 
 Each test starts its node(s) as separate processes in a ROS domain of its own (the `ros_env`
-fixture) and checks the topic contract of DESIGN.md section 3 against the offline core: the
-plant's states and the controller's commands are compared bit for bit with PendulumPlant and
+fixture) and checks the topic contract (afsmc_common/contract.py, docs/nodes.md) against the
+offline core: the plant's states and the controller's commands are compared bit for bit with PendulumPlant and
 AfsmcController fed the same inputs.
 """
 
@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import ROS
 
 pytest.importorskip("rclpy")
 
@@ -27,21 +28,18 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
+from afsmc_common.parameters import flatten_params  # noqa: E402
+from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS, descriptor, set_stamp, stamp_to_ns  # noqa: E402
+from afsmc_common.stamps import time_from_nanoseconds  # noqa: E402
 from afsmc_controller import node as controller_node  # noqa: E402
 from afsmc_controller.law import AfsmcController  # noqa: E402
 from pendulum_sim import node as plant_node  # noqa: E402
 from pendulum_sim.model import Disturbance  # noqa: E402
-from pendulum_sim.plant import PendulumPlant, PlantConfig, time_from_nanoseconds  # noqa: E402
-from pendulum_sim.ros_interface import (  # noqa: E402
-    CLOCK_QOS,
-    REFERENCE_QOS,
-    STREAM_QOS,
-    flatten_params,
-    set_stamp,
-    stamp_to_ns,
-)
+from pendulum_sim.plant import PendulumPlant, PlantConfig  # noqa: E402
 from upo_planner import reference_node  # noqa: E402
 from upo_planner.reference import GenericOrbit  # noqa: E402
+
+pytestmark = ROS
 
 MS = 1_000_000  # ns
 TABLES = {"pendulum_sim": plant_node.PARAMETERS, "afsmc_controller": controller_node.PARAMETERS,
@@ -95,23 +93,23 @@ def test_config_files_hold_every_parameter_default():
 
 
 def test_params_files_and_node_page_are_derived_from_the_tables():
-    """config/<node>.yaml and docs/nodes.md are what `python -m pendulum_sim.node_docs` writes."""
-    from pendulum_sim.node_docs import expected_files
+    """config/<node>.yaml and docs/nodes.md are what `python -m pendulum_experiment.node_docs` writes."""
+    from pendulum_experiment.node_docs import expected_files
     for path, text in expected_files().items():
-        assert path.read_text() == text, f"{path} is stale: run python -m pendulum_sim.node_docs"
+        assert path.read_text() == text, f"{path} is stale: run python -m pendulum_experiment.node_docs"
 
 
 def test_parameter_descriptors_state_unit_and_range():
     for table in TABLES.values():
         for spec in table:
-            descriptor = spec.descriptor
-            assert descriptor.name == spec.name and descriptor.description
+            described = descriptor(spec)
+            assert described.name == spec.name and described.description
             if spec.unit:
-                assert f"[{spec.unit}]" in descriptor.description
+                assert f"[{spec.unit}]" in described.description
             if spec.minimum is not None and spec.kind == "double":
-                assert descriptor.floating_point_range[0].from_value == spec.minimum
+                assert described.floating_point_range[0].from_value == spec.minimum
             if spec.minimum is not None and spec.kind == "int":
-                assert descriptor.integer_range[0].from_value == spec.minimum
+                assert described.integer_range[0].from_value == spec.minimum
     by_name = {spec.name: spec for spec in controller_node.PARAMETERS}
     assert by_name["surface_slope"].default == 10.0 and by_name["centres"].kind == "double_array"
     assert by_name["nominal.I"].read_only and not by_name["boundary_layer"].read_only
@@ -737,8 +735,8 @@ def test_reference_parameters_are_bounded_and_a_failing_window_goes_back(ros_env
 
 def test_offline_bag_offers_the_nodes_qos():
     """simulate's bag states the QoS the nodes offer (so a replay of it behaves like the graph)."""
-    from pendulum_bag import offline
-    from pendulum_sim.ros_interface import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+    from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
+    from pendulum_experiment import offline_bag as offline
 
     for ours, nodes in ((offline.STREAM_QOS, STREAM_QOS), (offline.CLOCK_QOS, CLOCK_QOS),
                         (offline.REFERENCE_QOS, REFERENCE_QOS)):

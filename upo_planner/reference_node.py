@@ -10,7 +10,7 @@ Topic (relative, in the node's namespace, /pendulum by default):
   [phi_ddot_d] rad/s^2 = reference.sample(time_from_nanoseconds(t_s + j * sample_period)),
   exactly the values the offline loop samples.
 
-Lifecycle (pendulum_sim.managed): configure builds and checks the reference, activate starts
+Lifecycle (afsmc_common.managed): configure builds and checks the reference, activate starts
 the stream (the first window at the next time taken), deactivate stops it, cleanup drops it;
 `autostart` (default true) runs configure and activate at start.
 
@@ -52,7 +52,7 @@ node runs (`ros2 param set /pendulum/orbit_reference orbit P2a`) switches to the
 from the current sample on, blended over `transition` s so that phi_d, phi_dot_d and phi_ddot_d
 stay continuous (upo_reference.SwitchingReference); generic -> P1 -> P2 in one run is two sets.
 Samples are cached by absolute sample index, so consecutive overlapping windows evaluate each
-time once, and a window is packed into CDR bytes in one call (see pendulum_sim.cdr).
+time once, and a window is packed into CDR bytes in one call (see afsmc_common.codec).
 """
 
 from __future__ import annotations
@@ -60,32 +60,37 @@ from __future__ import annotations
 import math
 import time
 
-import yaml
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from pendulum_sim.cdr import ClockLayout, encode_window, header_stamp_ns
-from pendulum_sim.health import Health, Level
-from pendulum_sim.managed import AUTOSTART_SPEC, ManagedNode
-from pendulum_sim.plant import LATEST_STAMP_NS, time_from_nanoseconds
-from pendulum_sim.ros_interface import (
+from afsmc_common import contract
+from afsmc_common.codec import ClockLayout, encode_window, header_stamp_ns
+from afsmc_common.health import Health, Level
+from afsmc_common.managed import ManagedNode
+from afsmc_common.parameters import check_finite
+from afsmc_common.runtime import (
     CLOCK_QOS,
     MEASUREMENT_QOS,
     REFERENCE_QOS,
-    ParameterSpec,
-    check_finite,
     declare_parameters,
     run_node,
     use_sim_time_by_default,
-    whole_nanoseconds,
 )
+from afsmc_common.stamps import LATEST_STAMP_NS, time_from_nanoseconds, whole_nanoseconds
 
 from .clock_supervisor import ClockSupervisor, ClockVerdict
+from .node_parameters import (
+    BOUNDS,
+    LIVE_PARAMETERS,
+    MAX_WINDOW_POINTS,
+    PARAMETERS,
+    TIME_SOURCES,
+    reference_options,
+)
 from .reference import (
-    REFERENCE_TYPES,
     OrbitReference,
     ReferenceBounds,
     ReferenceOutOfBounds,
@@ -95,77 +100,12 @@ from .upo_reference import SwitchingReference
 
 NODE_NAME = "orbit_reference"
 
-#: the parameters whose change switches the streamed reference live
-TIME_SOURCES = ("clock", "joint_states")
-LIVE_PARAMETERS = ("reference_type", "amplitude", "frequency", "catalog", "orbit", "options", "transition")
-
-#: reference type -> the parameters of this node passed to its factory as options
-REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", "frequency"),
-                                                 "upo": ("catalog", "orbit")}
-
-#: what every streamed sample is checked against (module docstring)
-BOUNDS = ReferenceBounds()
-#: the most points a window may have (window / sample_period + 1)
-MAX_WINDOW_POINTS = 100_001
 #: how much of a switch's blend is checked before it is taken [s], beside the first window
 SWITCH_CHECK_SPAN = 5.0
 #: the most samples of a blend that are checked (beyond the first window, evenly spread)
 SWITCH_CHECK_POINTS = 10_000
 #: wall time between two warnings of one kind [s]
 WARN_PERIOD = 5.0
-
-PARAMETERS: tuple[ParameterSpec, ...] = (
-    ParameterSpec("reference_type", "string", "generic_orbit", "",
-                  "kind of reference streamed", choices=tuple(sorted(REFERENCE_TYPES))),
-    ParameterSpec("amplitude", "double", 2.3, "rad",
-                  "amplitude A of the generic orbit phi_d = A sin(2 pi f t)",
-                  minimum=-BOUNDS.phi, maximum=BOUNDS.phi),
-    ParameterSpec("frequency", "double", 1.0, "Hz",
-                  "frequency f of the generic orbit (> 0)", minimum=0.0, maximum=20.0,
-                  constraints="> 0"),
-    ParameterSpec("catalog", "string", "upo_catalog", "",
-                  "UPO catalog (a shipped name or a file) of reference_type upo"),
-    ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo"),
-    ParameterSpec("options", "string", "", "",
-                  "the reference's options as a YAML mapping (e.g. a switching schedule); when "
-                  "set, they replace the typed options above"),
-    ParameterSpec("transition", "double", 2.0, "s",
-                  "blend time of a live switch (> 0): setting any reference parameter above "
-                  "while the node runs switches to the new reference from the current time, "
-                  "phi_d and its derivatives continuous", minimum=0.0, maximum=600.0,
-                  constraints="> 0"),
-    ParameterSpec("window", "double", 1.0, "s",
-                  "length of each streamed window (> 0, a whole multiple of sample_period, "
-                  f"at most {MAX_WINDOW_POINTS - 1} of them)",
-                  minimum=0.0, maximum=60.0, read_only=True,
-                  constraints=f"> 0, a whole multiple of sample_period, at most "
-                              f"{MAX_WINDOW_POINTS - 1} sample periods"),
-    ParameterSpec("publish_period", "double", 0.1, "s",
-                  "ROS time between two windows (> 0)", minimum=0.0, maximum=60.0, read_only=True,
-                  constraints="> 0"),
-    ParameterSpec("sample_period", "double", 0.001, "s",
-                  "time between two points of a window (> 0, whole nanoseconds)",
-                  minimum=0.0, maximum=1.0, read_only=True,
-                  constraints="> 0, a whole number of nanoseconds"),
-    ParameterSpec("joint_name", "string", "pendulum", "", "joint the reference is for",
-                  read_only=True),
-    ParameterSpec("wait_for_subscribers", "int", 0, "",
-                  "the first window waits until this many subscriptions have met the reference "
-                  "publisher (>= 0; a launcher that records the run counts its recorder), so "
-                  "that no window of the run goes unheard", minimum=0, read_only=True),
-    ParameterSpec("clock_restart_after", "double", 2.0, "s",
-                  "wall time without a /clock taken after which a /clock that went back is a "
-                  "restart, streamed from (> 0); until then one behind the newest is ignored and "
-                  "counted; more than the longest gap of the plant's /clock", minimum=0.0,
-                  maximum=3600.0, constraints="> 0"),
-    ParameterSpec("time_source", "string", "clock", "",
-                  "where the windows' time comes from: clock (the ROS clock: /clock with "
-                  "use_sim_time, else the system clock) or joint_states (the measurements' "
-                  "stamps, for a rig whose driver publishes no /clock)", read_only=True,
-                  choices=TIME_SOURCES),
-    AUTOSTART_SPEC,
-)
-
 
 def checked_samples(reference: OrbitReference, indices: range, sample_ns: int,
                     bounds: ReferenceBounds = BOUNDS) -> dict[int, tuple[float, float, float]]:
@@ -178,20 +118,6 @@ def checked_samples(reference: OrbitReference, indices: range, sample_ns: int,
         bounds.check(values, t)
         samples[index] = values
     return samples
-
-
-def reference_options(kind: str, values: dict) -> dict:
-    """Return the options of reference `kind`: the `options` YAML mapping when it is set,
-    else the typed parameters REFERENCE_OPTIONS names for the kind."""
-    if values["options"].strip():
-        try:
-            options = yaml.safe_load(values["options"])
-        except yaml.YAMLError as error:
-            raise ValueError(f"options is not YAML: {error}") from None
-        if not isinstance(options, dict) or "type" in options:
-            raise ValueError(f"options must be a YAML mapping without 'type', got {values['options']!r}")
-        return options
-    return {name: values[name] for name in REFERENCE_OPTIONS.get(kind, ())}
 
 
 class WindowTiming:
@@ -221,7 +147,7 @@ class WindowTiming:
 class OrbitReferenceNode(ManagedNode):
     """Streams reference windows ahead of the ROS clock (see the module docstring).
 
-    A lifecycle node (pendulum_sim.managed): configure builds and checks the reference from
+    A lifecycle node (afsmc_common.managed): configure builds and checks the reference from
     the parameters, activate starts the stream, deactivate stops it, cleanup drops it."""
 
     def __init__(self, **kwargs) -> None:
@@ -236,7 +162,8 @@ class OrbitReferenceNode(ManagedNode):
         self.callback_errors = 0    # errors a callback met (counted, warned; the node goes on)
         self.malformed_clock = 0    # /clock messages that do not decode
         self._warned: dict[str, tuple[float, int]] = {}  # kind -> (steady time, count) of its warning
-        self._publisher = self.create_lifecycle_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+        self._publisher = self.create_lifecycle_publisher(JointTrajectory, contract.REFERENCE_WINDOWS.name,
+                                                          REFERENCE_QOS)
         self._sim_time = self.get_parameter("use_sim_time").value
         self._now_ns: int | None = None  # the newest time taken ([ns], /clock or system)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -248,13 +175,13 @@ class OrbitReferenceNode(ManagedNode):
         if self.time_source == "joint_states":
             # the rig's time from the measurements' stamps (no /clock on the domain): the same
             # stamps the controller runs its law at
-            self.create_subscription(JointState, "joint_states", self._on_measurement,
+            self.create_subscription(JointState, contract.JOINT_STATES.name, self._on_measurement,
                                      MEASUREMENT_QOS, raw=True)
         elif self._sim_time:
             # sim time: every /clock message is a chance to publish (no rcl timer on sim time,
             # which can stall when the clock runs many times faster than the wall)
             self.create_subscription(
-                Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
+                Clock, contract.CLOCK_TOPIC.name, self._on_clock, CLOCK_QOS, raw=True)
         else:
             timing = WindowTiming(values["window"], values["publish_period"], values["sample_period"])
             self.timing = timing

@@ -1,16 +1,21 @@
 """Write the nodes' params files and their reference page from the parameter tables.
 
-    python -m pendulum_sim.node_docs      # rewrites config/<node>.yaml and docs/nodes.md
+    python -m pendulum_experiment.node_docs      # rewrites config/<node>.yaml and docs/nodes.md
 
-The tables (PARAMETERS in each node module) are the one place a parameter is declared; the
-files this writes are derived from them, and test/test_nodes.py checks that they agree.
+The tables (PARAMETERS in each <package>/node_parameters.py, no ROS import) are the one place a
+parameter is declared; the files this writes are derived from them, and test/test_nodes.py
+checks that they agree.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .ros_interface import CLOCK_DEPTH, STREAM_DEPTH, ParameterSpec, params_file_text
+from afsmc_common import contract
+from afsmc_common.parameters import ParameterSpec, params_file_text
+from afsmc_controller import node_parameters as controller_parameters
+from pendulum_sim import node_parameters as plant_parameters
+from upo_planner import node_parameters as reference_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -94,54 +99,19 @@ The defaults below are the `config/<node>.yaml` params files (`--ros-args --para
 """
 
 
-_STREAM = f"reliable, volatile, keep_last {STREAM_DEPTH}"
-_MEASUREMENT = (f"published {_STREAM}, deadline offered 0.2 s; the controller subscribes best "
-                "effort (matches sensor-data drivers) or, with joint_states_reliability "
-                "reliable (bringup's lockstep runs), reliable")
-#: (topic, type and content, from -> to, QoS)
-TOPICS = (
-    ("joint_states", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity "
-     "[phi_dot] rad/s (empty when the sensor measures the angle only), stamp = sample time t_k "
-     "(acquisition time; t_k-d with a delay of d periods)", "pendulum_sim -> afsmc_controller", _MEASUREMENT),
-    ("command", "sensor_msgs/JointState: name [string_actuator], position [delta_l] m, stamp = "
-     "the stamp of the measurement it answers", "afsmc_controller -> pendulum_sim",
-     f"{_STREAM}, deadline offered watchdog_timeout"),
-    ("reference", "trajectory_msgs/JointTrajectory: joint [pendulum], stamp = window start t_s, "
-     "points j = 0..M at j * sample_period with [phi_d], [phi_dot_d], [phi_ddot_d]",
-     "orbit_reference -> afsmc_controller", "reliable, transient_local, depth 1"),
-    ("controller_state", "sensor_msgs/JointState: stamp = the measurement's, name = signal "
-     "names, position = values (phi_ref, phi_dot_ref, phi_ddot_ref, error, error_rate, s, p_hat, "
-     "gain, u_hat, u, delta_l_raw, delta_l, f_hat, rejected_measurements, rejected_nonfinite, "
-     "rejected_joint, rejected_layout, rejected_backwards, stale, watchdog_trips, output_enabled, "
-     "rejected_ahead, rejected_foreign, rejected_lone, rejected_law, rejected_windows, "
-     "rejected_window_malformed, rejected_window_joint, rejected_window_bounds, "
-     "rejected_window_foreign, uncovered_measurements, window_fallbacks, P_hat_0..P_hat_{N-1}; "
-     "docs/bags.md says what each is)",
-     "afsmc_controller -> recorder", _STREAM),
-    ("true_state", "sensor_msgs/JointState: name [pendulum], position [phi] rad, velocity [phi_dot] "
-     "rad/s, the true state at every sample, stamp = t_k; only with publish_true_state "
-     "(simulation only, no rig has it)", "pendulum_sim -> bringup, recorder", _STREAM),
-    ("/clock", "rosgraph_msgs/Clock = t_k, at every sample (or every `clock_period`)",
-     "pendulum_sim -> the nodes on sim time", f"reliable, volatile, keep_last {CLOCK_DEPTH}"),
-    ("/diagnostics", "diagnostic_msgs/DiagnosticArray: one status per node, named by its fully "
-     "qualified name, once a second", "every node -> anyone", "reliable, volatile, keep_last 10"),
-)
-
-
 def _topics_table() -> str:
     rows = ["| topic | type and content | from -> to | QoS |", "|---|---|---|---|"]
-    rows += [f"| `{topic}` | {content} | {route} | {qos} |" for topic, content, route, qos in TOPICS]
+    rows += [f"| `{t.name}` | {t.type.replace('/msg/', '/')}: {t.content} | {t.publisher} -> "
+             f"{t.subscribers} | {t.qos.describe()}{'; ' + t.qos_note if t.qos_note else ''} |"
+             for t in contract.TOPICS]
     return "\n".join(rows)
 
 
 def _tables() -> list[tuple[str, str, tuple[ParameterSpec, ...]]]:
-    from afsmc_controller import node as controller_node
-    from upo_planner import reference_node
-
-    from . import node as plant_node
-    return [("pendulum_sim", "the simulated pendulum, Eq. 1", plant_node.PARAMETERS),
-            ("afsmc_controller", "the AFSMC law, Eqs. 3-7", controller_node.PARAMETERS),
-            ("orbit_reference", "the streamed reference windows", reference_node.PARAMETERS)]
+    return [("pendulum_sim", "the simulated pendulum, Eq. 1", plant_parameters.PARAMETERS),
+            ("afsmc_controller", "the AFSMC law, Eqs. 3, 4, 6 and the adaptation law",
+             controller_parameters.PARAMETERS),
+            ("orbit_reference", "the streamed reference windows", reference_parameters.PARAMETERS)]
 
 
 def _value(spec: ParameterSpec) -> str:
@@ -178,7 +148,7 @@ def params_file(name: str, what: str, table: tuple[ParameterSpec, ...]) -> str:
     """Return config/<name>.yaml for one node."""
     header = (f"Parameters of {name} ({what}), with their defaults.\n"
               f"Use: ros2 run afsmc_pendulum {name} --ros-args --params-file config/{name}.yaml\n"
-              "Generated from the node's PARAMETERS by `python -m pendulum_sim.node_docs`;\n"
+              "Generated from the node's PARAMETERS by `python -m pendulum_experiment.node_docs`;\n"
               "test/test_nodes.py checks that they agree.")
     return params_file_text("/**", table, header)
 

@@ -19,7 +19,7 @@ Topics (namespace /pendulum), one message per control sample k at t_k = Timing.s
 
 command, controller_state and reference exist only for a run with a controller and a reference.
 log_time = publish_time = t_k (the run's time; nothing is received). All CDR bytes come from
-`cdr` (exact length, zeroed padding), so a scenario gives the same messages on every run.
+`afsmc_common.codec` (exact length, zeroed padding), so a scenario gives the same messages on every run.
 """
 
 from __future__ import annotations
@@ -31,57 +31,44 @@ from collections.abc import Mapping
 import numpy as np
 import yaml
 
-from afsmc_controller.signals import COUNTERS, SIGNALS
-from pendulum_sim import cdr
-from pendulum_sim.closed_loop import MEASURED_COLUMNS, RunResult
-from pendulum_sim.plant import time_from_nanoseconds
+from afsmc_common import codec, contract
+from afsmc_common.signals import COUNTERS, SIGNALS
+from afsmc_common.stamps import time_from_nanoseconds
+from pendulum_bag.mcap_writer import MessageBatch, Ros2McapWriter
+from pendulum_bag.ros2_format import DURATION_INFINITE_NS, QosProfile
+from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
+from pendulum_experiment.closed_loop import MEASURED_COLUMNS, RunResult
 
-from .mcap_writer import MessageBatch, Ros2McapWriter
-from .ros2_format import DURATION_INFINITE_NS, QosProfile
-from .run_info import RUN_RECORD, as_record, run_record
-
-NAMESPACE = "/pendulum"
-JOINT_NAME = "pendulum"
-ACTUATOR_NAME = "string_actuator"
+NAMESPACE = "/" + contract.NAMESPACE
+JOINT_NAME = contract.JOINT_NAME
+ACTUATOR_NAME = contract.ACTUATOR_NAME
 #: the signal order of controller_state, followed by P_hat_0 .. P_hat_{N-1}
 CONTROLLER_SIGNALS = SIGNALS
-JOINT_STATES = f"{NAMESPACE}/joint_states"
-TRUE_STATE = f"{NAMESPACE}/true_state"
-COMMAND = f"{NAMESPACE}/command"
-CONTROLLER_STATE = f"{NAMESPACE}/controller_state"
-REFERENCE = f"{NAMESPACE}/reference"
+JOINT_STATES = contract.JOINT_STATES.resolved()
+TRUE_STATE = contract.TRUE_STATE.resolved()
+COMMAND = contract.COMMAND.resolved()
+CONTROLLER_STATE = contract.CONTROLLER_STATE.resolved()
+REFERENCE = contract.REFERENCE_WINDOWS.resolved()
 
-TYPES = {
-    "/clock": "rosgraph_msgs/msg/Clock",
-    f"{NAMESPACE}/joint_states": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/true_state": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/command": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/controller_state": "sensor_msgs/msg/JointState",
-    f"{NAMESPACE}/reference": "trajectory_msgs/msg/JointTrajectory",
-}
+_WRITTEN = (contract.CLOCK_TOPIC, contract.JOINT_STATES, contract.TRUE_STATE, contract.COMMAND,
+            contract.CONTROLLER_STATE, contract.REFERENCE_WINDOWS)
+TYPES = {topic.resolved(): topic.type for topic in _WRITTEN}
 
 
-def _offered(depth: int, reliability: str, durability: str) -> QosProfile:
-    # what a publisher with these policies and otherwise default QoS offers, as discovery reports
-    # it: deadline, lifespan and lease "infinite"
-    return QosProfile(history="keep_last", depth=depth, reliability=reliability,
-                      durability=durability, deadline_ns=DURATION_INFINITE_NS,
+def _offered(qos: contract.Qos) -> QosProfile:
+    # what a publisher with the contract's policies and otherwise default QoS offers, as
+    # discovery reports it: deadline, lifespan and lease "infinite"
+    return QosProfile(history="keep_last", depth=qos.depth, reliability=qos.reliability,
+                      durability=qos.durability, deadline_ns=DURATION_INFINITE_NS,
                       lifespan_ns=DURATION_INFINITE_NS,
                       liveliness_lease_duration_ns=DURATION_INFINITE_NS)
 
 
-#: the QoS of the topic contract (DESIGN.md section 3)
-STREAM_QOS = _offered(5000, "reliable", "volatile")  # ros_interface.STREAM_DEPTH
-REFERENCE_QOS = _offered(1, "reliable", "transient_local")
-CLOCK_QOS = _offered(1000, "reliable", "volatile")  # ros_interface.CLOCK_DEPTH
-QOS = {
-    "/clock": CLOCK_QOS,
-    f"{NAMESPACE}/joint_states": STREAM_QOS,
-    f"{NAMESPACE}/true_state": STREAM_QOS,
-    f"{NAMESPACE}/command": STREAM_QOS,
-    f"{NAMESPACE}/controller_state": STREAM_QOS,
-    f"{NAMESPACE}/reference": REFERENCE_QOS,
-}
+#: the QoS of the topic contract
+STREAM_QOS = _offered(contract.STREAM)
+REFERENCE_QOS = _offered(contract.REFERENCE)
+CLOCK_QOS = _offered(contract.CLOCK)
+QOS = {topic.resolved(): _offered(topic.qos) for topic in _WRITTEN}
 
 
 def controller_state_rows(result: RunResult) -> tuple[list[str], np.ndarray]:
@@ -141,7 +128,7 @@ def write_offline_run(result: RunResult, path: str | os.PathLike,
     are the reference node's window length and publishing period (its defaults).
 
     The messages are encoded BLOCK_STEPS samples at a time, each topic's in one go
-    (`cdr.*_rows`), and handed to the writer together (`Ros2McapWriter.write_batch`).
+    (`codec.*_rows`), and handed to the writer together (`Ros2McapWriter.write_batch`).
     """
     scenario = result.scenario
     steps = len(result.data)
@@ -185,16 +172,16 @@ def _block_messages(result: RunResult, block: range, true_state: bool,
     stamps = timing.t0_ns + k * period_ns
     rows = slice(block.start, block.stop)
     phi, phi_dot = result.column("phi")[rows, None], result.column("phi_dot")[rows, None]
-    batches = [MessageBatch("/clock", stamps, stamps, cdr.clock_rows(stamps))]
+    batches = [MessageBatch("/clock", stamps, stamps, codec.clock_rows(stamps))]
     if true_state:
         batches.append(MessageBatch(TRUE_STATE, stamps, stamps,
-                                    cdr.joint_state_rows(stamps, [JOINT_NAME], phi, phi_dot)))
+                                    codec.joint_state_rows(stamps, [JOINT_NAME], phi, phi_dot)))
     given = result.measured[rows] if result.measured is not None else None
     if given is None:
         answered = np.ones(len(k), dtype=bool)
         measured_stamps = stamps
         batches.append(MessageBatch(JOINT_STATES, stamps, stamps,
-                                    cdr.joint_state_rows(stamps, [JOINT_NAME], phi, phi_dot)))
+                                    codec.joint_state_rows(stamps, [JOINT_NAME], phi, phi_dot)))
     else:  # what the plant node publishes: the sensor's measurement (nothing while its delay fills)
         answered = given[:, 0] >= 0
         measured_stamps = timing.t0_ns + np.where(answered, given[:, 0], 0).astype(np.int64) * period_ns
@@ -202,7 +189,7 @@ def _block_messages(result: RunResult, block: range, true_state: bool,
         for sent, velocity in ((answered & with_rate, True), (answered & ~with_rate, False)):
             if sent.any():
                 published = measured_stamps[sent]
-                batches.append(MessageBatch(JOINT_STATES, stamps[sent], published, cdr.joint_state_rows(
+                batches.append(MessageBatch(JOINT_STATES, stamps[sent], published, codec.joint_state_rows(
                     published, [JOINT_NAME], given[sent, 1:2], given[sent, 2:3] if velocity else None)))
     if state_names is None:
         return batches
@@ -215,13 +202,13 @@ def _block_messages(result: RunResult, block: range, true_state: bool,
                             for stamp in (timing.t0_ns + grid * period_ns).tolist()], dtype=float)
         points = (starts - grid[0])[:, None] + np.arange(window_points)
         window_stamps = timing.t0_ns + starts * period_ns
-        batches.append(MessageBatch(REFERENCE, window_stamps, window_stamps, cdr.window_rows(
+        batches.append(MessageBatch(REFERENCE, window_stamps, window_stamps, codec.window_rows(
             window_stamps, JOINT_NAME, [j * period_ns for j in range(window_points)],
             samples[points, 0], samples[points, 1], samples[points, 2])))
     delta_l = result.column("delta_l")[rows]
     log, published = stamps[answered], measured_stamps[answered]
     batches.append(MessageBatch(COMMAND, log, published,
-                                cdr.joint_state_rows(published, [ACTUATOR_NAME], delta_l[answered, None])))
-    batches.append(MessageBatch(CONTROLLER_STATE, log, published, cdr.joint_state_rows(
+                                codec.joint_state_rows(published, [ACTUATOR_NAME], delta_l[answered, None])))
+    batches.append(MessageBatch(CONTROLLER_STATE, log, published, codec.joint_state_rows(
         published, state_names, state_values[rows][answered])))
     return batches

@@ -1,4 +1,4 @@
-"""A node's health as a plain value, for /diagnostics (pendulum_sim.managed publishes it).
+"""A node's health as a plain value, for /diagnostics (afsmc_common.managed publishes it).
 
 ROS-free: each node's `health()` returns a `Health` built from its counters; the node's
 lifecycle glue turns it into a diagnostic_msgs/DiagnosticStatus once a second. Levels follow

@@ -18,7 +18,7 @@ by run_node), so one command still starts a working node; a configure that fails
 process with status 2 and the reason, as an invalid parameter always did. With autostart false
 the node waits, unconfigured, for `ros2 lifecycle set <node> configure` and `activate`.
 
-Every node publishes its `Health` (pendulum_sim.health) on /diagnostics
+Every node publishes its `Health` (afsmc_common.health) on /diagnostics
 (diagnostic_msgs/DiagnosticArray) every DIAGNOSTICS_PERIOD s of steady time, in every state,
 with the lifecycle state among its values. `DeadlineCounter` counts the missed-deadline events
 of the loop topics' publishers and subscriptions for that status.
@@ -34,22 +34,16 @@ from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 
+from . import contract
 from .health import Health, Level, value_text
-from .ros_interface import DEFAULT_NAMESPACE, ParameterSpec, one_line
+from .runtime import DEFAULT_NAMESPACE, one_line, qos_profile
 
 #: steady time between two /diagnostics messages of one node [s]
 DIAGNOSTICS_PERIOD = 1.0
 #: /diagnostics as diagnostic_updater publishes it
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-
-AUTOSTART_SPEC = ParameterSpec(
-    "autostart", "bool", True, "",
-    "configure and activate the node as it starts (false: it starts unconfigured and waits for "
-    "ros2 lifecycle set <node> configure, then activate)", read_only=True)
+DIAGNOSTICS_QOS = qos_profile(contract.DIAGNOSTICS)
 
 SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE
@@ -64,7 +58,7 @@ class ManagedNode(LifecycleNode):
         self.lifecycle_state = "unconfigured"
         self.configure_error: str | None = None  # why the last configure failed
         self._autostarting = False  # start() reports a failed configure itself
-        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics",
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC.name,
                                                             DIAGNOSTICS_QOS)
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics,

@@ -25,7 +25,7 @@ import json
 import math
 import sys
 from bisect import bisect_right
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -33,19 +33,19 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from afsmc_common import contract
+from afsmc_common.codec import CdrError, JointStateFields, WindowError, decode_joint_state, decode_window
+from afsmc_common.reference_window import ReferenceWindow
+from afsmc_common.stamps import time_from_nanoseconds
 from afsmc_controller.law import AfsmcConfig, AfsmcController
-from pendulum_sim.cdr import ReferenceWindow, WindowError, decode_window
+from pendulum_bag.bag_reader import BagError, check_file
+from pendulum_bag.mcap_writer import INCOMPLETE_RECORD
 from pendulum_sim.model import PendulumParameters
-from pendulum_sim.plant import time_from_nanoseconds
 
-from .bag_reader import BagError, check_file
-from .mcap_writer import INCOMPLETE_RECORD
-
-NAMESPACE = "/pendulum"
+NAMESPACE = "/" + contract.NAMESPACE
 #: the type each replayed topic must hold (name under the namespace -> schema name)
-TOPIC_TYPES = {"joint_states": "sensor_msgs/msg/JointState", "command": "sensor_msgs/msg/JointState",
-               "reference": "trajectory_msgs/msg/JointTrajectory",
-               "controller_state": "sensor_msgs/msg/JointState"}
+TOPIC_TYPES = {topic.name: topic.type for topic in (contract.JOINT_STATES, contract.COMMAND,
+                                                    contract.REFERENCE_WINDOWS, contract.CONTROLLER_STATE)}
 
 
 @dataclass
@@ -77,7 +77,7 @@ def controller_from_metadata(metadata: dict[str, dict[str, str]],
         return config, nominal
     scenario_record = metadata.get("scenario", {}).get("yaml")
     if scenario_record:
-        from pendulum_sim.scenario import scenario_from_mapping
+        from pendulum_experiment.scenario import scenario_from_mapping
 
         scenario = scenario_from_mapping(yaml.safe_load(scenario_record))
         return scenario.controller, scenario.nominal
@@ -92,27 +92,31 @@ def _parameter_value(text: str):
         return text
 
 
-def _stamp_of(message) -> int:
-    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+@dataclass
+class _Recorded:
+    """What a replay reads from a bag: the measurements with their arrival (log) times, the
+    commands and the reference the controller recorded by stamp, the windows in log-time order."""
+
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    measurements: list[tuple[int, float, float | None]] = field(default_factory=list)
+    arrivals: list[int] = field(default_factory=list)
+    commands: dict[int, float] = field(default_factory=dict)
+    recorded_reference: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    windows: list[tuple[int, ReferenceWindow]] = field(default_factory=list)
 
 
-def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
-    """Replay the bag at `path` through a fresh controller (see the module docstring)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
-    path = check_file(path)
+def _read_for_replay(path: Path, namespace: str) -> _Recorded:
+    """Read the topics of TOPIC_TYPES under `namespace`; BagError naming the file when it
+    cannot be read or a topic holds another type."""
     topics = [f"{namespace}/{name}" for name in TOPIC_TYPES]
     expected = {f"{namespace}/{name}": type_name for name, type_name in TOPIC_TYPES.items()}
-    recorded_reference: dict[int, tuple[float, float, float]] = {}
-    measurements: list[tuple[int, float, float | None]] = []
-    commands: dict[int, float] = {}
-    windows: list[tuple[int, ReferenceWindow]] = []  # (log time, window), in log-time order
-    arrivals: list[int] = []  # log time of each measurement
+    read = _Recorded()
+    measurements, arrivals, commands = read.measurements, read.arrivals, read.commands
+    recorded_reference, windows = read.recorded_reference, read.windows
     try:
         with path.open("rb") as stream:
             reader = make_reader(stream)
-            metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+            read.metadata.update({record.name: dict(record.metadata) for record in reader.iter_metadata()})
             for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                 type_name = schema.name if schema is not None else "no schema"
                 if type_name != expected[channel.topic]:
@@ -121,40 +125,47 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
                 if channel.topic == topics[2]:
                     windows.append((message.log_time, decode_window(message.data)))
                     continue
-                decoded = _joint_state(message.data, JointState, deserialize_message, channel.topic,
-                                       message.log_time)
+                decoded = _joint_state(message.data, channel.topic, message.log_time)
                 if channel.topic == topics[3]:
                     signals = dict(zip(decoded.name, decoded.position))
-                    recorded_reference.setdefault(_stamp_of(decoded), tuple(
+                    recorded_reference.setdefault(decoded.stamp_ns, tuple(
                         signals.get(name, math.nan) for name in ("phi_ref", "phi_dot_ref", "phi_ddot_ref")))
                 elif channel.topic == topics[1]:
                     # the first command of a stamp answers it (a stale controller's zero
                     # commands may reuse the stamp of the last sample later)
-                    commands.setdefault(_stamp_of(decoded), float(decoded.position[0]))
+                    commands.setdefault(decoded.stamp_ns, float(decoded.position[0]))
                 else:
                     rate = float(decoded.velocity[0]) if len(decoded.velocity) else None
-                    measurements.append((_stamp_of(decoded), float(decoded.position[0]), rate))
+                    measurements.append((decoded.stamp_ns, float(decoded.position[0]), rate))
                     arrivals.append(message.log_time)
     except (McapError, WindowError, ValueError, IndexError, OSError) as error:
         raise BagError(f"{path}: cannot read it for a replay: {error}") from None
     if not commands:
         raise BagError(f"{path}: no commands recorded on {topics[1]}")
+    return read
+
+
+def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
+    """Replay the bag at `path` through a fresh controller (see the module docstring)."""
+    path = check_file(path)
+    read = _read_for_replay(path, namespace)
+    metadata, commands, windows = read.metadata, read.commands, read.windows
     config, nominal = controller_from_metadata(metadata, namespace)
     controller = AfsmcController(config, nominal)
     window_times = [log_time for log_time, _ in windows]
     stamps, recorded, replayed = [], [], []
     unanswered = from_controller_state = 0
     last_stamp = None
-    for (stamp, phi, phi_dot), arrival in zip(measurements, arrivals):
+    for (stamp, phi, phi_dot), arrival in zip(read.measurements, read.arrivals):
         if last_stamp is not None and stamp <= last_stamp:
             continue  # the node answers each stamp once
         window = _covering_window(windows, window_times, arrival, stamp)
         if window is not None:
             reference = window.sample(stamp)
-        elif all(math.isfinite(x) for x in recorded_reference.get(stamp, (math.nan,))):
+        elif all(math.isfinite(x) for x in read.recorded_reference.get(stamp, (math.nan,))):
             # the bag lacks the window (a recorder that met the reference node late): the
             # reference as the controller recorded it for this stamp
-            reference = recorded_reference[stamp]
+            reference = read.recorded_reference[stamp]
             from_controller_state += 1
         else:
             unanswered += 1
@@ -170,13 +181,13 @@ def replay(path: str | Path, namespace: str = NAMESPACE) -> ReplayResult:
                         metadata.get(INCOMPLETE_RECORD, {}).get("reason"))
 
 
-def _joint_state(data: bytes, message_type, deserialize, topic: str, log_time: int):
+def _joint_state(data: bytes, topic: str, log_time: int) -> JointStateFields:
     """Decode one JointState; BagError naming the topic and log time if the bytes are not one."""
     try:
-        return deserialize(data, message_type)
-    except Exception as error:  # noqa: BLE001 - the C type support raises its own kinds
+        return decode_joint_state(data)
+    except CdrError as error:
         raise BagError(f"{topic}: the message at log time {log_time} ns is not a JointState "
-                       f"({' '.join(str(error).split()).split(', at ')[0]})") from None
+                       f"({error})") from None
 
 
 def _covering_window(windows, window_times, arrival: int, stamp: int) -> ReferenceWindow | None:

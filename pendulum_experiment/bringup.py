@@ -30,7 +30,7 @@ first measurement until the run starts), so no sample of the run goes unrecorded
 without a controller starts no controller node: bringup then answers each sample with
 delta_l = 0 (the uncontrolled plant of `simulate`).
 
-Modes (DESIGN.md section 3): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
+Modes (docs/architecture.md): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
 the plant on its wall-clock timer (delta_l in a row is the controller's answer to that sample,
 or to t_k-d with a delayed sensor, which the plant applies from when it arrives), and bringup
 reports the command latency that the plant measured (publishing t_k -> receiving its command)
@@ -48,7 +48,7 @@ count of commands received when the controller was killed) against the bag's. It
 dead node is named with the one line that says why (what it printed under its own name, say
 "recorder: disk full ...", else its last ERROR/FATAL line, else the exception of a traceback).
 
-One graph per domain (pendulum_sim.graph_identity): bringup holds this machine's lock of its
+One graph per domain (pendulum_experiment.graph_identity): bringup holds this machine's lock of its
 ROS domain for the whole run, so a second bringup on the same domain refuses at once (status 3)
 and names the first; `--domain-id auto` takes a free one of 1..100 instead. From before its
 first node starts, bringup's own node also watches the domain: a node in its namespace that it
@@ -89,7 +89,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .cdr import header_stamp_ns
+from afsmc_common import contract
+from afsmc_common.codec import header_stamp_ns
+from afsmc_common.managed import LifecycleWatch
+from afsmc_common.paths import PACKAGE
+from afsmc_common.stamps import time_from_nanoseconds
+
 from .closed_loop import COLUMNS, compute_metrics, write_metrics, write_trajectory
 from .graph_identity import (
     AUTO_DOMAIN_IDS,
@@ -104,8 +109,7 @@ from .graph_identity import (
     owner_text,
     parse_domain_id,
 )
-from .plant import time_from_nanoseconds
-from .scenario import PACKAGE, Scenario, ScenarioError, load_scenario
+from .scenario import Scenario, ScenarioError, load_scenario
 from .simulate_cli import default_run_dir, format_summary
 
 LOG = logging.getLogger(__name__)
@@ -119,7 +123,7 @@ BAG_RECORDER_SUBSCRIBER = "pendulum_recorder_subscriptions"
 #: executable (console script) of each process, as `ros2 run afsmc_pendulum <exe>` names it
 EXECUTABLES = {PLANT: "pendulum_sim", CONTROLLER: "afsmc_controller", REFERENCE: "orbit_reference",
                BAG_RECORDER: "recorder"}
-JOINT_NAME, ACTUATOR_NAME = "pendulum", "string_actuator"
+JOINT_NAME, ACTUATOR_NAME = contract.JOINT_NAME, contract.ACTUATOR_NAME
 #: the controller_state signals a trajectory row takes, by trajectory column
 STATE_SIGNALS = {"phi_ref": "phi_ref", "phi_dot_ref": "phi_dot_ref", "phi_ddot_ref": "phi_ddot_ref",
                  "delta_l": "delta_l", "s": "s", "p_hat": "p_hat"}
@@ -184,7 +188,7 @@ class RunOptions:
     """How bringup runs a scenario (command-line options, SI units, wall times in s)."""
 
     mode: str = "lockstep"
-    namespace: str = "/pendulum"
+    namespace: str = "/" + contract.NAMESPACE
     lockstep_timeout: float = 2.0
     real_time_factor: float = 0.0
     graph_timeout: float = 60.0
@@ -202,10 +206,9 @@ REQUIRED = object()  # marks a parameter every node of the contract must declare
 
 def _node_tables() -> dict[str, dict]:
     """Return {node name: {parameter name: ParameterSpec}}: what each node declares."""
-    from afsmc_controller.node import PARAMETERS as controller_table
-    from upo_planner.reference_node import PARAMETERS as reference_table
-
-    from .node import PARAMETERS as plant_table
+    from afsmc_controller.node_parameters import PARAMETERS as controller_table
+    from pendulum_sim.node_parameters import PARAMETERS as plant_table
+    from upo_planner.node_parameters import PARAMETERS as reference_table
     return {name: {spec.name: spec for spec in table}
             for name, table in ((PLANT, plant_table), (CONTROLLER, controller_table),
                                 (REFERENCE, reference_table))}
@@ -229,9 +232,8 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
     parameters, else the value that means "not used" (a node that does not declare such a
     parameter can still run the scenario when the scenario leaves it at that value)."""
     from afsmc_controller.law import AfsmcConfig
-    from upo_planner.reference_node import REFERENCE_OPTIONS
-
-    from .instruments import ActuatorConfig, SensorConfig
+    from pendulum_sim.instruments import ActuatorConfig, SensorConfig
+    from upo_planner.node_parameters import REFERENCE_OPTIONS
 
     timing, plant = scenario.timing, scenario.plant
     wanted: dict[str, dict] = {}
@@ -591,11 +593,10 @@ class GraphRecorder:
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
         stream_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-        self.topic = {name: f"{self.namespace}/{name}"
-                      for name in ("joint_states", "true_state", "command", "controller_state",
-                                   "reference")}
-        self.topic["clock"] = "/clock"
-        from .managed import LifecycleWatch
+        self.topic = {topic.name: topic.resolved(self.namespace)
+                      for topic in (contract.JOINT_STATES, contract.TRUE_STATE, contract.COMMAND,
+                                    contract.CONTROLLER_STATE, contract.REFERENCE_WINDOWS)}
+        self.topic["clock"] = contract.CLOCK_TOPIC.name
         self.lifecycle = LifecycleWatch(self.node, self.namespace,
                                         [name for name in nodes if name in (PLANT, CONTROLLER, REFERENCE)])
         self.subscriptions = {}
@@ -1181,7 +1182,7 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from .node import EXIT_ANOTHER_PLANT
+    from pendulum_sim.node import EXIT_ANOTHER_PLANT
 
     timing = scenario.timing
     steps = timing.steps_for(duration)
