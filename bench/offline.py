@@ -142,8 +142,8 @@ def simulate_seconds(duration: float, out: Path) -> float:
 
 def in_process_seconds(duration: float, out: Path) -> tuple[float, float]:
     """(closed loop, bag) wall time [s] of a generic_orbit run of `duration` s in this process."""
-    from pendulum_experiment.offline_bag import write_offline_run
     from pendulum_experiment.closed_loop import simulate
+    from pendulum_experiment.offline_bag import write_offline_run
     from pendulum_experiment.scenario import load_scenario
 
     scenario = load_scenario("generic_orbit")

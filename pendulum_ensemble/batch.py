@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from afsmc_controller.law import BatchAfsmcController
-from pendulum_sim.plant import BatchPendulumPlant
 from pendulum_experiment.scenario import Scenario
+from pendulum_sim.plant import BatchPendulumPlant
 
 from .study import EnsembleError, Member, member_parts
 

@@ -40,9 +40,9 @@ from typing import Any
 import numpy as np
 
 from afsmc_controller.law import AfsmcConfig, BatchAfsmcController
+from pendulum_experiment.scenario import Scenario
 from pendulum_sim.instruments import ActuatorConfig
 from pendulum_sim.model import Disturbance, PendulumParameters
-from pendulum_experiment.scenario import Scenario
 
 
 class EnsembleError(ValueError):

@@ -91,7 +91,6 @@ import yaml
 
 from afsmc_common import contract
 from afsmc_common.codec import header_stamp_ns
-from afsmc_common.managed import LifecycleWatch
 from afsmc_common.paths import PACKAGE
 from afsmc_common.stamps import time_from_nanoseconds
 
@@ -597,6 +596,8 @@ class GraphRecorder:
                       for topic in (contract.JOINT_STATES, contract.TRUE_STATE, contract.COMMAND,
                                     contract.CONTROLLER_STATE, contract.REFERENCE_WINDOWS)}
         self.topic["clock"] = contract.CLOCK_TOPIC.name
+        from afsmc_common.managed import LifecycleWatch  # rclpy's: bringup's core runs without ROS
+
         self.lifecycle = LifecycleWatch(self.node, self.namespace,
                                         [name for name in nodes if name in (PLANT, CONTROLLER, REFERENCE)])
         self.subscriptions = {}

@@ -458,8 +458,8 @@ def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_pe
     bulk): the reference the bulk path must equal byte for byte."""
     import math as m
 
-    from pendulum_experiment.offline_bag import QOS, TYPES, controller_state_rows
     from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
+    from pendulum_experiment.offline_bag import QOS, TYPES, controller_state_rows
     from pendulum_sim.plant import time_from_nanoseconds
 
     scenario, timing = result.scenario, result.scenario.timing
@@ -512,7 +512,8 @@ def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_pe
                 bag.write("/pendulum/reference", window, stamp, stamp)
             if measured_stamp is None:
                 continue
-            bag.write("/pendulum/command", codec.joint_state(measured_stamp, ["string_actuator"], [delta_l[k]]),
+            bag.write("/pendulum/command",
+                      codec.joint_state(measured_stamp, ["string_actuator"], [delta_l[k]]),
                       stamp, measured_stamp)
             bag.write("/pendulum/controller_state", codec.joint_state(measured_stamp, names, state_rows[k]),
                       stamp, measured_stamp)
@@ -524,8 +525,8 @@ def test_offline_bag_in_bulk_is_the_bag_written_message_by_message(tmp_path, nam
     byte (ideal sensing; an angle-only delayed sensor with its true_state; no controller)."""
     import datetime as dt
 
-    import pendulum_experiment.offline_bag as offline
     import pendulum_bag.run_info as run_info
+    import pendulum_experiment.offline_bag as offline
 
     class Fixed(dt.datetime):
         @classmethod

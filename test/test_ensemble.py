@@ -17,9 +17,9 @@ from pendulum_ensemble.cli import main as ensemble_main
 from pendulum_ensemble.report import afsmc_against_smc, largest_scale_factor_kept
 from pendulum_ensemble.study import EnsembleError, EnsembleSpec, GridAxis, Member, RandomAxis, member_spec
 from pendulum_experiment.closed_loop import run_metrics, simulate
+from pendulum_experiment.scenario import load_scenario, scenario_from_mapping
 from pendulum_sim.instruments import Actuator, ActuatorConfig, BatchActuator
 from pendulum_sim.model import PendulumParameters
-from pendulum_experiment.scenario import load_scenario, scenario_from_mapping
 
 # members that differ in every kind of quantity; the last three lose the orbit
 MEMBERS = [

@@ -14,8 +14,11 @@ import math
 import time
 
 import pytest
+from conftest import ROS
 from node_harness import NodeProcess, Probe
 from test_faults import ACTUATOR, JOINT, MS, Published, _commands, _joint_state, _window_bytes
+
+pytestmark = ROS
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +57,8 @@ def _ok(result) -> bool:
 
 
 def test_controller_transitions_build_arm_zero_and_release(private_context):
-    from afsmc_controller.node import AfsmcControllerNode
     from afsmc_common.health import Level
+    from afsmc_controller.node import AfsmcControllerNode
 
     node = _make(private_context, AfsmcControllerNode)
     node._command_publisher = commands = Published()
@@ -102,8 +105,8 @@ def test_controller_transitions_build_arm_zero_and_release(private_context):
 
 
 def test_a_refused_configure_leaves_the_controller_unconfigured_with_the_reason(private_context):
-    from afsmc_controller.node import AfsmcControllerNode
     from afsmc_common.health import Level
+    from afsmc_controller.node import AfsmcControllerNode
 
     node = _make(private_context, AfsmcControllerNode, watchdog_timeout=0.01, control_period=0.006)
     assert not _ok(node.trigger_configure())
@@ -117,8 +120,8 @@ def test_controller_diagnostics_report_the_watchdog_rejections_and_adaptation(pr
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
 
-    from afsmc_controller.node import AfsmcControllerNode
     from afsmc_common.health import Level
+    from afsmc_controller.node import AfsmcControllerNode
 
     node = _make(private_context, AfsmcControllerNode, watchdog_timeout=0.05)
     node._command_publisher = Published()
@@ -337,8 +340,8 @@ def test_a_best_effort_driver_drives_a_controller_armed_through_its_lifecycle(ro
 def test_recorder_diagnostics_count_messages_and_what_a_lone_publisher_lost():
     from types import SimpleNamespace
 
-    from pendulum_bag.recorder import RecorderNode
     from afsmc_common.health import Level
+    from pendulum_bag.recorder import RecorderNode
 
     recorder = SimpleNamespace(lost={}, _last_sequence={}, _recorded={"/a": None, "/b": None},
                                received={"/a": 7, "/b": 3}, not_recorded=0, write_failure=None)
