@@ -80,7 +80,7 @@ JOINT_STATES = Topic(
     f"name [{JOINT_NAME}], position [phi] rad, velocity [phi_dot] rad/s (empty when the sensor "
     "measures the angle only), stamp = sample time t_k (acquisition time; t_k-d with a delay of "
     "d periods)",
-    "published so, deadline offered 0.2 s; the controller subscribes best effort (matches "
+    "the plant publishes so, deadline offered 0.2 s; the controller subscribes best effort (matches "
     "sensor-data drivers) or, with joint_states_reliability reliable (bringup's lockstep runs), "
     "reliable")
 COMMAND = Topic(

@@ -64,7 +64,7 @@ is absolute. Units are SI (REP 103); stamps are whole nanoseconds.
   parameters before the last switch. No callback error ends it (counted and warned); its last
   log line counts windows and /clock messages by kind.
 
-All three are lifecycle nodes (`ros2 lifecycle nodes`, `get`, `set`; pendulum_sim/managed.py):
+All three are lifecycle nodes (`ros2 lifecycle nodes`, `get`, `set`; afsmc_common/managed.py):
 configure builds the node's core from its parameters (a value the core refuses fails the
 transition with the reason, logged), activate arms its publishers (the controller answers
 measurements, the plant publishes its first sample, the reference streams), deactivate stops
