@@ -26,6 +26,7 @@ of the loop topics' publishers and subscriptions for that status.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -212,14 +213,23 @@ class LifecycleWatch:
         self._pending: dict[str, object] = {}
         self.labels: dict[str, str | None] = dict.fromkeys(names)
 
+    #: a request unanswered this long [s] is dropped and asked again: one sent while the
+    #: service's reply path was still being matched (a loaded host) is never answered
+    RETRY_AFTER = 1.0
+
     def state(self, name: str) -> str | None:
-        pending = self._pending.get(name)
+        client = self._clients[name]
+        pending, sent = self._pending.get(name) or (None, 0.0)
         if pending is not None and pending.done():
             result = pending.result()
             if result is not None:
                 self.labels[name] = result.current_state.label
-            pending = self._pending[name] = None
-        client = self._clients[name]
-        if pending is None and client.service_is_ready():
-            self._pending[name] = client.call_async(self._request())
+            pending = None
+        elif pending is not None and time.monotonic() - sent > self.RETRY_AFTER:
+            client.remove_pending_request(pending)
+            pending = None
+        if pending is None:
+            self._pending[name] = None
+            if client.service_is_ready():
+                self._pending[name] = (client.call_async(self._request()), time.monotonic())
         return self.labels[name]
