@@ -19,6 +19,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -67,7 +68,10 @@ def group_members(pgid: int) -> list[int]:
 
 
 class Bringup:
-    """`python -m pendulum_experiment.bringup ...` as a child; on exit it and every node it started die."""
+    """`python -m pendulum_experiment.bringup ...` as a child; on exit it and every node it started die.
+
+    Its stdout and stderr are read by threads while it runs, so a test can wait for one of bringup's
+    own lines (`wait_until_running`) instead of guessing from the nodes' logs."""
 
     def __init__(self, env: dict[str, str], out: Path, *args: str) -> None:
         self.out = out
@@ -77,14 +81,45 @@ class Bringup:
             [sys.executable, "-m", "pendulum_experiment.bringup", "--out", str(out), *args], env=env,
             cwd=out.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             start_new_session=True)
-        self.stdout = self.stderr = ""
+        self._lines: dict[str, list[str]] = {"stdout": [], "stderr": []}
+        self._readers = [threading.Thread(target=self._read, args=(stream, name), daemon=True)
+                         for name, stream in (("stdout", self.process.stdout),
+                                              ("stderr", self.process.stderr))]
+        for reader in self._readers:
+            reader.start()
+
+    def _read(self, stream, name: str) -> None:
+        for line in stream:
+            self._lines[name].append(line)
+
+    @property
+    def stdout(self) -> str:
+        return "".join(self._lines["stdout"])
+
+    @property
+    def stderr(self) -> str:
+        return "".join(self._lines["stderr"])
 
     def __enter__(self) -> Bringup:
         return self
 
     def wait(self, timeout: float = RUN_TIMEOUT) -> int:
-        self.stdout, self.stderr = self.process.communicate(timeout=timeout)
+        self.process.wait(timeout=timeout)
+        for reader in self._readers:
+            reader.join(timeout=10)
         return self.process.returncode
+
+    def wait_until_running(self, timeout: float = RUN_TIMEOUT) -> None:
+        """Return once bringup says its loop runs (every node up, the reference adopted as the run's);
+        fail with bringup's output if it ended first."""
+        deadline = time.monotonic() + timeout
+        while "bringup: graph up after" not in self.stderr:
+            if self.process.poll() is not None:
+                self.wait()
+                raise AssertionError(f"bringup ended early (status {self.process.returncode}): "
+                                     f"{self.stderr[-2000:]}")
+            assert time.monotonic() < deadline, f"bringup's loop did not start: {self.stderr[-2000:]}"
+            time.sleep(0.1)
 
     def node_pids(self) -> dict[str, int]:
         path = self.out / "nodes.json"
@@ -96,7 +131,7 @@ class Bringup:
     def __exit__(self, *exc: object) -> None:
         if self.process.poll() is None:
             os.killpg(self.process.pid, signal.SIGKILL)
-            self.process.communicate()
+            self.wait()
         for pid in self.node_pids().values():  # a test that failed must not leave nodes behind
             for member in group_members(pid):
                 os.kill(member, signal.SIGKILL)
@@ -223,11 +258,7 @@ def test_realtime_run_reports_the_plant_latency(ros_env, tmp_path):
 def start_running(env: dict[str, str], out: Path) -> Bringup:
     """A long lockstep bringup, returned once its loop runs (all three nodes up)."""
     run = Bringup(env, out, "--duration", "600", "--mode", "lockstep")
-    deadline = time.monotonic() + RUN_TIMEOUT
-    while time.monotonic() < deadline and run.process.poll() is None \
-            and not (set(NODES) <= set(run.node_pids()) and _reference_streaming(run.out)):
-        time.sleep(0.2)
-    assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+    run.wait_until_running()
     time.sleep(1.5)
     return run
 
@@ -282,12 +313,7 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     # they warn and run with normal scheduling; the bounds below hold either way)
     with Bringup(ros_env, tmp_path / "run", "--duration", "600", "--mode", "realtime",
                  "--realtime-priority", "50") as run:
-        deadline = time.monotonic() + RUN_TIMEOUT
-        plant_log = run.out / "logs" / "pendulum_sim.log"
-        while time.monotonic() < deadline and run.process.poll() is None and not (
-                plant_log.is_file() and "first command came" in plant_log.read_text(errors="replace")):
-            time.sleep(0.2)
-        assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+        run.wait_until_running()
         time.sleep(2.0)  # two seconds of control
         os.kill(run.node_pids()["pendulum_sim"], signal.SIGKILL)
         code = run.wait()
@@ -343,12 +369,6 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     final = deserialize_message(max(signals_sent)[1], JointState)
     signals = dict(zip(final.name, final.position))
     assert signals["stale"] == 1.0 and signals["watchdog_trips"] >= 1.0
-
-
-def _reference_streaming(out: Path) -> bool:
-    """True once the last node is up: the reference streams, the controller answers, the loop runs."""
-    log = out / "logs" / "orbit_reference.log"
-    return log.is_file() and "streaming" in log.read_text(errors="replace")
 
 
 def fake_prefix(tmp_path: Path, real: Path, replace: dict[str, str | None]) -> Path:

@@ -399,12 +399,7 @@ def test_a_killed_controller_says_how_many_of_its_commands_the_bag_holds(ros_env
 
     package_prefix(ros_env)
     with Bringup(ros_env, tmp_path / "run", "--duration", "600") as run:
-        plant_log = run.out / "logs" / "pendulum_sim.log"
-        deadline = time.monotonic() + RUN_TIMEOUT
-        while time.monotonic() < deadline and run.process.poll() is None and not (
-                plant_log.is_file() and "first command came" in plant_log.read_text(errors="replace")):
-            time.sleep(0.2)
-        assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+        run.wait_until_running()
         time.sleep(1.5)
         os.kill(run.node_pids()["afsmc_controller"], signal.SIGKILL)
         code = run.wait()
@@ -414,7 +409,8 @@ def test_a_killed_controller_says_how_many_of_its_commands_the_bag_holds(ros_env
     assert "node afsmc_controller exited with status -9" in line, line
     commands = json.loads((run.out / "graph.json").read_text())["commands"]
     assert format_commands(commands) in line
-    received = int(re.findall(r"received (\d+) commands", plant_log.read_text())[-1])
+    plant_log = (run.out / "logs" / "pendulum_sim.log").read_text()
+    received = int(re.findall(r"received (\d+) commands", plant_log)[-1])
     with open(run.out / "run.mcap", "rb") as handle:
         in_bag = sum(1 for _, channel, _ in make_reader(handle).iter_messages()
                      if channel.topic == "/pendulum/command")
@@ -482,12 +478,7 @@ def test_a_reference_started_next_to_a_running_bringup_marks_the_run_corrupted(r
 
     package_prefix(ros_env)
     with Bringup(ros_env, tmp_path / "run", "--duration", "600") as run:
-        plant_log = run.out / "logs" / "pendulum_sim.log"
-        deadline = time.monotonic() + RUN_TIMEOUT
-        while time.monotonic() < deadline and run.process.poll() is None and not (
-                plant_log.is_file() and "first command came" in plant_log.read_text(errors="replace")):
-            time.sleep(0.2)
-        assert run.process.poll() is None, f"bringup ended early: {run.process.communicate()}"
+        run.wait_until_running()
         time.sleep(1.0)
         with NodeProcess("orbit_reference", ros_env, tmp_path, ["-p", "use_sim_time:=true"]):
             code = run.wait()
