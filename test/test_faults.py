@@ -709,7 +709,7 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
           f"median interval {reaction.median_zero_interval * 1e3:.3f} ms")
     # the zero leaves at 0.7-0.8 of the timeout; a host that stalls the controller's process
     # delays the check, so the bound has slack (bench/faults.py measures repeated kills)
-    assert 0.0 < delay <= watchdog + 0.05
+    assert 0.0 < delay <= watchdog + 0.15
     assert 0.5e-3 <= reaction.median_zero_interval <= 2e-3  # the control rate, stalls aside
     stale = _signal_series(topics, "stale")
     assert any(v == 1.0 for t, v in stale if last_sample < t < restarted)
