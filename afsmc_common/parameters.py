@@ -1,18 +1,22 @@
 """Parameters as data (no ROS import): one table of `ParameterSpec` per node.
 
-The node declares its parameters from its table (afsmc_common.runtime.declare_parameters, with
-a ParameterDescriptor built by runtime.descriptor), reads them back as plain values, and
-`config/<node>.yaml` and docs/nodes.md are rendered from the same table
-(pendulum_experiment.node_docs), so the node, its documentation and its params file cannot
-drift apart.
+A core config (a frozen dataclass such as PendulumParameters or AfsmcConfig) declares each of
+its fields once, with `parameter(...)`: default, unit, description and bounds in the field's
+metadata. `specs_of` turns those fields into a node's ParameterSpecs, `check_bounds` validates
+an instance against them, and `values_of` / `from_values` go from a config to its parameter
+values and back. The node declares its parameters from its table
+(afsmc_common.runtime.declare_parameters, with a ParameterDescriptor built by
+runtime.descriptor), reads them back as plain values, and `config/<node>.yaml` and
+docs/nodes.md are rendered from the same table (pendulum_experiment.node_docs), so the node,
+its documentation and its params file cannot drift apart.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any, TypeVar
 
 #: parameter kinds and the Python type of their values
 KINDS = {"bool": bool, "int": int, "double": float, "string": str, "double_array": tuple}
@@ -142,11 +146,12 @@ def yaml_value(spec: ParameterSpec) -> str:
 
 
 def flatten_params(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Return a nested `ros__parameters` mapping as {dotted.name: value}."""
+    """Return a nested `ros__parameters` mapping as {dotted.name: value}; an empty mapping
+    (`x: {}`) is kept as the value of x, for the reader to refuse."""
     flat: dict[str, Any] = {}
     for key, value in mapping.items():
         name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
+        if isinstance(value, Mapping) and value:
             flat.update(flatten_params(value, name + "."))
         else:
             flat[name] = value
@@ -167,3 +172,117 @@ def pin_cpu_spec() -> ParameterSpec:
                          "CPU (0-based) that every thread of the process is pinned to (-1: any); "
                          "plant and controller on one CPU spare a 1 kHz loop the cross-CPU wake-ups",
                          minimum=-1, maximum=4095, read_only=True)
+
+
+# --- parameters declared on the core's dataclasses -----------------------------------------------
+
+#: the dataclass field metadata key that holds a field's `Declaration`
+PARAMETER = "afsmc_parameter"
+
+
+@dataclass(frozen=True)
+class Declaration:
+    """What a config field declares of itself as a parameter (see `parameter`)."""
+
+    unit: str
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    above: bool = False
+    read_only: bool = True
+    choices: tuple[str, ...] = ()
+    constraints: str = ""
+
+    def lower_text(self) -> str:
+        """The lower bound as a relation, '> 0' or '>= 1' ('' without one)."""
+        if self.minimum is None:
+            return ""
+        return f"{'>' if self.above else '>='} {self.minimum:g}"
+
+
+def parameter(default: Any, unit: str, description: str, *, minimum: float | None = None,
+              maximum: float | None = None, above: bool = False, read_only: bool = True,
+              choices: tuple[str, ...] = (), constraints: str = "") -> Any:
+    """A dataclass field with `default` that declares itself as a parameter: its unit, what it
+    is, and its bounds (`minimum` inclusive, or exclusive with above=True; `maximum`
+    inclusive). `read_only`: fixed once a node runs. `constraints`: what the bounds cannot say
+    (a relation to another field, an array's shape)."""
+    return field(default=default, metadata={PARAMETER: Declaration(
+        unit, description, minimum, maximum, above, read_only, tuple(choices), constraints)})
+
+
+def declared_fields(cls: type) -> list[tuple[str, Any, Declaration]]:
+    """Return (name, default, declaration) of every field of dataclass `cls` that declares
+    itself a parameter, in field order."""
+    return [(f.name, f.default, f.metadata[PARAMETER]) for f in fields(cls)
+            if PARAMETER in f.metadata and f.default is not MISSING]
+
+
+def _kind(default: Any) -> str:
+    for kind in ("bool", "int", "double", "string", "double_array"):
+        if type(default) is KINDS[kind]:
+            return kind
+    raise TypeError(f"no parameter kind for a default of type {type(default).__name__}")
+
+
+def specs_of(cls: type, prefix: str = "", describe: str = "{}",
+             read_only: bool | None = None) -> tuple[ParameterSpec, ...]:
+    """Return one ParameterSpec per declared field of dataclass `cls`, named prefix + field, in
+    field order. `describe` frames each description ("true {} (Eq. 1)"); `read_only` overrides
+    the fields' own. A strict lower bound (above=True) is added to the description as "(> m)"
+    and to the constraints, since a ROS range is inclusive."""
+    specs = []
+    for name, default, declared in declared_fields(cls):
+        kind = _kind(default)
+        description = describe.format(declared.description)
+        constraints = [declared.constraints] if declared.constraints else []
+        if declared.above:
+            description += f" ({declared.lower_text()})"
+            constraints.insert(0, declared.lower_text())
+        bound = float if kind == "double" else int
+        specs.append(ParameterSpec(
+            prefix + name, kind, tuple(float(v) for v in default) if kind == "double_array" else default,
+            declared.unit, description,
+            minimum=None if declared.minimum is None else bound(declared.minimum),
+            maximum=None if declared.maximum is None else bound(declared.maximum),
+            read_only=declared.read_only if read_only is None else read_only,
+            choices=declared.choices, constraints="; ".join(constraints)))
+    return tuple(specs)
+
+
+def check_bounds(instance: Any, owner: str) -> None:
+    """Validate every declared number field of the dataclass `instance` and store it as a float
+    (double fields): a real number (TypeError else), finite and within its bounds (ValueError
+    "<owner> <name> must be > 0, got -1.0" else). Fields of other kinds are left to the class."""
+    for name, default, declared in declared_fields(type(instance)):
+        if _kind(default) != "double":
+            continue
+        value = getattr(instance, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(f"{owner} {name} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"{owner} {name} must be finite, got {value}")
+        if declared.minimum is not None and (value < declared.minimum
+                                             or (declared.above and value == declared.minimum)):
+            relation = ">" if declared.above else ">="
+            raise ValueError(f"{owner} {name} must be {relation} {declared.minimum}, got {value}")
+        if declared.maximum is not None and value > declared.maximum:
+            raise ValueError(f"{owner} {name} must be <= {declared.maximum}, got {value}")
+        object.__setattr__(instance, name, float(value))
+
+
+def values_of(instance: Any, prefix: str = "") -> dict[str, Any]:
+    """Return the declared fields of the dataclass `instance` as {prefix + name: value}: the
+    parameter values that give it back (`from_values`)."""
+    return {prefix + name: getattr(instance, name) for name, _, _ in declared_fields(type(instance))}
+
+
+Config = TypeVar("Config")
+
+
+def from_values(cls: type[Config], values: Mapping[str, Any], prefix: str = "") -> Config:
+    """Return cls(**the values named prefix + field), the inverse of `values_of` (a declared
+    field without a value keeps its default; the class validates)."""
+    names = {name for name, _, _ in declared_fields(cls)}
+    return cls(**{name: value for name, value in
+                  (group(values, prefix.rstrip(".")) if prefix else values).items() if name in names})

@@ -46,6 +46,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from afsmc_common.parameters import check_bounds, parameter
 from pendulum_sim.model import (
     ARRAY_MATH,
     SCALAR_MATH,
@@ -56,100 +57,73 @@ from pendulum_sim.model import (
 )
 
 from .estimation import VelocityObserver
-from .fuzzy import FuzzyPartition, adaptation_step, clip_scalar, tsk_output, validate_centres
+from .fuzzy import (
+    CENTRE_BOUND,
+    FuzzyPartition,
+    adaptation_step,
+    clip_scalar,
+    tsk_output,
+    validate_centres,
+)
 
 DEFAULT_CENTRES = (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
 
 
 @dataclass(frozen=True)
 class AfsmcConfig:
-    """Parameters of the AFSMC law.
+    """Parameters of the AFSMC law, each declared with its unit, meaning and bounds.
 
-    Attributes:
-        surface_slope: lambda of s = e_dot + lambda e [1/s], > 0
-        reaching_rate: eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (Eq. (5)) [rad/s^2], > 0
-        adaptation_rate: gamma of dP_hat/dt = gamma s Psi(s) [1/s], > 0 (the paper's gamma = 1)
-        gain_margin: H, bound of h_hat/h in [1/H, H] [-], >= 1 (H = 1: h_hat = h)
-        boundary_layer: thickness of the saturation sat(s / boundary_layer) [rad/s], > 0
-        uncertainty_bound: F of |f_hat - f| <= F [rad/s^2], >= 0
-        disturbance_bound: P of |p| <= P [rad/s^2], >= 0
-        centres: rule centres of the fuzzy sets over s [rad/s], strictly increasing
-        projection_bound: bound of each |P_hat_r| [rad/s^2], > 0
-        fuzzy_enabled: False gives the baseline SMC (p_hat = 0, no adaptation)
-        control_period: step of the adaptation law's integration [s], > 0
-        output_limit: range of the command, |delta_l| <= output_limit [m], > 0
-        output_rate_limit: bound of |d delta_l / dt| [m/s], >= 0 (0: no rate limit)
-        observer_bandwidth: bandwidth of the angle-only rate observer [rad/s], > 0
-            (used when a measurement has no velocity; see estimation.VelocityObserver)
-
-    While the output is limited (range or rate) the adaptation is frozen (anti-windup).
+    The upper bounds are the largest values that still mean something on this loop: far beyond
+    any tuning (lambda 1e4 1/s is ten times a 1 kHz loop's bandwidth, kept for studies of where
+    the sampled loop fails; bounds of 1e4 rad/s^2 are about 100 times the pendulum's own drift
+    along its orbits), so that a typo or a hostile live change is refused instead of saturating
+    the output. output_limit has none: a limit beyond the actuator's reach is no limit, which is
+    what an unbounded study wants. The paper's gamma is adaptation_rate = 1; gain_margin H = 1
+    means h_hat = h. While the output is limited (range or rate) the adaptation is frozen
+    (anti-windup).
     """
 
-    surface_slope: float = 10.0
-    reaching_rate: float = 0.5
-    adaptation_rate: float = 1.0
-    gain_margin: float = 1.0
-    boundary_layer: float = 1.0
-    uncertainty_bound: float = 3.0
-    disturbance_bound: float = 2.5
-    centres: tuple[float, ...] = DEFAULT_CENTRES
-    projection_bound: float = 20.0
-    fuzzy_enabled: bool = True
-    control_period: float = 1.0e-3
-    output_limit: float = 1.0
-    output_rate_limit: float = 0.0
-    observer_bandwidth: float = 100.0
-
-    #: name -> (lower bound, whether the bound itself is allowed)
-    BOUNDS = {
-        "surface_slope": (0.0, False),
-        "reaching_rate": (0.0, False),
-        "adaptation_rate": (0.0, False),
-        "gain_margin": (1.0, True),
-        "boundary_layer": (0.0, False),
-        "uncertainty_bound": (0.0, True),
-        "disturbance_bound": (0.0, True),
-        "projection_bound": (0.0, False),
-        "control_period": (0.0, False),
-        "output_limit": (0.0, False),
-        "output_rate_limit": (0.0, True),
-        "observer_bandwidth": (0.0, False),
-    }
-
-    #: name -> the largest value that still means something on this loop (inclusive): far
-    #: beyond any tuning (lambda 1e4 1/s is ten times a 1 kHz loop's bandwidth, kept for
-    #: studies of where the sampled loop fails; bounds of 1e4 rad/s^2 are about 100 times the
-    #: pendulum's own drift along its orbits), so a typo or a hostile live change is refused
-    #: instead of saturating the output. output_limit has none: a limit beyond the actuator's
-    #: reach is no limit, which is what an unbounded study wants
-    UPPER_BOUNDS = {
-        "surface_slope": 1.0e4,
-        "reaching_rate": 1.0e4,
-        "adaptation_rate": 1.0e4,
-        "gain_margin": 100.0,
-        "boundary_layer": 1.0e3,
-        "uncertainty_bound": 1.0e4,
-        "disturbance_bound": 1.0e4,
-        "projection_bound": 1.0e4,
-        "control_period": 1.0,
-        "output_rate_limit": 1.0e3,
-        "observer_bandwidth": 1.0e5,
-    }
+    surface_slope: float = parameter(10.0, "1/s", "lambda of the sliding variable s = e_dot + lambda e",
+                                     minimum=0.0, above=True, maximum=1.0e4, read_only=False)
+    reaching_rate: float = parameter(0.5, "rad/s^2", "eta of the sliding condition 1/2 d(s^2)/dt "
+                                     "<= -eta |s| (Eq. 5)", minimum=0.0, above=True, maximum=1.0e4,
+                                     read_only=False)
+    adaptation_rate: float = parameter(1.0, "1/s", "gamma of the adaptation law dP_hat/dt = "
+                                       "gamma s Psi(s)", minimum=0.0, above=True, maximum=1.0e4,
+                                       read_only=False)
+    gain_margin: float = parameter(1.0, "", "H, bound of h_hat/h in [1/H, H]", minimum=1.0,
+                                   maximum=100.0, read_only=False)
+    boundary_layer: float = parameter(1.0, "rad/s", "thickness of the saturation "
+                                      "sat(s / boundary_layer)", minimum=0.0, above=True,
+                                      maximum=1.0e3, read_only=False)
+    uncertainty_bound: float = parameter(3.0, "rad/s^2", "F of |f_hat - f| <= F (Assumption 1)",
+                                         minimum=0.0, maximum=1.0e4, read_only=False)
+    disturbance_bound: float = parameter(2.5, "rad/s^2", "P of |p| <= P (Assumption 3)",
+                                         minimum=0.0, maximum=1.0e4, read_only=False)
+    centres: tuple[float, ...] = parameter(
+        DEFAULT_CENTRES, "rad/s", f"centres of the fuzzy sets over s (at least 2, strictly "
+        f"increasing, each within +-{CENTRE_BOUND:g} rad/s)", read_only=False,
+        constraints=f"at least 2 finite values, strictly increasing, each within "
+                    f"+-{CENTRE_BOUND:g}")
+    projection_bound: float = parameter(20.0, "rad/s^2", "bound of each |P_hat_r|", minimum=0.0,
+                                        above=True, maximum=1.0e4, read_only=False)
+    fuzzy_enabled: bool = parameter(True, "", "false gives the baseline SMC (p_hat = 0, no "
+                                    "adaptation)", read_only=False)
+    control_period: float = parameter(1.0e-3, "s", "step of the adaptation law's integration, "
+                                      "at most half of watchdog_timeout", minimum=0.0, above=True,
+                                      maximum=1.0, read_only=False,
+                                      constraints="at most watchdog_timeout / 2")
+    output_limit: float = parameter(1.0, "m", "range of the command, |delta_l| <= output_limit",
+                                    minimum=0.0, above=True, read_only=False)
+    output_rate_limit: float = parameter(0.0, "m/s", "bound of |d delta_l / dt| (0: no rate limit)",
+                                         minimum=0.0, maximum=1.0e3, read_only=False)
+    observer_bandwidth: float = parameter(
+        100.0, "rad/s", "bandwidth of the rate observer used when a measurement has no velocity "
+        "(estimation.VelocityObserver), times control_period < 1", minimum=0.0, above=True,
+        maximum=1.0e5, read_only=False, constraints="observer_bandwidth * control_period < 1")
 
     def __post_init__(self) -> None:
-        for name, (lower, inclusive) in self.BOUNDS.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TypeError(f"controller parameter {name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"controller parameter {name} must be finite, got {value}")
-            if value < lower or (value == lower and not inclusive):
-                relation = ">=" if inclusive else ">"
-                raise ValueError(f"controller parameter {name} must be {relation} {lower}, got {value}")
-            if value > self.UPPER_BOUNDS.get(name, math.inf):
-                raise ValueError(f"controller parameter {name} must be <= "
-                                 f"{self.UPPER_BOUNDS[name]}, got {value}")
-            object.__setattr__(self, name, float(value))
+        check_bounds(self, "controller parameter")
         if not isinstance(self.fuzzy_enabled, bool):
             raise TypeError(f"fuzzy_enabled must be true or false, got {self.fuzzy_enabled!r}")
         object.__setattr__(self, "centres", validate_centres(self.centres))

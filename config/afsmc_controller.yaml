@@ -6,54 +6,54 @@
   ros__parameters:
     # lambda of the sliding variable s = e_dot + lambda e (> 0) [1/s], range [0.0, 10000.0]
     surface_slope: 10.0
-    # eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (> 0) [rad/s^2], range [0.0, 10000.0]
+    # eta of the sliding condition 1/2 d(s^2)/dt <= -eta |s| (Eq. 5) (> 0) [rad/s^2], range [0.0, 10000.0]
     reaching_rate: 0.5
     # gamma of the adaptation law dP_hat/dt = gamma s Psi(s) (> 0) [1/s], range [0.0, 10000.0]
     adaptation_rate: 1.0
-    # H, bound of h_hat/h in [1/H, H] (>= 1), range [1.0, 100.0]
+    # H, bound of h_hat/h in [1/H, H], range [1.0, 100.0]
     gain_margin: 1.0
     # thickness of the saturation sat(s / boundary_layer) (> 0) [rad/s], range [0.0, 1000.0]
     boundary_layer: 1.0
-    # F of |f_hat - f| <= F (>= 0) [rad/s^2], range [0.0, 10000.0]
+    # F of |f_hat - f| <= F (Assumption 1) [rad/s^2], range [0.0, 10000.0]
     uncertainty_bound: 3.0
-    # P of |p| <= P (>= 0) [rad/s^2], range [0.0, 10000.0]
+    # P of |p| <= P (Assumption 3) [rad/s^2], range [0.0, 10000.0]
     disturbance_bound: 2.5
-    # centres of the fuzzy sets over s (at least 2, strictly increasing) [rad/s]
+    # centres of the fuzzy sets over s (at least 2, strictly increasing, each within +-1000 rad/s) [rad/s]
     centres: [-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0]
     # bound of each |P_hat_r| (> 0) [rad/s^2], range [0.0, 10000.0]
     projection_bound: 20.0
     # false gives the baseline SMC (p_hat = 0, no adaptation)
     fuzzy_enabled: true
-    # step of the adaptation law's integration (> 0, at most half of watchdog_timeout) [s], range [0.0, 1.0]
+    # step of the adaptation law's integration, at most half of watchdog_timeout (> 0) [s], range [0.0, 1.0]
     control_period: 0.001
     # range of the command, |delta_l| <= output_limit (> 0) [m], range [0.0, inf]
     output_limit: 1.0
-    # bound of |d delta_l / dt| (>= 0, 0: no rate limit) [m/s], range [0.0, 1000.0]
+    # bound of |d delta_l / dt| (0: no rate limit) [m/s], range [0.0, 1000.0]
     output_rate_limit: 0.0
-    # bandwidth of the rate observer used when a measurement has no velocity (> 0, times control_period < 1) [rad/s], range [0.0, 100000.0]
+    # bandwidth of the rate observer used when a measurement has no velocity (estimation.VelocityObserver), times control_period < 1 (> 0) [rad/s], range [0.0, 100000.0]
     observer_bandwidth: 100.0
     nominal:
-      # nominal model a of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      # nominal distance from the motor axis to the string attachment (Eq. 1), for f_hat and h_hat (> 0) [m], range [0.0, inf], read-only after start
       a: 0.16
-      # nominal model b of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      # nominal length of the motor crank (Eq. 1), for f_hat and h_hat (> 0) [m], range [0.0, inf], read-only after start
       b: 0.06
-      # nominal model d of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      # nominal diameter of the pulley (Eq. 1), for f_hat and h_hat (> 0) [m], range [0.0, inf], read-only after start
       d: 0.048
-      # nominal model D of Eq. 1 that f_hat and h_hat are built from [m], range [0.0, inf], read-only after start
+      # nominal diameter of the disc (Eq. 1), for f_hat and h_hat (> 0) [m], range [0.0, inf], read-only after start
       D: 0.095
-      # nominal model m of Eq. 1 that f_hat and h_hat are built from [kg], range [0.0, inf], read-only after start
+      # nominal lumped mass on the disc (Eq. 1), for f_hat and h_hat (> 0) [kg], range [0.0, inf], read-only after start
       m: 0.0147
-      # nominal model I of Eq. 1 that f_hat and h_hat are built from [kg m^2], range [0.0, inf], read-only after start
+      # nominal moment of inertia of the disc (Eq. 1), for f_hat and h_hat (> 0) [kg m^2], range [0.0, inf], read-only after start
       I: 0.0001738
-      # nominal model k of Eq. 1 that f_hat and h_hat are built from [N/m], range [0.0, inf], read-only after start
+      # nominal stiffness of each spring (Eq. 1), for f_hat and h_hat (> 0) [N/m], range [0.0, inf], read-only after start
       k: 2.47
-      # nominal model zeta of Eq. 1 that f_hat and h_hat are built from [kg m^2/s], range [0.0, inf], read-only after start
+      # nominal viscous damping coefficient (Eq. 1), for f_hat and h_hat [kg m^2/s], range [0.0, inf], read-only after start
       zeta: 2.368e-05
-      # nominal model mu of Eq. 1 that f_hat and h_hat are built from [N m], range [0.0, inf], read-only after start
+      # nominal dry-friction torque (Eq. 1), for f_hat and h_hat [N m], range [0.0, inf], read-only after start
       mu: 0.0001272
-      # nominal model g of Eq. 1 that f_hat and h_hat are built from [m/s^2], range [0.0, inf], read-only after start
+      # nominal gravitational acceleration (Eq. 1), for f_hat and h_hat (> 0) [m/s^2], range [0.0, inf], read-only after start
       g: 9.81
-      # nominal model omega of Eq. 1 that f_hat and h_hat are built from [rad/s], range [0.0, inf], read-only after start
+      # nominal forcing frequency of the motor (Eq. 1), for f_hat and h_hat [rad/s], range [0.0, inf], read-only after start
       omega: 5.61
     # joint measured in joint_states, read-only after start
     joint_name: "pendulum"

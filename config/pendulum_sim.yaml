@@ -6,7 +6,7 @@
   ros__parameters:
     # how the plant is stepped, one of lockstep, realtime, read-only after start
     mode: "lockstep"
-    # time between two samples (> 0, whole nanoseconds) [s], range [0.0, inf], read-only after start
+    # time between two samples, in whole nanoseconds (> 0) [s], range [0.0, inf], read-only after start
     control_period: 0.001
     # RK4 steps per control period, range [1, inf], read-only after start
     substeps: 10
@@ -15,34 +15,34 @@
     # initial state [phi, phi_dot] [rad, rad/s], read-only after start
     initial_state: [0.0, 0.0]
     model:
-      # true distance from the motor axis to the string attachment (Eq. 1) [m], range [0.0, inf], read-only after start
+      # true distance from the motor axis to the string attachment, Eq. 1 (> 0) [m], range [0.0, inf], read-only after start
       a: 0.16
-      # true length of the motor crank (Eq. 1) [m], range [0.0, inf], read-only after start
+      # true length of the motor crank, Eq. 1 (> 0) [m], range [0.0, inf], read-only after start
       b: 0.06
-      # true diameter of the pulley (Eq. 1) [m], range [0.0, inf], read-only after start
+      # true diameter of the pulley, Eq. 1 (> 0) [m], range [0.0, inf], read-only after start
       d: 0.048
-      # true diameter of the disc (Eq. 1) [m], range [0.0, inf], read-only after start
+      # true diameter of the disc, Eq. 1 (> 0) [m], range [0.0, inf], read-only after start
       D: 0.095
-      # true lumped mass on the disc (Eq. 1) [kg], range [0.0, inf], read-only after start
+      # true lumped mass on the disc, Eq. 1 (> 0) [kg], range [0.0, inf], read-only after start
       m: 0.0147
-      # true moment of inertia of the disc (Eq. 1) [kg m^2], range [0.0, inf], read-only after start
+      # true moment of inertia of the disc, Eq. 1 (> 0) [kg m^2], range [0.0, inf], read-only after start
       I: 0.0001738
-      # true stiffness of each spring (Eq. 1) [N/m], range [0.0, inf], read-only after start
+      # true stiffness of each spring, Eq. 1 (> 0) [N/m], range [0.0, inf], read-only after start
       k: 2.47
-      # true viscous damping coefficient (Eq. 1) [kg m^2/s], range [0.0, inf], read-only after start
+      # true viscous damping coefficient, Eq. 1 [kg m^2/s], range [0.0, inf], read-only after start
       zeta: 2.368e-05
-      # true dry-friction torque (Eq. 1) [N m], range [0.0, inf], read-only after start
+      # true dry-friction torque, Eq. 1 [N m], range [0.0, inf], read-only after start
       mu: 0.0001272
-      # true gravitational acceleration (Eq. 1) [m/s^2], range [0.0, inf], read-only after start
+      # true gravitational acceleration, Eq. 1 (> 0) [m/s^2], range [0.0, inf], read-only after start
       g: 9.81
-      # true forcing frequency of the motor (Eq. 1) [rad/s], range [0.0, inf], read-only after start
+      # true forcing frequency of the motor, Eq. 1 [rad/s], range [0.0, inf], read-only after start
       omega: 5.61
     disturbance:
-      # constant part of p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2]
+      # constant part of p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2], range [-10000.0, 10000.0]
       bias: 0.0
-      # amplitude of the sinusoidal part of p(t) [rad/s^2]
+      # amplitude of the sinusoidal part of p(t) [rad/s^2], range [-10000.0, 10000.0]
       amplitude: 0.0
-      # angular frequency of the sinusoidal part of p(t) (>= 0) [rad/s], range [0.0, inf]
+      # angular frequency of the sinusoidal part of p(t) [rad/s], range [0.0, 10000.0]
       frequency: 0.0
       # phase of the sinusoidal part of p(t) [rad]
       phase: 0.0

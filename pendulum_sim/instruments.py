@@ -28,6 +28,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from afsmc_common.parameters import parameter
+
+#: the longest measurement delay [control periods] a sensor may have (10 s at 1 kHz)
+DELAY_PERIODS_MAX = 10_000
+
 
 def _number(owner: str, name: str, value: Any, minimum: float = 0.0) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -47,29 +52,31 @@ def _from_mapping(cls, values: Mapping[str, Any] | None, owner: str):
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """Measurement chain of the rig.
+    """Measurement chain of the rig; the defaults are an ideal sensor (runs with the same seed
+    are reproducible)."""
 
-    Attributes:
-        counts_per_revolution: encoder resolution [counts per 2 pi rad], 0 = not quantised
-        angle_noise: standard deviation of the angle noise [rad], >= 0
-        rate_noise: standard deviation of the rate noise [rad/s], >= 0
-        delay_periods: measurement delay [whole control periods], >= 0
-        angle_only: True when the rig measures no rate (the message's velocity is empty)
-        seed: seed of the noise generator (runs are reproducible)
-    """
-
-    counts_per_revolution: int = 0
-    angle_noise: float = 0.0
-    rate_noise: float = 0.0
-    delay_periods: int = 0
-    angle_only: bool = False
-    seed: int = 0
+    counts_per_revolution: int = parameter(
+        0, "", "encoder resolution: counts per revolution (2 pi rad) the angle is rounded to "
+        "(0: not quantised)", minimum=0)
+    angle_noise: float = parameter(0.0, "rad", "standard deviation of the Gaussian noise on the "
+                                   "measured angle", minimum=0.0)
+    rate_noise: float = parameter(0.0, "rad/s", "standard deviation of the Gaussian noise on the "
+                                  "measured rate", minimum=0.0)
+    delay_periods: int = parameter(
+        0, "", "measurement delay in whole control periods (the sample published at t_k was taken "
+        "at t_k-d and is stamped t_k-d)", minimum=0, maximum=DELAY_PERIODS_MAX)
+    angle_only: bool = parameter(False, "", "measure the angle only: joint_states carries an empty "
+                                 "velocity array")
+    seed: int = parameter(0, "", "seed of the measurement-noise generator", minimum=0)
 
     def __post_init__(self) -> None:
         for name in ("counts_per_revolution", "delay_periods", "seed"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"sensor {name} must be an integer >= 0, got {value!r}")
+        if self.delay_periods > DELAY_PERIODS_MAX:
+            raise ValueError(f"sensor delay_periods must be <= {DELAY_PERIODS_MAX}, "
+                             f"got {self.delay_periods}")
         for name in ("angle_noise", "rate_noise"):
             object.__setattr__(self, name, _number("sensor", name, getattr(self, name)))
         if not isinstance(self.angle_only, bool):
@@ -94,17 +101,14 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class ActuatorConfig:
-    """String actuator of the rig.
+    """String actuator of the rig; the defaults are an ideal actuator."""
 
-    Attributes:
-        range_limit: |delta_l| reachable [m], 0 = unlimited
-        rate_limit: |d delta_l / dt| reachable [m/s], 0 = unlimited
-        time_constant: first-order lag [s], 0 = none
-    """
-
-    range_limit: float = 0.0
-    rate_limit: float = 0.0
-    time_constant: float = 0.0
+    range_limit: float = parameter(0.0, "m", "|delta_l| the string actuator reaches (0: unlimited)",
+                                   minimum=0.0)
+    rate_limit: float = parameter(0.0, "m/s", "|d delta_l / dt| the string actuator reaches "
+                                  "(0: unlimited)", minimum=0.0)
+    time_constant: float = parameter(0.0, "s", "first-order lag of the string actuator (0: none)",
+                                     minimum=0.0)
 
     def __post_init__(self) -> None:
         for f in fields(self):

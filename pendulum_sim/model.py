@@ -20,6 +20,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from afsmc_common.parameters import check_bounds, parameter
+
 
 def sgn(x: float) -> float:
     """Return the sign of x with sgn(0) = 0 (and NaN for NaN), as in Eq. (1)."""
@@ -50,49 +52,27 @@ ARRAY_MATH = MathBackend(np.sin, np.cos, np.sqrt, np.sign)
 class PendulumParameters:
     """Physical constants of Eq. (1), SI units; defaults of de Paula, Savi & Pereira-Pinto (2006).
 
-    Attributes:
-        a: distance from the motor axis to the string attachment [m]
-        b: length of the motor crank [m]
-        d: diameter of the pulley the string wraps [m]
-        D: diameter of the disc [m]
-        m: lumped mass on the disc [kg]
-        I: moment of inertia of the disc [kg m^2]
-        k: stiffness of each spring [N/m]
-        zeta: viscous damping coefficient [kg m^2/s]
-        mu: dry-friction torque [N m]
-        g: gravitational acceleration [m/s^2]
-        omega: forcing frequency of the motor [rad/s] (5.61 gives a chaotic response)
+    Each field declares its unit, meaning and bound (afsmc_common.parameters.parameter): lengths,
+    mass, inertia, stiffness and gravity are > 0; dissipation and the forcing frequency >= 0
+    (omega = 5.61 rad/s gives a chaotic response).
     """
 
-    a: float = 1.6e-1
-    b: float = 6.0e-2
-    d: float = 4.8e-2
-    D: float = 9.5e-2
-    m: float = 1.47e-2
-    I: float = 1.738e-4  # noqa: E741 - the paper's symbol for the inertia
-    k: float = 2.47
-    zeta: float = 2.368e-5
-    mu: float = 1.272e-4
-    g: float = 9.81
-    omega: float = 5.61
-
-    #: parameters that must be strictly positive (lengths, mass, inertia, stiffness, gravity)
-    POSITIVE = ("a", "b", "d", "D", "m", "I", "k", "g")
-    #: parameters that may be zero but not negative (dissipation, forcing frequency)
-    NON_NEGATIVE = ("zeta", "mu", "omega")
+    a: float = parameter(1.6e-1, "m", "distance from the motor axis to the string attachment",
+                         minimum=0, above=True)
+    b: float = parameter(6.0e-2, "m", "length of the motor crank", minimum=0, above=True)
+    d: float = parameter(4.8e-2, "m", "diameter of the pulley", minimum=0, above=True)
+    D: float = parameter(9.5e-2, "m", "diameter of the disc", minimum=0, above=True)
+    m: float = parameter(1.47e-2, "kg", "lumped mass on the disc", minimum=0, above=True)
+    I: float = parameter(1.738e-4, "kg m^2", "moment of inertia of the disc",  # noqa: E741 - the paper's symbol
+                         minimum=0, above=True)
+    k: float = parameter(2.47, "N/m", "stiffness of each spring", minimum=0, above=True)
+    zeta: float = parameter(2.368e-5, "kg m^2/s", "viscous damping coefficient", minimum=0)
+    mu: float = parameter(1.272e-4, "N m", "dry-friction torque", minimum=0)
+    g: float = parameter(9.81, "m/s^2", "gravitational acceleration", minimum=0, above=True)
+    omega: float = parameter(5.61, "rad/s", "forcing frequency of the motor", minimum=0)
 
     def __post_init__(self) -> None:
-        for name in self.POSITIVE + self.NON_NEGATIVE:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TypeError(f"pendulum parameter {name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"pendulum parameter {name} must be finite, got {value}")
-            if name in self.POSITIVE and value <= 0.0:
-                raise ValueError(f"pendulum parameter {name} must be > 0, got {value}")
-            if name in self.NON_NEGATIVE and value < 0.0:
-                raise ValueError(f"pendulum parameter {name} must be >= 0, got {value}")
-            object.__setattr__(self, name, float(value))
+        check_bounds(self, "pendulum parameter")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, float] | None = None,
@@ -208,19 +188,17 @@ DISTURBANCE_FREQUENCY_BOUND = 1.0e4
 
 @dataclass(frozen=True)
 class Disturbance:
-    """The disturbance p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2] of Eq. (2).
+    """The disturbance p(t) = bias + amplitude sin(frequency t + phase) [rad/s^2] of Eq. (2)."""
 
-    Attributes:
-        bias: constant part [rad/s^2]
-        amplitude: amplitude of the sinusoidal part [rad/s^2]
-        frequency: angular frequency of the sinusoidal part [rad/s]
-        phase: phase of the sinusoidal part [rad]
-    """
-
-    bias: float = 0.0
-    amplitude: float = 0.0
-    frequency: float = 0.0
-    phase: float = 0.0
+    bias: float = parameter(0.0, "rad/s^2", "constant part of p(t) = bias + amplitude "
+                            "sin(frequency t + phase)", minimum=-DISTURBANCE_BOUND,
+                            maximum=DISTURBANCE_BOUND, read_only=False)
+    amplitude: float = parameter(0.0, "rad/s^2", "amplitude of the sinusoidal part of p(t)",
+                                 minimum=-DISTURBANCE_BOUND, maximum=DISTURBANCE_BOUND,
+                                 read_only=False)
+    frequency: float = parameter(0.0, "rad/s", "angular frequency of the sinusoidal part of p(t)",
+                                 minimum=0.0, maximum=DISTURBANCE_FREQUENCY_BOUND, read_only=False)
+    phase: float = parameter(0.0, "rad", "phase of the sinusoidal part of p(t)", read_only=False)
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from afsmc_common.parameters import parameter
 from afsmc_common.stamps import LATEST_STAMP_NS, time_from_nanoseconds, whole_nanoseconds
 
 from .instruments import Actuator, ActuatorConfig, BatchActuator, Measurement, Sensor, SensorConfig
@@ -31,18 +32,15 @@ _LATEST = f"{LATEST_STAMP_NS // 1_000_000_000}.999999999 s"
 
 @dataclass(frozen=True)
 class Timing:
-    """Time base of a run: sample k is at t0 + k * control_period, in whole nanoseconds.
+    """Time base of a run: sample k is at t0 + k * control_period, in whole nanoseconds (the
+    default 10 substeps of 1 ms give an integration step of 0.1 ms)."""
 
-    Attributes:
-        control_period: time between two measurements / commands [s] (default 1 ms)
-        substeps: RK4 steps per control period (default 10, i.e. an integration step of 0.1 ms)
-        t0: time of the first sample [s], >= 0 and no later than a ROS stamp holds
-            (LATEST_STAMP_NS, about 2.1e9 s)
-    """
-
-    control_period: float = 1.0e-3
-    substeps: int = 10
-    t0: float = 0.0
+    control_period: float = parameter(1.0e-3, "s", "time between two samples, in whole "
+                                      "nanoseconds", minimum=0.0, above=True,
+                                      constraints="a whole number of nanoseconds")
+    substeps: int = parameter(10, "", "RK4 steps per control period", minimum=1)
+    t0: float = parameter(0.0, "s", "time of the first sample", minimum=0.0,
+                          constraints=f"at most {_LATEST} (the latest time a ROS stamp holds)")
 
     def __post_init__(self) -> None:
         period = _check_finite("control_period", self.control_period)
@@ -99,7 +97,9 @@ class PlantConfig:
 
     parameters: PendulumParameters = field(default_factory=PendulumParameters)
     disturbance: Disturbance = field(default_factory=Disturbance)
-    initial_state: tuple[float, float] = (0.0, 0.0)
+    initial_state: tuple[float, float] = parameter((0.0, 0.0), "rad, rad/s",
+                                                   "initial state [phi, phi_dot]",
+                                                   constraints="2 finite values")
     timing: Timing = field(default_factory=Timing)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)

@@ -4,21 +4,26 @@ reference it streams."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import yaml
 
 from afsmc_common import contract
-from afsmc_common.parameters import AUTOSTART_SPEC, ParameterSpec
+from afsmc_common.parameters import AUTOSTART_SPEC, ParameterSpec, declared_fields, specs_of
 
-from .reference import REFERENCE_TYPES, ReferenceBounds
+from .reference import REFERENCE_TYPES, GenericOrbit, ReferenceBounds, UpoOptions
 
 #: where the windows' time comes from (time_source)
 TIME_SOURCES = ("clock", "joint_states")
 #: the parameters whose change switches the streamed reference live
 LIVE_PARAMETERS = ("reference_type", "amplitude", "frequency", "catalog", "orbit", "options", "transition")
 
-#: reference type -> the parameters of this node passed to its factory as options
-REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {"generic_orbit": ("amplitude", "frequency"),
-                                                 "upo": ("catalog", "orbit")}
+#: reference type -> the parameters of this node passed to its factory as options (declared on
+#: the options' dataclass)
+REFERENCE_OPTIONS: dict[str, tuple[str, ...]] = {
+    kind: tuple(name for name, _, _ in declared_fields(options))
+    for kind, options in (("generic_orbit", GenericOrbit), ("upo", UpoOptions))}
 
 #: what every streamed sample is checked against (module docstring)
 BOUNDS = ReferenceBounds()
@@ -27,15 +32,8 @@ MAX_WINDOW_POINTS = 100_001
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("reference_type", "string", "generic_orbit", "",
                   "kind of reference streamed", choices=tuple(sorted(REFERENCE_TYPES))),
-    ParameterSpec("amplitude", "double", 2.3, "rad",
-                  "amplitude A of the generic orbit phi_d = A sin(2 pi f t)",
-                  minimum=-BOUNDS.phi, maximum=BOUNDS.phi),
-    ParameterSpec("frequency", "double", 1.0, "Hz",
-                  "frequency f of the generic orbit (> 0)", minimum=0.0, maximum=20.0,
-                  constraints="> 0"),
-    ParameterSpec("catalog", "string", "upo_catalog", "",
-                  "UPO catalog (a shipped name or a file) of reference_type upo"),
-    ParameterSpec("orbit", "string", "P1a", "", "orbit of the catalog of reference_type upo"),
+    *specs_of(GenericOrbit),
+    *specs_of(UpoOptions),
     ParameterSpec("options", "string", "", "",
                   "the reference's options as a YAML mapping (e.g. a switching schedule); when "
                   "set, they replace the typed options above"),
@@ -89,3 +87,16 @@ def reference_options(kind: str, values: dict) -> dict:
             raise ValueError(f"options must be a YAML mapping without 'type', got {values['options']!r}")
         return options
     return {name: values[name] for name in REFERENCE_OPTIONS.get(kind, ())}
+
+
+def reference_parameters(spec: Mapping[str, Any]) -> dict[str, Any]:
+    """Return the parameter values of the reference `spec` ({type: kind, **options}, as a
+    scenario states it), the inverse of the node's reference_type and `reference_options`:
+    reference_type and the typed options. ValueError for a type whose options this node takes
+    only as the YAML `options`."""
+    options = dict(spec)
+    kind = str(options.pop("type"))
+    if kind not in REFERENCE_OPTIONS:
+        raise ValueError(f"the orbit_reference node streams {sorted(REFERENCE_OPTIONS)}, "
+                         f"not reference type {kind!r}")
+    return {"reference_type": kind, **options}

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+from afsmc_common.parameters import parameter
 from afsmc_common.reference_window import ReferenceSample
 
 
@@ -53,21 +54,28 @@ class OrbitReference(Protocol):
         ...
 
 
+@dataclass(frozen=True)
 class GenericOrbit:
     """The paper's generic orbit phi_d = A sin(2 pi f t), with its exact derivatives.
 
     Defaults A = 2.3 rad and f = 1 Hz give [phi_dot_d, phi_d] = [4.6 pi cos 2 pi t, 2.3 sin 2 pi t].
     """
 
-    def __init__(self, amplitude: float = 2.3, frequency: float = 1.0) -> None:
-        for name, value in (("amplitude", amplitude), ("frequency", frequency)):
+    amplitude: float = parameter(2.3, "rad", "amplitude A of the generic orbit phi_d = A sin(2 pi f t)",
+                                 minimum=-ReferenceBounds.phi, maximum=ReferenceBounds.phi,
+                                 read_only=False)
+    frequency: float = parameter(1.0, "Hz", "frequency f of the generic orbit", minimum=0.0,
+                                 above=True, maximum=20.0, read_only=False)
+
+    def __post_init__(self) -> None:
+        for name in ("amplitude", "frequency"):
+            value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"generic orbit {name} must be a finite number, got {value!r}")
-        if frequency <= 0.0:
-            raise ValueError(f"generic orbit frequency must be > 0 Hz, got {frequency}")
-        self.amplitude = float(amplitude)
-        self.frequency = float(frequency)
-        self._angular = 2.0 * math.pi * self.frequency
+            object.__setattr__(self, name, float(value))
+        if self.frequency <= 0.0:
+            raise ValueError(f"generic orbit frequency must be > 0 Hz, got {self.frequency}")
+        object.__setattr__(self, "_angular", 2.0 * math.pi * self.frequency)
 
     def sample(self, t: float) -> ReferenceSample:
         """Return A sin(wt), A w cos(wt), -A w^2 sin(wt) with w = 2 pi f."""
@@ -87,6 +95,16 @@ def upo_reference(**options) -> OrbitReference:
     from .upo_reference import UpoReference
 
     return UpoReference(**options)
+
+
+@dataclass(frozen=True)
+class UpoOptions:
+    """The options of a catalog UPO that a node takes as parameters (`upo_reference` takes more:
+    the model, the shift)."""
+
+    catalog: str = parameter("upo_catalog", "", "UPO catalog (a shipped name or a file) of "
+                             "reference_type upo", read_only=False)
+    orbit: str = parameter("P1a", "", "orbit of the catalog of reference_type upo", read_only=False)
 
 
 def switching_reference(**options) -> OrbitReference:
