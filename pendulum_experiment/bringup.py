@@ -231,71 +231,54 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
     parameters, else the value that means "not used" (a node that does not declare such a
     parameter can still run the scenario when the scenario leaves it at that value)."""
     from afsmc_controller.law import AfsmcConfig
-    from pendulum_sim.instruments import ActuatorConfig, SensorConfig
-    from upo_planner.node_parameters import REFERENCE_OPTIONS
+    from afsmc_controller.node_parameters import controller_parameters
+    from pendulum_sim.node_parameters import plant_parameters, rig_model_defaults
+    from upo_planner.node_parameters import reference_parameters
 
-    timing, plant = scenario.timing, scenario.plant
-    wanted: dict[str, dict] = {}
-    delayed = getattr(plant, "sensor", SensorConfig()).delay_periods > 0
-    plant_wanted = {
-        "mode": options.mode, "control_period": timing.control_period, "substeps": timing.substeps,
-        "t0": timing.t0, "initial_state": plant.initial_state,
-        "lockstep_timeout": options.lockstep_timeout, "real_time_factor": options.real_time_factor,
-        "duration": duration, "joint_name": JOINT_NAME, "actuator_name": ACTUATOR_NAME,
-        **{f"model.{k}": v for k, v in plant.parameters.as_dict().items()},
-        **{f"disturbance.{k}": getattr(plant.disturbance, k) for k in ("bias", "amplitude", "frequency",
-                                                                      "phase")},
-    }
-    wanted[PLANT] = {name: (value, REQUIRED) for name, value in plant_wanted.items()}
+    plant = scenario.plant
+    unused = rig_model_defaults(plant)
+    wanted = {PLANT: {name: (value, unused.get(name, REQUIRED))
+                      for name, value in plant_parameters(plant).items()}}
     # the run starts once everyone who must hear it from its first sample listens: the
     # controller, bringup's own recording (it also drives a controller-less plant) and the bag
     listeners = (int(scenario.controller_enabled) + int(options.bag)
                  + int(options.record or not scenario.controller_enabled))
-    wanted[PLANT]["wait_for_subscribers"] = (listeners, 0)
-    wanted[PLANT]["realtime_priority"] = (options.realtime_priority, 0)
-    wanted[PLANT]["pin_cpu"] = (options.loop_cpu, -1)
-    sensor = getattr(plant, "sensor", SensorConfig())
-    ideal_sensor = SensorConfig(seed=sensor.seed)
-    if not sensor.ideal:
+    wanted[PLANT].update({
+        "mode": (options.mode, REQUIRED), "lockstep_timeout": (options.lockstep_timeout, REQUIRED),
+        "real_time_factor": (options.real_time_factor, REQUIRED), "duration": (duration, REQUIRED),
+        "joint_name": (JOINT_NAME, REQUIRED), "actuator_name": (ACTUATOR_NAME, REQUIRED),
+        "wait_for_subscribers": (listeners, 0), "realtime_priority": (options.realtime_priority, 0),
+        "pin_cpu": (options.loop_cpu, -1)})
+    if not plant.sensor.ideal:
         # simulate's rows hold the true state at t_k; with a sensor model joint_states carries the
         # measurement (quantised, noisy, delayed, maybe without rate): the rows then come from
         # the plant's true_state, which bringup's recording and the bag hear from the first sample
         wanted[PLANT]["publish_true_state"] = (True, False)
         wanted[PLANT]["wait_for_true_state_subscribers"] = (int(options.bag) + int(options.record), 0)
-    wanted[PLANT].update({f"sensor.{k}": (v, getattr(ideal_sensor, k)) for k, v in sensor.as_dict().items()})
-    actuator = getattr(plant, "actuator", ActuatorConfig())
-    wanted[PLANT].update({f"actuator.{k}": (v, getattr(ActuatorConfig(), k))
-                          for k, v in actuator.as_dict().items()})
     if scenario.controller_enabled:
-        defaults = AfsmcConfig().as_dict()
-        wanted[CONTROLLER] = {name: (value, defaults[name])
-                              for name, value in scenario.controller.as_dict().items()}
-        wanted[CONTROLLER].update({f"nominal.{k}": (v, REQUIRED)
-                                   for k, v in scenario.nominal.as_dict().items()})
+        gains = AfsmcConfig().as_dict()  # a gain at its default needs no declaration
+        wanted[CONTROLLER] = {name: (value, gains.get(name, REQUIRED)) for name, value
+                              in controller_parameters(scenario.controller, scenario.nominal).items()}
         wanted[CONTROLLER].update({"joint_name": (JOINT_NAME, REQUIRED),
                                    "actuator_name": (ACTUATOR_NAME, REQUIRED),
                                    "realtime_priority": (options.realtime_priority, 0),
                                    "pin_cpu": (options.loop_cpu, -1)})
     if scenario.reference is not None:
-        spec = dict(scenario.spec.get("reference") or {})
-        kind = str(spec.pop("type"))
-        if kind not in REFERENCE_OPTIONS:
-            raise UnsupportedScenario(f"scenario {scenario.name}: the {REFERENCE} node streams "
-                                      f"{sorted(REFERENCE_OPTIONS)}, not reference type {kind!r} "
-                                      "(simulate runs it offline)")
-        wanted[REFERENCE] = {"reference_type": (kind, REQUIRED),
-                             **{name: (value, REQUIRED) for name, value in spec.items()},
+        try:
+            reference = reference_parameters(scenario.spec["reference"])
+        except ValueError as error:
+            raise UnsupportedScenario(f"scenario {scenario.name}: {error} (simulate runs it "
+                                      "offline)") from None
+        # the first window waits for everyone who must hear the whole run: the controller, the
+        # bag's recorder, bringup's own recording (bringup's own takes the rows' reference from
+        # the windows without a controller, or with a delayed sensor)
+        waiting = (int(scenario.controller_enabled) + int(options.bag)
+                   + int(not scenario.controller_enabled or plant.sensor.delay_periods > 0))
+        wanted[REFERENCE] = {**{name: (value, REQUIRED) for name, value in reference.items()},
                              "window": (REFERENCE_WINDOW, REQUIRED),
                              "publish_period": (REFERENCE_PUBLISH_PERIOD, REQUIRED),
-                             "sample_period": (timing.control_period, REQUIRED),
-                             "joint_name": (JOINT_NAME, REQUIRED),
-                             # the first window waits for everyone who must hear the whole run:
-                             # the controller, the bag's recorder, bringup's own recording
-                             # (bringup's own takes the rows' reference from the windows
-                             # without a controller, or with a delayed sensor)
-                             "wait_for_subscribers": (
-                                 int(scenario.controller_enabled) + int(options.bag)
-                                 + int(not scenario.controller_enabled or delayed), 0)}
+                             "sample_period": (scenario.timing.control_period, REQUIRED),
+                             "joint_name": (JOINT_NAME, REQUIRED), "wait_for_subscribers": (waiting, 0)}
     return wanted
 
 
