@@ -22,6 +22,8 @@ from typing import Any
 
 import yaml
 
+from .parameters import flatten_params
+
 PARAMETERS_KEY = "ros__parameters"
 
 
@@ -54,17 +56,6 @@ def node_key_matches(key: str, fully_qualified_name: str) -> bool:
         return False
 
 
-def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in mapping.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping) and value:
-            flat.update(_flatten(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
-
-
 def _entries(mapping: Mapping[Any, Any], path: Path, prefix: str = "") -> dict[str, dict[str, Any]]:
     entries: dict[str, dict[str, Any]] = {}
     for key, value in mapping.items():
@@ -77,7 +68,7 @@ def _entries(mapping: Mapping[Any, Any], path: Path, prefix: str = "") -> dict[s
             if not isinstance(parameters, Mapping):
                 raise ArgumentError(f"params file {path}: {node}: {PARAMETERS_KEY} must be a "
                                     f"mapping of parameter names to values")
-            entries[node] = _flatten(parameters)
+            entries[node] = flatten_params(parameters)
         else:  # rcl nests namespaces: pendulum: {afsmc_controller: {ros__parameters: ...}}
             entries.update(_entries(value, path, node.rstrip("/") + "/"))
     return entries
