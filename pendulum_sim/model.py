@@ -150,30 +150,41 @@ class ModelCoefficients(NamedTuple):
         return cls(*_stack_columns([p.coefficients() for p in parameters]))
 
 
-def drift_function(c: ModelCoefficients, xp: MathBackend = SCALAR_MATH) -> Callable[[Any, Any, Any], Any]:
-    """Return f(phi, phi_dot, t) of Eq. (2) [rad/s^2], the right-hand side of Eq. (1) with
-    u = 0 and p = 0, for the coefficients `c` (floats, or arrays of the batch path):
+#: p(t) = 0: the disturbance terms (bias, amplitude, frequency, phase) of no disturbance
+NO_DISTURBANCE = (0.0, 0.0, 0.0, 0.0)
+
+
+def drift_function(c: ModelCoefficients, xp: MathBackend = SCALAR_MATH, input_term: Any = 0.0,
+                   disturbance: tuple[Any, Any, Any, Any] = NO_DISTURBANCE) -> Callable[[Any, Any, Any], Any]:
+    """Return phi_ddot(phi, phi_dot, t) = f + h u + p of Eq. (2) [rad/s^2], the right-hand side
+    of Eq. (1), for the coefficients `c` (floats, or arrays of the batch path), the held input
+    term `input_term` = h u and the disturbance terms (bias, amplitude, frequency, phase) of
+    p(t) = bias + amplitude sin(frequency t + phase); by default u = 0 and p = 0, i.e. the drift
 
     f = h (sqrt(a^2 + b^2 - 2ab cos wt) - (a - b)) - (zeta/I) phi_dot - (kd^2/2I) phi
         - (mu/I) sgn(phi_dot) - (mgD/2I) sin(phi)
 
     The one place Eq. (1) is written: the integrator's RK4 stages, the UPO section's tangent
     integration, the controller's nominal model and `drift` call it. A closure over the
-    unpacked coefficients, since the RK4 loops call it four times per step.
+    unpacked coefficients, since the RK4 loops call it four times per step (as the
+    acceleration of `integrator.rk4_step`, whose argument order it has).
     """
     h, damping, stiffness, friction, gravity, a2_plus_b2, two_ab, a_minus_b, omega = c
     sin, cos, sqrt, sign = xp
+    bias, amplitude, frequency, phase = disturbance
+    held = input_term + bias
 
     def f(phi: Any, phi_dot: Any, t: Any) -> Any:
         return (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
-                - damping * phi_dot - stiffness * phi - friction * sign(phi_dot) - gravity * sin(phi))
+                - damping * phi_dot - stiffness * phi - friction * sign(phi_dot) - gravity * sin(phi)
+                + held + amplitude * sin(frequency * t + phase))
 
     return f
 
 
 def drift(phi: Any, phi_dot: Any, t: Any, c: ModelCoefficients,
           xp: MathBackend = SCALAR_MATH) -> Any:
-    """Return f(phi_dot, phi, t) of Eq. (2) [rad/s^2]: phi_ddot with u = 0 and p = 0 (see
+    """Return f(phi, phi_dot, t) of Eq. (2) [rad/s^2]: phi_ddot with u = 0 and p = 0 (see
     `drift_function`)."""
     return drift_function(c, xp)(phi, phi_dot, t)
 

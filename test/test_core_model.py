@@ -147,17 +147,136 @@ def test_integrator_evaluates_drift_plus_input_plus_disturbance():
     assert integrate_scalar(x, v, t, dt, 1, u, c, p) == pytest.approx(expected, rel=1e-14, abs=1e-14)
 
 
-def test_scalar_integrator_is_the_shared_body_bit_for_bit():
-    """integrate_scalar (written out for floats) gives the floats of the body the batch path
-    shares, on states of either sign of phi_dot, zero and beyond the orbit."""
-    from pendulum_sim.integrator import integrate_scalar_shared
+def _written_out_rk4(phi, phi_dot, t0, dt, substeps, u, c, p_terms):
+    """RK4 of Eq. (1) with u and p(t), every stage written out for floats (the arithmetic the
+    plant ran when its scalar path was written out this way): the reference the integrator must
+    give bit for bit."""
+    h, damping, stiffness, friction, gravity, a2_plus_b2, two_ab, a_minus_b, omega = c
+    bias, amplitude, frequency, phase = p_terms
+    sin, cos, sqrt = math.sin, math.cos, math.sqrt
+    held = h * u + bias
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    for i in range(substeps):
+        t = t0 + i * dt
+        tm = t + half
+        te = t + dt
+        # the terms of Eq. (1) that depend on time alone: forcing and disturbance at t, tm, te
+        forcing_t = h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
+        forcing_m = h * (sqrt(a2_plus_b2 - two_ab * cos(omega * tm)) - a_minus_b)
+        forcing_e = h * (sqrt(a2_plus_b2 - two_ab * cos(omega * te)) - a_minus_b)
+        push_t = amplitude * sin(frequency * t + phase)
+        push_m = amplitude * sin(frequency * tm + phase)
+        push_e = amplitude * sin(frequency * te + phase)
+        v = phi_dot
+        k1x = v
+        k1v = (forcing_t - damping * v - stiffness * phi
+               - friction * (1.0 if v > 0.0 else (-1.0 if v < 0.0 else v * 0.0))
+               - gravity * sin(phi) + held + push_t)
+        x = phi + half * k1x
+        v = k2x = phi_dot + half * k1v
+        k2v = (forcing_m - damping * v - stiffness * x
+               - friction * (1.0 if v > 0.0 else (-1.0 if v < 0.0 else v * 0.0))
+               - gravity * sin(x) + held + push_m)
+        x = phi + half * k2x
+        v = k3x = phi_dot + half * k2v
+        k3v = (forcing_m - damping * v - stiffness * x
+               - friction * (1.0 if v > 0.0 else (-1.0 if v < 0.0 else v * 0.0))
+               - gravity * sin(x) + held + push_m)
+        x = phi + dt * k3x
+        v = k4x = phi_dot + dt * k3v
+        k4v = (forcing_e - damping * v - stiffness * x
+               - friction * (1.0 if v > 0.0 else (-1.0 if v < 0.0 else v * 0.0))
+               - gravity * sin(x) + held + push_e)
+        phi = phi + sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+        phi_dot = phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+    return phi, phi_dot
 
+
+def test_scalar_integrator_gives_the_written_out_rk4_bit_for_bit():
+    """integrate_scalar (rk4_step over model.drift_function) gives the floats of RK4 written out
+    stage by stage, on states of either sign of phi_dot, zero and beyond the orbit: runs, bags
+    and figures made before stay what they were."""
     rng = np.random.default_rng(3)
     c = PendulumParameters.from_mapping(scale={"zeta": 1.3, "mu": 1.3}).coefficients()
     terms = (2.0, 0.5, 0.5, 0.1)
     for phi, phi_dot, t0, u in [(0.0, 0.0, 0.0, 0.0), (0.1, -0.0, 1.0, 0.01),
                                 *rng.normal(scale=(3.0, 15.0, 50.0, 0.02), size=(200, 4)).tolist()]:
         t0 = abs(t0)
-        fast = integrate_scalar(phi, phi_dot, t0, 1e-4, 10, u, c, terms)
-        shared = integrate_scalar_shared(phi, phi_dot, t0, 1e-4, 10, u, c, terms)
-        assert np.array(fast).tobytes() == np.array(shared).tobytes()
+        shared = integrate_scalar(phi, phi_dot, t0, 1e-4, 10, u, c, terms)
+        written_out = _written_out_rk4(phi, phi_dot, t0, 1e-4, 10, u, c, terms)
+        assert np.array(shared).tobytes() == np.array(written_out).tobytes()
+
+
+# --- parameters declared once --------------------------------------------------------------------
+
+def _declared_configs():
+    from afsmc_controller.law import AfsmcConfig
+    from pendulum_sim.instruments import ActuatorConfig, SensorConfig
+    return (PendulumParameters, Disturbance, Timing, SensorConfig, ActuatorConfig, AfsmcConfig)
+
+
+def test_declared_bounds_are_the_ones_the_core_refuses():
+    """Every number a config declares is refused just beyond its declared bound (the bound itself
+    too when it is strict) and taken at the bound otherwise, so that the node's ranges, the params
+    files and docs/nodes.md, all made from the declarations, say what the core checks."""
+    from afsmc_common.parameters import declared_fields
+    checked = 0
+    for cls in _declared_configs():
+        for name, default, declared in declared_fields(cls):
+            if isinstance(default, (bool, tuple, str)):
+                continue
+            step = 1 if isinstance(default, int) else 1e-9
+            if declared.minimum is not None:
+                refused = declared.minimum if declared.above else declared.minimum - step
+                with pytest.raises(ValueError, match=name):
+                    cls(**{name: type(default)(refused)})
+                if not declared.above:
+                    assert getattr(cls(**{name: type(default)(declared.minimum)}), name) == declared.minimum
+                checked += 1
+            if declared.maximum is not None:
+                with pytest.raises(ValueError, match=name):
+                    cls(**{name: type(default)(declared.maximum * (1 + step) + step)})
+                checked += 1
+    assert checked >= 40
+
+
+def test_strict_bounds_are_stated_in_the_table_and_checked_with_the_texts_users_see():
+    from afsmc_common.parameters import specs_of
+    from afsmc_controller.law import AfsmcConfig
+    specs = {spec.name: spec for spec in specs_of(AfsmcConfig)}
+    assert specs["surface_slope"].description.endswith("(> 0)")
+    assert specs["surface_slope"].constraints == "> 0"
+    assert specs["gain_margin"].minimum == 1.0 and "(>" not in specs["gain_margin"].description
+    assert "1000 rad/s" in specs["centres"].description  # validate_centres' bound
+    with pytest.raises(ValueError,
+                       match="^controller parameter surface_slope must be <= 10000.0, got 20000.0$"):
+        AfsmcConfig(surface_slope=2e4)
+    with pytest.raises(TypeError, match="pendulum parameter m must be a number"):
+        PendulumParameters(m="heavy")
+
+
+@pytest.mark.parametrize("name", ["generic_orbit", "rig_rehearsal", "upo_period1", "free"])
+def test_parameter_values_of_a_scenario_give_its_configs_back(name):
+    """plant_parameters, controller_parameters and reference_parameters are the inverses of the
+    nodes' readers, and every value they give is one the node's table declares."""
+    from afsmc_controller import node_parameters as controller
+    from pendulum_experiment.scenario import load_scenario
+    from pendulum_sim import node_parameters as plant
+    from upo_planner import node_parameters as reference
+
+    scenario = load_scenario(name)
+    plant_values = plant.plant_parameters(scenario.plant)
+    assert plant.plant_config_from(plant_values) == scenario.plant
+    assert set(plant_values) <= {spec.name for spec in plant.PARAMETERS}
+    gains = controller.controller_parameters(scenario.controller, scenario.nominal)
+    assert controller.config_from(gains) == scenario.controller
+    assert PendulumParameters.from_mapping({k[len("nominal."):]: v for k, v in gains.items()
+                                            if k.startswith("nominal.")}) == scenario.nominal
+    assert set(gains) <= {spec.name for spec in controller.PARAMETERS}
+    if scenario.reference is not None:
+        values = reference.reference_parameters(scenario.spec["reference"])
+        defaults = {spec.name: spec.default for spec in reference.PARAMETERS}
+        kind = values["reference_type"]
+        options = reference.reference_options(kind, {**defaults, **values})
+        assert {"type": kind, **options} == scenario.spec["reference"]

@@ -156,13 +156,9 @@ def integrate_tangent(phi: np.ndarray, phi_dot: np.ndarray, jacobian: np.ndarray
     crossings = np.zeros(phi.shape, dtype=int)
     grazing = np.zeros(phi.shape, dtype=int)
     f = drift_function(c, ARRAY_MATH)
-
-    def acceleration(t, x, v):
-        return f(x, v, t)
-
     for i in range(steps):
         t = t0 + i * dt
-        new_phi, new_phi_dot, x2, x3, x4 = rk4_step(phi, phi_dot, t, dt, acceleration)
+        new_phi, new_phi_dot, x2, x3, x4 = rk4_step(phi, phi_dot, t, dt, f)
         dx, dv = _tangent_step(dx, dv, (phi, x2, x3, x4), dt, c)
         crossed = np.sign(phi_dot) * np.sign(new_phi_dot) < 0.0
         if saltation and np.any(crossed):
