@@ -35,6 +35,7 @@ from typing import Any
 
 import yaml
 
+from afsmc_common.parameters import declared_fields
 from afsmc_common.paths import resolve_config_file
 from afsmc_controller.law import AfsmcConfig
 from pendulum_sim.instruments import ActuatorConfig, SensorConfig
@@ -81,6 +82,11 @@ class Scenario:
         return (start + 0.5 * duration, start + duration)
 
 
+def _declared(cls: type) -> set[str]:
+    """The names a scenario section of `cls` takes: the fields it declares as parameters."""
+    return {name for name, _, _ in declared_fields(cls)}
+
+
 def _section(spec: Mapping[str, Any], key: str, allowed: set[str], where: str) -> dict:
     value = spec.get(key) or {}
     if not isinstance(value, Mapping):
@@ -102,13 +108,13 @@ def scenario_from_mapping(spec: Mapping[str, Any], name: str = "scenario") -> Sc
     try:
         plant_spec = _section(spec, "plant", _PLANT_KEYS, "")
         controller_spec = _section(spec, "controller", _CONTROLLER_KEYS, "")
-        timing = Timing(**_section(spec, "timing", {"control_period", "substeps", "t0"}, ""))
+        timing = Timing(**_section(spec, "timing", _declared(Timing), ""))
         plant = PlantConfig(
             parameters=PendulumParameters.from_mapping(
                 _section(plant_spec, "parameters", set(), "plant."),
                 _section(plant_spec, "parameter_scale", set(), "plant.")),
-            disturbance=Disturbance(**_section(plant_spec, "disturbance",
-                                               {"bias", "amplitude", "frequency", "phase"}, "plant.")),
+            disturbance=Disturbance(**_section(plant_spec, "disturbance", _declared(Disturbance),
+                                               "plant.")),
             initial_state=tuple(plant_spec.get("initial_state", (0.0, 0.0))),
             timing=timing,
             sensor=SensorConfig.from_mapping(_section(plant_spec, "sensor", set(), "plant.")),
