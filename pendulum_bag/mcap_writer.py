@@ -78,6 +78,17 @@ class MessageBatch(NamedTuple):
     messages: np.ndarray
 
 
+class _Records(NamedTuple):
+    """Whole MCAP Message records in file order: each one's bytes, log time [ns], channel id,
+    and its start and end offset counted from the first."""
+
+    pieces: list
+    log: np.ndarray
+    channels: np.ndarray
+    starts: np.ndarray
+    ends: np.ndarray
+
+
 class _PackedMessageIndex(MessageIndex):
     """mcap's MessageIndex with entries (log_time, offset) held as packed bytes as well."""
 
@@ -359,18 +370,22 @@ class Ros2McapWriter:
         if self._failure is not None:
             self.messages_refused += total
             raise self._failure
-        internals = _open_chunk(self._writer)
         log = np.concatenate([np.asarray(b.log_times_ns, dtype=np.int64) for b in batches])
         group = np.concatenate([np.full(len(b.log_times_ns), g) for g, b in enumerate(batches)])
         order = np.lexsort((group, log))
+        internals = _open_chunk(self._writer)
         if internals is None:
-            rows = [(b.topic, b.log_times_ns, b.publish_times_ns, b.messages) for b in batches]
             for g, i in zip(group[order].tolist(), (order - np.searchsorted(group, group[order])).tolist()):
-                topic, log_times, publish_times, messages = rows[g]
-                self.write(topic, messages[i].tobytes(), int(log_times[i]), int(publish_times[i]))
+                batch = batches[g]
+                self.write(batch.topic, batch.messages[i].tobytes(), int(batch.log_times_ns[i]),
+                           int(batch.publish_times_ns[i]))
             return
-        builder, statistics, chunk_size = internals
-        # every message as its whole MCAP record, in file order
+        self._write_records(internals, self._records(batches, order, log[order]))
+
+    def _records(self, batches: Sequence[MessageBatch], order: np.ndarray, log: np.ndarray
+                 ) -> _Records:
+        """Every message of `batches` as its whole MCAP Message record, in the file order
+        `order` (indexes into the batches' messages one after the other)."""
         pieces: list = []
         sizes, channels = [], []
         for batch in batches:
@@ -389,12 +404,17 @@ class Ros2McapWriter:
             sizes.append(np.full(count, stride, dtype=np.int64))
             channels.append(np.full(count, channel, dtype=np.int64))
             self._largest_message = max(self._largest_message, size)
-        order_list = order.tolist()
-        pieces = [pieces[i] for i in order_list]
-        log = log[order]
-        channel_of = np.concatenate(channels)[order]
-        ends = np.cumsum(np.concatenate(sizes)[order])
-        starts = ends - np.concatenate(sizes)[order]
+        size_of = np.concatenate(sizes)[order]
+        ends = np.cumsum(size_of)
+        return _Records([pieces[i] for i in order.tolist()], log, np.concatenate(channels)[order],
+                        ends - size_of, ends)
+
+    def _write_records(self, internals: tuple, records: _Records) -> None:
+        """Append `records` to mcap's open chunk, closing chunks where `write` would: once the
+        open chunk spans chunk_interval_ns of log time, or after the record that takes it
+        beyond chunk_size bytes."""
+        builder, statistics, chunk_size = internals
+        log, starts, ends, total = records.log, records.starts, records.ends, len(records.log)
         i = 0
         while i < total:
             if self._chunk_start_ns is not None:
@@ -408,11 +428,10 @@ class Ros2McapWriter:
                     continue
             else:
                 stop = int(np.searchsorted(log, int(log[i]) + self.chunk_interval_ns, "left"))
-            # mcap closes the chunk after the message that takes it beyond chunk_size bytes
             full = int(np.searchsorted(ends, chunk_size - builder.count + starts[i], "right")) + 1
             end = min(stop, full, total)
-            self._append(builder, statistics, pieces[i:end], log[i:end], channel_of[i:end],
-                         starts[i:end] - starts[i])
+            self._append(builder, statistics, records.pieces[i:end], log[i:end],
+                         records.channels[i:end], starts[i:end] - starts[i])
             if end == full:
                 try:
                     self._guarded(self._writer._Writer__maybe_finalize_chunk)

@@ -61,6 +61,58 @@ class MemberResults:
                               for name in parts[0].columns})
 
 
+class _SteadyFigures:
+    """The metrics of `compute_metrics` accumulated step by step over the steady window
+    [t0, t1]: tracking error over samples t0 <= t <= t1, commands over t0 <= t < t1."""
+
+    def __init__(self, n: int, window: tuple[float, float], control_period: float) -> None:
+        self.t0, self.t1 = window
+        self.tolerance = 1e-9 * control_period
+        self.control_period = control_period
+        self.square_error = np.zeros(n)
+        self.max_error = np.zeros(n)
+        self.error_finite = np.ones(n, dtype=bool)
+        self.square_command = np.zeros(n)
+        self.tracked = self.held = 0
+
+    def add(self, t: float, error: np.ndarray, delta_l: np.ndarray) -> None:
+        """Count sample t [s]: its tracking error phi - phi_d [rad] and command delta_l [m]."""
+        t0, t1, tolerance = self.t0, self.t1, self.tolerance
+        if t0 - tolerance <= t <= t1 + tolerance:
+            self.error_finite &= np.isfinite(error)
+            self.square_error += error * error
+            np.maximum(self.max_error, np.abs(error), out=self.max_error)
+            self.tracked += 1
+        if t0 - tolerance <= t < t1 - tolerance:
+            self.square_command += delta_l * delta_l
+            self.held += 1
+
+    def columns(self, state_finite: np.ndarray, divergence_bound: float) -> dict[str, np.ndarray]:
+        """METRICS (NaN where simulate gives null) and the `diverged` mark."""
+        n = len(self.square_error)
+        has_reference = self.error_finite if self.tracked else np.zeros(n, dtype=bool)
+        nan = np.full(n, np.nan)
+        return {
+            "rms_tracking_error": np.where(has_reference,
+                                           np.sqrt(self.square_error / max(self.tracked, 1)), nan),
+            "max_tracking_error": np.where(has_reference, self.max_error, nan),
+            "rms_command": np.sqrt(self.square_command / self.held) if self.held else nan,
+            "control_energy": self.square_command * self.control_period,
+            "diverged": (~state_finite | (bool(self.tracked) & ~self.error_finite)
+                         | (self.max_error > divergence_bound)),
+        }
+
+
+def _batch(scenario: Scenario, members: Sequence[Member]
+           ) -> tuple[BatchPendulumPlant, BatchAfsmcController]:
+    """The batch plant and controller of `members`, each with its own settings."""
+    parts = [member_parts(scenario, member.settings) for member in members]
+    n = len(parts)
+    plant = BatchPendulumPlant([p[0] for p in parts], np.tile(scenario.plant.initial_state, (n, 1)),
+                               [p[1] for p in parts], scenario.timing, [p[3] for p in parts])
+    return plant, BatchAfsmcController(n, [p[2] for p in parts], scenario.nominal)
+
+
 def run_members(scenario: Scenario, members: Sequence[Member], duration: float | None = None,
                 divergence_bound: float = DIVERGENCE_BOUND,
                 progress: Callable[[int], None] | None = None,
@@ -74,21 +126,12 @@ def run_members(scenario: Scenario, members: Sequence[Member], duration: float |
     if not members:
         raise EnsembleError("no members to run")
     duration = scenario.duration if duration is None else float(duration)
-    parts = [member_parts(scenario, member.settings) for member in members]
-    n = len(parts)
+    plant, controller = _batch(scenario, members)
+    n = plant.size
     timing = scenario.timing
     steps = timing.steps_for(duration)
-    plant = BatchPendulumPlant([p[0] for p in parts], np.tile(scenario.plant.initial_state, (n, 1)),
-                               [p[1] for p in parts], timing, [p[3] for p in parts])
-    controller = BatchAfsmcController(n, [p[2] for p in parts], scenario.nominal)
     reference = scenario.reference
-    t0, t1 = scenario.window(duration)
-    tolerance = 1e-9 * timing.control_period
-    square_error = np.zeros(n)
-    max_error = np.zeros(n)
-    error_finite = np.ones(n, dtype=bool)
-    square_command = np.zeros(n)
-    tracked = held = 0
+    figures = _SteadyFigures(n, scenario.window(duration), timing.control_period)
     limited = np.zeros(n, dtype=np.int64)
     saturated = np.zeros(n, dtype=np.int64)
     reported = 0
@@ -101,15 +144,7 @@ def run_members(scenario: Scenario, members: Sequence[Member], duration: float |
             limited += out["limited"]
             if plant.actuator is not None:
                 saturated += plant.actuator.saturated(delta_l)
-            if t0 - tolerance <= t <= t1 + tolerance:
-                error = plant.phi - phi_d
-                error_finite &= np.isfinite(error)
-                square_error += error * error
-                np.maximum(max_error, np.abs(error), out=max_error)
-                tracked += 1
-            if t0 - tolerance <= t < t1 - tolerance:
-                square_command += delta_l * delta_l
-                held += 1
+            figures.add(t, plant.phi - phi_d, delta_l)
             if k == steps:
                 break
             plant.set_command(delta_l)
@@ -120,16 +155,7 @@ def run_members(scenario: Scenario, members: Sequence[Member], duration: float |
         if progress is not None and steps > reported:
             progress(n * (steps - reported))
         state_finite = np.isfinite(plant.phi) & np.isfinite(plant.phi_dot)
-        has_reference = error_finite if tracked else np.zeros(n, dtype=bool)
-        nan = np.full(n, np.nan)
-        columns = {
-            "rms_tracking_error": np.where(has_reference, np.sqrt(square_error / max(tracked, 1)), nan),
-            "max_tracking_error": np.where(has_reference, max_error, nan),
-            "rms_command": np.sqrt(square_command / held) if held else nan,
-            "control_energy": square_command * timing.control_period,
-            "diverged": ~state_finite | (bool(tracked) & ~error_finite) | (max_error > divergence_bound),
-            "limited_steps": limited,
-            "saturated_steps": saturated,
-            "rejected_steps": controller.rejected.copy(),
-        }
+        columns = {**figures.columns(state_finite, divergence_bound),
+                   "limited_steps": limited, "saturated_steps": saturated,
+                   "rejected_steps": controller.rejected.copy()}
     return MemberResults(columns)
