@@ -54,48 +54,76 @@ class RunResult:
 def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
     """Run the scenario's closed loop for `duration` s (default: the scenario's) and return it."""
     duration = scenario.duration if duration is None else float(duration)
-    timing = scenario.timing
-    steps = timing.steps_for(duration)
+    steps = scenario.timing.steps_for(duration)
     plant = PendulumPlant(scenario.plant)
-    controller = (AfsmcController(scenario.controller, scenario.nominal)
-                  if scenario.controller_enabled else None)
-    reference = scenario.reference
-    nan = math.nan
-    rows = []
-    outputs = []
-    given = []
-    for _ in range(steps + 1):
-        t, phi, phi_dot = plant.state
-        ref = reference.sample(t) if reference is not None else (nan, nan, nan)
-        if controller is not None:
-            measured = plant.measure()
-            if measured is None:  # the sensor's delay line is still filling
-                out = controller.hold(t)
-                given.append((-1, nan, nan, nan, nan, nan))
-            else:
-                t_measured = timing.time(measured.step)
-                ref_measured = ref if measured.step == plant.step_index else reference.sample(t_measured)
-                out = controller.step(t_measured, measured.phi, measured.phi_dot, *ref_measured)
-                rate = nan if measured.phi_dot is None else measured.phi_dot
-                given.append((measured.step, measured.phi, rate, *ref_measured))
-            plant.set_command(out.delta_l)
-            outputs.append(out)
-            rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
-        else:
-            rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
-        plant.update()
+    if scenario.controller_enabled:
+        rows, outputs, given = _controlled_run(scenario, plant, steps)
+    else:
+        rows, outputs, given = _free_run(scenario, plant, steps), [], []
     LOG.debug("simulated %s: %d steps", scenario.name, steps)
     return RunResult(scenario, duration, np.array(rows, dtype=float), _signals(outputs),
                      np.array(given, dtype=float) if given else None)
 
 
+def _free_run(scenario: Scenario, plant: PendulumPlant, steps: int) -> list[tuple]:
+    """The rows of `steps` periods of the plant without a controller (zero command)."""
+    time_of = scenario.timing.time
+    reference = scenario.reference
+    nan = math.nan
+    rows = []
+    for k in range(steps + 1):
+        t = time_of(k)  # plant.time: the plant is at step k
+        ref = reference.sample(t) if reference is not None else (nan, nan, nan)
+        rows.append((t, plant.phi, plant.phi_dot, *ref, 0.0, nan, nan))
+        plant.update()
+    return rows
+
+
+def _controlled_run(scenario: Scenario, plant: PendulumPlant, steps: int
+                    ) -> tuple[list[tuple], list, list[tuple]]:
+    """(rows, controller outputs, what the controller was given) of `steps` closed-loop periods.
+
+    The loop's calls are bound once outside it: per period it costs the plant's RK4, the law
+    and the reference's sample, little else (bench/offline.py)."""
+    time_of = scenario.timing.time
+    controller = AfsmcController(scenario.controller, scenario.nominal)
+    reference = scenario.reference
+    nan = math.nan
+    no_reference = (nan, nan, nan)
+    sample = reference.sample if reference is not None else (lambda t: no_reference)
+    measure, set_command, update = plant.measure, plant.set_command, plant.update
+    law, hold = controller.step, controller.hold
+    rows, outputs, given = [], [], []
+    for k in range(steps + 1):
+        t = time_of(k)  # plant.time: the plant is at step k
+        ref = sample(t)
+        measured = measure()
+        if measured is None:  # the sensor's delay line is still filling
+            out = hold(t)
+            given.append((-1, nan, nan, nan, nan, nan))
+        else:
+            ref_measured = ref if measured.step == k else sample(time_of(measured.step))
+            out = law(time_of(measured.step), measured.phi, measured.phi_dot, *ref_measured)
+            rate = nan if measured.phi_dot is None else measured.phi_dot
+            given.append((measured.step, measured.phi, rate, *ref_measured))
+        set_command(out.delta_l)
+        outputs.append(out)
+        rows.append((t, plant.phi, plant.phi_dot, *ref, out.delta_l, out.s, out.p_hat))
+        update()
+    return rows, outputs, given
+
+
+#: the controller's per-step signals RunResult.signals keeps beside COLUMNS
+_SIGNALS = ("error", "error_rate", "gain", "u_hat", "u", "f_hat", "delta_l_raw")
+
+
 def _signals(outputs: list) -> dict[str, np.ndarray] | None:
     if not outputs:
         return None
-    names = [name for name in ("error", "error_rate", "gain", "u_hat", "u", "f_hat", "delta_l_raw")
-             if hasattr(outputs[0], name)]
-    signals = {name: np.array([getattr(out, name) for out in outputs], dtype=float) for name in names}
-    signals["P_hat"] = np.array([out.adaptive_vector for out in outputs], dtype=float)
+    fields = type(outputs[0])._fields
+    columns = dict(zip(fields, zip(*outputs)))
+    signals = {name: np.array(columns[name], dtype=float) for name in _SIGNALS if name in columns}
+    signals["P_hat"] = np.array(columns["adaptive_vector"], dtype=float)
     return signals
 
 
@@ -134,10 +162,25 @@ def run_metrics(result: RunResult) -> dict:
                            result.scenario.timing.control_period)
 
 
+#: rows of trajectory.csv formatted in one `%` operation (bounds the text held at once)
+_CSV_BLOCK_ROWS = 10_000
+
+
 def write_trajectory(path: Path, data: np.ndarray) -> None:
-    """Write rows as CSV with the header COLUMNS; floats round-trip exactly (17 digits)."""
+    """Write rows as CSV with the header COLUMNS; floats round-trip exactly (17 digits).
+
+    The text is that of `np.savetxt(fmt="%.17g", delimiter=",")`, formatted a block of rows
+    per `%` operation on Python floats rather than row by row on numpy scalars."""
     tmp = path.with_name(path.name + ".partial")
-    np.savetxt(tmp, data, fmt="%.17g", delimiter=",", header=",".join(COLUMNS), comments="")
+    data = np.asarray(data, dtype=float)
+    if data.ndim == 1:  # one value per row, as savetxt writes it
+        data = data[:, None]
+    row = ",".join(["%.17g"] * data.shape[1]) + "\n"
+    with open(tmp, "w", encoding="ascii") as file:
+        file.write(",".join(COLUMNS) + "\n")
+        for first in range(0, len(data), _CSV_BLOCK_ROWS):
+            block = data[first:first + _CSV_BLOCK_ROWS]
+            file.write((row * len(block)) % tuple(block.ravel().tolist()))
     tmp.replace(path)
 
 

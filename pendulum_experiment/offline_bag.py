@@ -37,7 +37,7 @@ from afsmc_common.stamps import time_from_nanoseconds
 from pendulum_bag.mcap_writer import MessageBatch, Ros2McapWriter
 from pendulum_bag.ros2_format import DURATION_INFINITE_NS, QosProfile
 from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
-from pendulum_experiment.closed_loop import MEASURED_COLUMNS, RunResult
+from pendulum_experiment.closed_loop import COLUMNS, MEASURED_COLUMNS, RunResult
 
 NAMESPACE = "/" + contract.NAMESPACE
 JOINT_NAME = contract.JOINT_NAME
@@ -193,18 +193,9 @@ def _block_messages(result: RunResult, block: range, true_state: bool,
                     published, [JOINT_NAME], given[sent, 1:2], given[sent, 2:3] if velocity else None)))
     if state_names is None:
         return batches
-    window_points = round(reference_window * 1e9 / period_ns) + 1
-    publish_every = max(1, round(reference_publish_period * 1e9 / period_ns))
-    starts = k[k % publish_every == 0]
-    if starts.size:  # windows of the reference sampled on the sample grid t0 + i T
-        grid = np.arange(starts[0], starts[-1] + window_points, dtype=np.int64)
-        samples = np.array([result.scenario.reference.sample(time_from_nanoseconds(int(stamp)))
-                            for stamp in (timing.t0_ns + grid * period_ns).tolist()], dtype=float)
-        points = (starts - grid[0])[:, None] + np.arange(window_points)
-        window_stamps = timing.t0_ns + starts * period_ns
-        batches.append(MessageBatch(REFERENCE, window_stamps, window_stamps, codec.window_rows(
-            window_stamps, JOINT_NAME, [j * period_ns for j in range(window_points)],
-            samples[points, 0], samples[points, 1], samples[points, 2])))
+    window_batch = _window_batch(result, k, reference_window, reference_publish_period)
+    if window_batch is not None:
+        batches.append(window_batch)
     delta_l = result.column("delta_l")[rows]
     log, published = stamps[answered], measured_stamps[answered]
     batches.append(MessageBatch(COMMAND, log, published,
@@ -212,3 +203,38 @@ def _block_messages(result: RunResult, block: range, true_state: bool,
     batches.append(MessageBatch(CONTROLLER_STATE, log, published, codec.joint_state_rows(
         published, state_names, state_values[rows][answered])))
     return batches
+
+
+def _window_batch(result: RunResult, k: np.ndarray, reference_window: float,
+                  reference_publish_period: float) -> MessageBatch | None:
+    """The reference windows the reference node publishes at the samples `k` (None if none):
+    every reference_publish_period one starting at t_k, with points every control period over
+    reference_window seconds."""
+    timing = result.scenario.timing
+    period_ns = timing.period_ns
+    window_points = round(reference_window * 1e9 / period_ns) + 1
+    publish_every = max(1, round(reference_publish_period * 1e9 / period_ns))
+    starts = k[k % publish_every == 0]
+    if not starts.size:
+        return None
+    first = int(starts[0])
+    samples = _reference_samples(result, first, int(starts[-1]) + window_points)
+    points = (starts - first)[:, None] + np.arange(window_points)
+    window_stamps = timing.t0_ns + starts * period_ns
+    return MessageBatch(REFERENCE, window_stamps, window_stamps, codec.window_rows(
+        window_stamps, JOINT_NAME, [j * period_ns for j in range(window_points)],
+        samples[points, 0], samples[points, 1], samples[points, 2]))
+
+
+_REFERENCE_COLUMNS = [COLUMNS.index(name) for name in ("phi_ref", "phi_dot_ref", "phi_ddot_ref")]
+
+
+def _reference_samples(result: RunResult, first: int, stop: int) -> np.ndarray:
+    """The scenario's reference (phi_d, phi_dot_d, phi_ddot_d) at t_i = Timing.time(i) for
+    first <= i < stop, shape (stop - first, 3): the run's own rows where it has them (the loop
+    sampled the reference at these very times), sampled anew beyond its end."""
+    timing = result.scenario.timing
+    known = result.data[first:stop][:, _REFERENCE_COLUMNS]
+    sample = result.scenario.reference.sample
+    beyond = [sample(time_from_nanoseconds(timing.stamp_ns(i))) for i in range(first + len(known), stop)]
+    return np.concatenate([known, np.array(beyond, dtype=float).reshape(-1, 3)])
