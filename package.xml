@@ -28,6 +28,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- PyPI mcap (>= 1.2): the bags' MCAP reader and writer -->
   <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- PyPI rosbags: the CDR reader of bags (decode_joint_state); the tests' independent rosbag2/MCAP reader -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- PyPI foxglove-sdk (0.30.x): the live view's WebSocket server -->
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
   <!-- ensemble: progress bar; members on a dask.distributed cluster (Debian/Ubuntu's package
@@ -42,8 +44,6 @@
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <!-- PyPI rosbags: an independent rosbag2/MCAP reader the tests check the bags with -->
-  <test_depend>python3-rosbags-pip</test_depend>
   <!-- PyPI websockets: the tests' independent Foxglove client -->
   <test_depend>python3-websockets</test_depend>
 

@@ -1,8 +1,15 @@
-"""CDR bytes of the project's ROS 2 messages: JointState, JointTrajectory, Clock (no ROS import).
+"""Fixed-layout CDR of the project's ROS 2 messages: JointState, JointTrajectory windows, Clock.
 
-The one implementation of the wire format, for the offline bag (`joint_state`,
-`joint_trajectory`, `clock`) and for the nodes' hot loop (`JointStateLayout`, `ClockLayout`,
-`encode_window` / `decode_window` of reference windows).
+What the hot paths exchange and the offline bag holds, packed without ROS: the nodes' loop
+(`JointStateLayout`, `ClockLayout`, `encode_window` / `decode_window` of reference windows), the
+offline bag's bulk encoders (`joint_state_rows`, `clock_rows`, `window_rows`) and `joint_state`
+(any JointState, its layout cached per shape). Messages of other shapes are not written here;
+`decode_joint_state`, the reader of bags, is rosbags' deserializer.
+
+Why fixed layouts: a message of known shape is packed or unpacked in one precomputed
+`struct.Struct` (a `_Layout`). bench/codec.py measures it in one run beside rclpy (a 2001-point
+window: `encode_window` against building the JointTrajectory and `serialize_message`) and beside
+rosbags' generic serializer.
 
 Format: classic CDR (XCDR1, little endian), as Fast DDS writes ROS 2 messages. A 4-byte
 encapsulation header 0x00 0x01 0x00 0x00, then every primitive aligned to its size counted from
@@ -19,22 +26,20 @@ its elements (a float64[] is 8-aligned only if it has any). Field layouts, from 
                                           Duration time_from_start
     rosgraph_msgs/Clock: Time clock
 
-Why not `rclpy.serialization.serialize_message`: its buffer is sized by the Fast-DDS type
-support's `get_serialized_size`, which adds the alignment of a sequence's element type after the
-sequence length even when the sequence is empty. The stream it then writes is correct, but the
-buffer is longer than the stream and the extra tail is uninitialised memory. For a JointState
-with one joint and an empty `effort` (float64[] starting at an offset of 4 mod 8) that is 4 bytes:
-76 instead of 72; an empty JointState is 44 instead of 36. Strict readers (rosbags) reject such
-a buffer ("CDR message size mismatch"), and the padding inside it is not zeroed either, so two
-runs of the same scenario would not give the same bag bytes. The decoders here therefore accept
-a longer buffer and never compare padding bytes.
+Why not `rclpy.serialization.serialize_message` for the bytes of a bag: its buffer is sized by
+the Fast-DDS type support's `get_serialized_size`, which adds the alignment of a sequence's
+element type after the sequence length even when the sequence is empty. The stream it then
+writes is correct, but the buffer is longer than the stream and the extra tail is uninitialised
+memory. For a JointState with one joint and an empty `effort` (float64[] starting at an offset
+of 4 mod 8) that is 4 bytes: 76 instead of 72; an empty JointState is 44 instead of 36. Strict
+readers (rosbags) reject such a buffer ("CDR message size mismatch"), and the padding inside it
+is not zeroed either, so two runs of the same scenario would not give the same bag bytes. The
+layouts' decoders (what the nodes receive from any publisher) therefore accept a longer buffer
+and never compare padding bytes.
 
-Messages of a known shape are packed and unpacked with one precomputed `struct.Struct` (a
-`_Layout`, the same alignment rules as `CdrWriter`); `CdrWriter` writes any message field by
-field and is the reference the packed layouts are tested against. The `*_rows` functions encode
-many messages of one shape at once (an offline run's, known in advance): a numpy array of one
-row of bytes per message, the template's constant bytes with the stamps and values put in place
-column by column, each row the bytes of the one-message encoder (bench/offline.py measures both).
+The `*_rows` functions encode many messages of one shape at once (an offline run's, known in
+advance): a numpy array of one row of bytes per message, the template's constant bytes with the
+stamps and values put in place column by column, each row the bytes of the one-message encoder.
 """
 
 from __future__ import annotations
@@ -75,102 +80,29 @@ def header_stamp_ns(data: bytes | memoryview) -> int:
     return sec * NANOSECONDS_PER_SECOND + nanosec
 
 
-def split_nanoseconds(nanoseconds: int) -> tuple[int, int]:
-    """Return (sec, nanosec) of a time in integer nanoseconds, 0 <= nanosec < 1e9."""
-    return divmod(int(nanoseconds), NANOSECONDS_PER_SECOND)
-
-
 def _padding(offset: int, size: int) -> int:
     """Bytes that align body offset `offset` to a primitive of `size` bytes."""
     return -offset % size
 
 
-# --- the primitives --------------------------------------------------------------------------
-
-class CdrWriter:
-    """An append-only CDR body; `bytes()` gives the encapsulated message.
-
-    Offsets are counted in the body (after the encapsulation header); `padding` lists the
-    (start, end) body offsets of the alignment bytes written.
-    """
-
-    def __init__(self) -> None:
-        self._body = bytearray()
-        self.padding: list[tuple[int, int]] = []
-
-    def __len__(self) -> int:
-        return len(self._body)
-
-    def align(self, size: int) -> None:
-        padding = _padding(len(self._body), size)
-        if padding:
-            self.padding.append((len(self._body), len(self._body) + padding))
-            self._body += bytes(padding)
-
-    def int32(self, value: int) -> None:
-        self.align(4)
-        self._body += struct.pack("<i", value)
-
-    def uint32(self, value: int) -> None:
-        self.align(4)
-        self._body += _UINT32.pack(value)
-
-    def string(self, value: str) -> None:
-        """A string: uint32 length including the terminating NUL, the UTF-8 bytes, NUL."""
-        data = value.encode()
-        self.uint32(len(data) + 1)
-        self._body += data
-        self._body += b"\x00"
-
-    def string_sequence(self, values: Sequence[str]) -> None:
-        self.uint32(len(values))
-        for value in values:
-            self.string(value)
-
-    def float64_sequence(self, values: Sequence[float]) -> int:
-        """A float64[]: uint32 count, then (8-aligned, only if there are any) the values.
-
-        Returns the body offset of the first value (the end of the count if there is none)."""
-        count = len(values)
-        self.uint32(count)
-        if count:
-            self.align(8)
-        offset = len(self._body)
-        if count:
-            self._body += struct.pack(f"<{count}d", *values)
-        return offset
-
-    def time(self, nanoseconds: int) -> None:
-        """builtin_interfaces/Time or Duration: int32 sec, uint32 nanosec."""
-        sec, nanosec = split_nanoseconds(nanoseconds)
-        self.int32(sec)
-        self.uint32(nanosec)
-
-    def header(self, stamp_ns: int, frame_id: str = "") -> None:
-        """std_msgs/Header: builtin_interfaces/Time stamp, string frame_id."""
-        self.time(stamp_ns)
-        self.string(frame_id)
-
-    def body(self) -> bytes:
-        return bytes(self._body)
-
-    def __bytes__(self) -> bytes:
-        return ENCAPSULATION + bytes(self._body)
-
+# --- fixed layouts ---------------------------------------------------------------------------
 
 class _Layout:
-    """The struct format of a CDR body part whose sequence lengths are known: the alignment
-    rules of CdrWriter, so that it packs or unpacks in one `struct` call. `offset` is the body
-    offset reached; constant bytes (strings, say) are `s` fields."""
+    """The struct format of a CDR body part whose sequence lengths are known, so that it packs
+    or unpacks in one `struct` call. `offset` is the body offset reached; `padding` lists the
+    (start, end) body offsets of its alignment bytes; constant bytes (strings, say) are `s`
+    fields."""
 
     def __init__(self, offset: int = 0) -> None:
         self.offset = offset
         self.fmt: list[str] = []
+        self.padding: list[tuple[int, int]] = []
 
     def align(self, size: int) -> None:
         padding = _padding(self.offset, size)
         if padding:
             self.fmt.append(f"{padding}x")
+            self.padding.append((self.offset, self.offset + padding))
             self.offset += padding
 
     def primitive(self, code: str, size: int, count: int = 1) -> None:
@@ -178,8 +110,10 @@ class _Layout:
         self.fmt.append(f"{count}{code}" if count != 1 else code)
         self.offset += size * count
 
-    def constant(self, data: bytes) -> None:
+    def constant(self, data: bytes, padding: Sequence[tuple[int, int]] = ()) -> None:
+        """Constant bytes here; `padding`: their alignment bytes (offsets within `data`)."""
         self.fmt.append(f"{len(data)}s")
+        self.padding += [(self.offset + start, self.offset + end) for start, end in padding]
         self.offset += len(data)
 
     def float64_sequence(self, count: int) -> int:
@@ -205,17 +139,39 @@ class _Layout:
         return struct.Struct("<4s" + "".join(self.fmt))
 
 
+def _strings(offset: int, frame_id: str, names: Sequence[str]) -> tuple[bytes, list[tuple[int, int]]]:
+    """The CDR of string frame_id, then string[] names, from body offset `offset`; and the
+    (start, end) offsets within it of its alignment bytes. A string is a uint32 length
+    including its NUL (4-aligned), the UTF-8 bytes and the NUL."""
+    data = bytearray()
+    padding = []
+
+    def uint32(value: int) -> None:
+        fill = _padding(offset + len(data), 4)
+        if fill:
+            padding.append((len(data), len(data) + fill))
+            data.extend(bytes(fill))
+        data.extend(_UINT32.pack(value))
+
+    def string(text: str) -> None:
+        encoded = text.encode()
+        uint32(len(encoded) + 1)
+        data.extend(encoded + b"\x00")
+
+    string(frame_id)
+    uint32(len(names))
+    for name in names:
+        string(name)
+    return bytes(data), padding
+
+
 def _header_layout(frame_id: str, names: Sequence[str]) -> tuple[_Layout, bytes]:
     """Layout of Header (stamp packed, frame_id constant) then a constant string[]; and the
     constant's bytes."""
-    writer = CdrWriter()
-    writer.time(0)
-    writer.string(frame_id)
-    writer.string_sequence(names)
-    constant = writer.body()[8:]
     layout = _Layout()
     layout.time()
-    layout.constant(constant)
+    constant, padding = _strings(layout.offset, frame_id, names)
+    layout.constant(constant, padding)
     return layout, constant
 
 
@@ -236,23 +192,18 @@ class JointStateLayout:
         self.names = tuple(names)
         self.sizes = (positions, velocities, efforts)
         layout, self._constant = _header_layout(frame_id, self.names)
-        for count in self.sizes:
-            layout.float64_sequence(count)
+        self.position_offset, self.velocity_offset, self.effort_offset = (
+            4 + layout.float64_sequence(count) for count in self.sizes)
         self._packer = layout.message_struct()
         self.size = 4 + layout.offset
-        # the same message field by field, all values 0: the offsets of the values and the
-        # bytes a decoded message must repeat (all but the stamp, the padding and the values)
-        writer = CdrWriter()
-        writer.header(0, frame_id)
-        writer.string_sequence(self.names)
-        self.position_offset, self.velocity_offset, self.effort_offset = (
-            4 + writer.float64_sequence([0.0] * count) for count in self.sizes)
-        self.template = bytes(writer)
-        skipped = sorted([(start + 4, end + 4) for start, end in writer.padding]
+        # the message with stamp and values 0, and the bytes a decoded message must repeat:
+        # all but the stamp, the padding and the values
+        self.template = self.encode(0, [0.0] * positions, [0.0] * velocities, [0.0] * efforts)
+        skipped = sorted([(start + 4, end + 4) for start, end in layout.padding]
                          + [(offset, offset + 8 * count) for offset, count in zip(
                              (self.position_offset, self.velocity_offset, self.effort_offset),
                              self.sizes)])
-        checked, start = [], 12
+        checked, start = [], HEADER_STAMP_END
         for skip_start, skip_end in skipped:
             if skip_start > start:
                 checked.append((start, skip_start))
@@ -296,19 +247,6 @@ def joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float],
     """Return the CDR of a sensor_msgs/msg/JointState stamped `stamp_ns` [ns] (any shape)."""
     layout = _joint_state_layout(frame_id, tuple(names), (len(position), len(velocity), len(effort)))
     return layout.encode(int(stamp_ns), position, velocity, effort)
-
-
-def joint_state_generic(stamp_ns: int, names: Sequence[str], position: Sequence[float],
-                        velocity: Sequence[float] = (), effort: Sequence[float] = (),
-                        frame_id: str = "") -> bytes:
-    """`joint_state` field by field with CdrWriter (the reference the packed layout must match)."""
-    writer = CdrWriter()
-    writer.header(stamp_ns, frame_id)
-    writer.string_sequence(names)
-    writer.float64_sequence(position)
-    writer.float64_sequence(velocity)
-    writer.float64_sequence(effort)
-    return bytes(writer)
 
 
 # --- rosgraph_msgs/Clock ---------------------------------------------------------------------
@@ -383,16 +321,15 @@ class ClockLayout:
         return sec * NANOSECONDS_PER_SECOND + nanosec
 
 
-# --- trajectory_msgs/JointTrajectory ---------------------------------------------------------
+# --- one-joint reference windows -------------------------------------------------------------
+# A reference window is a JointTrajectory of M + 1 points of one joint, each with one position,
+# velocity and acceleration and no effort. Building and (de)serialising that many point objects
+# through rclpy costs tens of milliseconds per window, so the reference node publishes the bytes
+# `encode_window` packs in one `struct` call and the controller unpacks them the same way.
 
-class TrajectoryPoint(NamedTuple):
-    """One trajectory_msgs/JointTrajectoryPoint; time_from_start in integer nanoseconds."""
-
-    positions: Sequence[float]
-    velocities: Sequence[float]
-    accelerations: Sequence[float]
-    time_from_start_ns: int
-    effort: Sequence[float] = ()
+_WINDOW_DIMS = (1, 1, 1, 0)
+#: values per window point in the packed layout: 1, phi, 1, phi_dot, 1, phi_ddot, 0, sec, nanosec
+_WINDOW_STRIDE = 9
 
 
 def _points(layout: _Layout, count: int, dims: tuple[int, ...]) -> None:
@@ -404,57 +341,14 @@ def _points(layout: _Layout, count: int, dims: tuple[int, ...]) -> None:
 
 
 @lru_cache(maxsize=64)
-def _trajectory_layout(frame_id: str, names: tuple[str, ...], count: int, dims: tuple[int, ...]
-                       ) -> tuple[struct.Struct, bytes]:
-    layout, constant = _header_layout(frame_id, names)
+def _window_layout(frame_id: str, joint_name: str, count: int) -> tuple[struct.Struct, bytes]:
+    """The format of a window of `count` points (a trajectory_msgs/JointTrajectory: Header,
+    joint_names [joint_name], JointTrajectoryPoint[] with one position, velocity and
+    acceleration and no effort each), and its constant bytes (frame_id and joint_names)."""
+    layout, constant = _header_layout(frame_id, (joint_name,))
     layout.primitive("I", 4)
-    _points(layout, count, dims)
+    _points(layout, count, _WINDOW_DIMS)
     return layout.message_struct(), constant
-
-
-def joint_trajectory(stamp_ns: int, joint_names: Sequence[str],
-                     points: Sequence[TrajectoryPoint], frame_id: str = "") -> bytes:
-    """Return the CDR of a trajectory_msgs/msg/JointTrajectory stamped `stamp_ns` [ns]."""
-    dims = {(len(p.positions), len(p.velocities), len(p.accelerations), len(p.effort))
-            for p in points}
-    if len(dims) != 1:
-        return joint_trajectory_generic(stamp_ns, joint_names, points, frame_id)
-    packer, constant = _trajectory_layout(frame_id, tuple(joint_names), len(points), dims.pop())
-    sec, nanosec = split_nanoseconds(stamp_ns)
-    values: list = [ENCAPSULATION, sec, nanosec, constant, len(points)]
-    for point in points:
-        for sequence in (point.positions, point.velocities, point.accelerations, point.effort):
-            values.append(len(sequence))
-            values.extend(sequence)
-        values.extend(split_nanoseconds(point.time_from_start_ns))
-    return packer.pack(*values)
-
-
-def joint_trajectory_generic(stamp_ns: int, joint_names: Sequence[str],
-                             points: Sequence[TrajectoryPoint], frame_id: str = "") -> bytes:
-    """`joint_trajectory` field by field with CdrWriter."""
-    writer = CdrWriter()
-    writer.header(stamp_ns, frame_id)
-    writer.string_sequence(joint_names)
-    writer.uint32(len(points))
-    for point in points:
-        writer.float64_sequence(point.positions)
-        writer.float64_sequence(point.velocities)
-        writer.float64_sequence(point.accelerations)
-        writer.float64_sequence(point.effort)
-        writer.time(point.time_from_start_ns)
-    return bytes(writer)
-
-
-# --- one-joint reference windows -------------------------------------------------------------
-# A reference window is a JointTrajectory of M + 1 points of one joint, each with one position,
-# velocity and acceleration and no effort. Building and (de)serialising that many point objects
-# through rclpy costs tens of milliseconds per window, so the reference node publishes the bytes
-# `encode_window` packs in one `struct` call and the controller unpacks them the same way.
-
-_WINDOW_DIMS = (1, 1, 1, 0)
-#: values per window point in the packed layout: 1, phi, 1, phi_dot, 1, phi_ddot, 0, sec, nanosec
-_WINDOW_STRIDE = 9
 
 
 class WindowError(ValueError):
@@ -477,12 +371,11 @@ def encode_window(stamp_ns: int, joint_name: str, offsets_ns: Sequence[int],
                   phi: Sequence[float], phi_dot: Sequence[float], phi_ddot: Sequence[float],
                   frame_id: str = "") -> bytes:
     """Return the CDR bytes of a JointTrajectory: header.stamp = stamp_ns, joint_names
-    [joint_name], point j with time_from_start = offsets_ns[j] and the three samples
-    (the bytes of `joint_trajectory` for these points)."""
+    [joint_name], point j with time_from_start = offsets_ns[j] and the three samples."""
     count = len(offsets_ns)
     if not (len(phi) == len(phi_dot) == len(phi_ddot) == count):
         raise ValueError("a window needs as many samples of each signal as time offsets")
-    packer, constant = _trajectory_layout(frame_id, (joint_name,), count, _WINDOW_DIMS)
+    packer, constant = _window_layout(frame_id, joint_name, count)
     values = list(_window_values(count))
     values[1::9] = phi
     values[3::9] = phi_dot
@@ -572,24 +465,33 @@ class JointStateFields(NamedTuple):
     effort: tuple[float, ...]
 
 
+@lru_cache(maxsize=1)
+def _typestore():
+    """rosbags' message types of ROS 2 Jazzy (built once, on first use: ~0.1 s)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
 def decode_joint_state(data: bytes | memoryview) -> JointStateFields:
     """Return the fields of any little-endian CDR sensor_msgs/JointState (what rclpy's
-    deserialize_message gives, without ROS); CdrError when the bytes are not one."""
+    deserialize_message gives, without ROS); CdrError when the bytes are not one.
+
+    The reader of bags and replays, where messages of any shape come: rosbags' deserializer
+    (as fast as a reader written here, bench/codec.py), which takes the stream with at most
+    the 3 bytes of padding a DDS payload may add after it."""
+    from rosbags.serde import SerdeError
+
+    if bytes(data[:2]) != ENCAPSULATION[:2]:
+        raise CdrError(f"not a JointState: not little-endian CDR (encapsulation {bytes(data[:4]).hex()})")
     try:
-        if bytes(data[:2]) != ENCAPSULATION[:2]:
-            raise CdrError(f"not little-endian CDR (encapsulation {bytes(data[:4]).hex()})")
-        reader = _Reader(data)
-        sec, nanosec = reader.take("iI", 8, 4)
-        frame_id = reader.string()
-        (count,) = reader.take("I", 4, 4)
-        if count > len(data):
-            raise CdrError(f"bad name count {count}")
-        names = tuple(reader.string() for _ in range(count))
-        position, velocity, effort = reader.doubles(), reader.doubles(), reader.doubles()
-    except (WindowError, struct.error, UnicodeDecodeError) as error:
+        message = _typestore().deserialize_cdr(bytes(data), "sensor_msgs/msg/JointState")
+    except (SerdeError, IndexError, OverflowError, MemoryError) as error:
         raise CdrError(f"not a JointState: {error}") from None
-    return JointStateFields(sec * NANOSECONDS_PER_SECOND + nanosec, frame_id, names,
-                            position, velocity, effort)
+    stamp = message.header.stamp
+    return JointStateFields(stamp.sec * NANOSECONDS_PER_SECOND + stamp.nanosec, message.header.frame_id,
+                            tuple(message.name), tuple(message.position.tolist()),
+                            tuple(message.velocity.tolist()), tuple(message.effort.tolist()))
 
 
 def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> ReferenceWindow:

@@ -6,21 +6,22 @@
    run.mcap) in milliseconds of wall time per simulated second: the marginal cost, (long run -
    short run) / (long - short) seconds, so that start-up and imports cancel out; medians of
    `repeats` runs of each, interleaved. Beside it the same split in one process: the closed loop
-   (`closed_loop.simulate`) and the bag (`write_offline_run`).
+   (`closed_loop.simulate`), trajectory.csv (`write_trajectory`) and the bag (`write_offline_run`).
 2. The same closed loop as a plain C loop (Eq. (1) by RK4 with 10 substeps, the AFSMC law with
    its fuzzy term at 1 kHz, the generic orbit: the arithmetic of bench/core.py's bare loop),
    compiled here with gcc -O2, and the ratio C / simulate (1 would be the machine's floor).
-3. The CDR fast path against rclpy: one reference window of 2001 points (2 s at 1 kHz) encoded
-   by `codec.encode_window`, by `codec.window_rows` (many windows at once, per window), and by
-   rclpy (building the JointTrajectory message, then `serialize_message`).
+3. The bag writer per message, the long run's bag: `Ros2McapWriter.write_batch` (whole records
+   appended to mcap's open chunk) against the same batches written by `write` one message at a
+   time (mcap's public `Writer.add_message`, the path of a Writer without the chunk internals,
+   and the recorder's); test_bag_format holds the two files equal.
 
+The CDR encoders beside rclpy and rosbags: bench/codec.py.
 Targets (issue of the offline path): simulate at most 40 ms per simulated second.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import shutil
 import statistics
 import subprocess
@@ -29,15 +30,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from core import CONFIG, DISTURBANCE, NOMINAL, PLANT  # noqa: E402
-
-from afsmc_common import codec  # noqa: E402
 
 C_LOOP = r"""
 #include <math.h>
@@ -140,62 +137,46 @@ def simulate_seconds(duration: float, out: Path) -> float:
     return time.perf_counter() - start
 
 
-def in_process_seconds(duration: float, out: Path) -> tuple[float, float]:
-    """(closed loop, bag) wall time [s] of a generic_orbit run of `duration` s in this process."""
-    from pendulum_experiment.closed_loop import simulate
+def in_process_seconds(duration: float, out: Path) -> tuple[float, float, float]:
+    """(closed loop, trajectory.csv, bag) wall time [s] of a generic_orbit run of `duration` s
+    in this process."""
+    from pendulum_experiment.closed_loop import simulate, write_trajectory
     from pendulum_experiment.offline_bag import write_offline_run
     from pendulum_experiment.scenario import load_scenario
 
     scenario = load_scenario("generic_orbit")
     start = time.perf_counter()
     result = simulate(scenario, duration)
-    middle = time.perf_counter()
+    looped = time.perf_counter()
+    write_trajectory(out / "trajectory.csv", result.data)
+    written = time.perf_counter()
     write_offline_run(result, out / "run.mcap")
-    return middle - start, time.perf_counter() - middle
+    return looped - start, written - looped, time.perf_counter() - written
 
 
-def window_encodings(repeats: int) -> dict[str, float]:
-    """Median seconds to encode one 2001-point window: codec.encode_window, codec.window_rows per
-    window (50 at once), rclpy message building and serialize_message."""
-    from rclpy.serialization import serialize_message
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+def writer_seconds(duration: float, out: Path, repeats: int) -> dict[str, float]:
+    """Median seconds per message of a generic_orbit run's bag (encoding included) written by
+    write_batch in bulk and by write one message at a time (write_batch without mcap's chunk
+    internals), interleaved."""
+    import pendulum_bag.mcap_writer as mcap_writer
+    from pendulum_experiment.closed_loop import simulate
+    from pendulum_experiment.offline_bag import write_offline_run
+    from pendulum_experiment.scenario import load_scenario
 
-    points = 2001
-    offsets = [j * 1_000_000 for j in range(points)]
-    t = np.arange(points) * 1e-3
-    phi, phi_dot, phi_ddot = 2.3 * np.sin(2 * math.pi * t), 14.45 * np.cos(2 * math.pi * t), -90.8 * np.sin(
-        2 * math.pi * t)
-    lists = phi.tolist(), phi_dot.tolist(), phi_ddot.tolist()
-    batch = 50
-    samples: dict[str, list[float]] = {"encode_window": [], "window_rows": [], "rclpy build": [],
-                                       "rclpy serialize": []}
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fast = codec.encode_window(0, "pendulum", offsets, *lists)
-        samples["encode_window"].append(time.perf_counter() - start)
-        start = time.perf_counter()
-        rows = codec.window_rows(np.zeros(batch, dtype=np.int64), "pendulum", offsets,
-                               *(np.tile(column, (batch, 1)) for column in (phi, phi_dot, phi_ddot)))
-        samples["window_rows"].append((time.perf_counter() - start) / batch)
-        start = time.perf_counter()
-        message = JointTrajectory()
-        message.joint_names = ["pendulum"]
-        built = []
-        for j in range(points):
-            point = JointTrajectoryPoint()
-            point.positions = [lists[0][j]]
-            point.velocities = [lists[1][j]]
-            point.accelerations = [lists[2][j]]
-            point.time_from_start.sec, point.time_from_start.nanosec = divmod(offsets[j], 1_000_000_000)
-            built.append(point)
-        message.points = built
-        samples["rclpy build"].append(time.perf_counter() - start)
-        start = time.perf_counter()
-        serialized = serialize_message(message)
-        samples["rclpy serialize"].append(time.perf_counter() - start)
-    decoded = codec.decode_window(serialized)  # rclpy's padding is not zeroed: compare values
-    assert rows[0].tobytes() == fast and decoded.phi == tuple(lists[0]), "the encoders disagree"
-    return {name: statistics.median(values) for name, values in samples.items()}
+    result = simulate(load_scenario("generic_orbit"), duration)
+    bulk = mcap_writer._open_chunk
+    samples: dict[str, list[float]] = {"write_batch": [], "write": []}
+    try:
+        for _ in range(repeats):
+            for name, internals in (("write_batch", bulk), ("write", lambda writer: None)):
+                mcap_writer._open_chunk = internals
+                start = time.perf_counter()
+                counts = write_offline_run(result, out / "writer.mcap")
+                samples[name].append(time.perf_counter() - start)
+    finally:
+        mcap_writer._open_chunk = bulk
+    messages = sum(counts.values())
+    return {name: statistics.median(values) / messages for name, values in samples.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -208,37 +189,36 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_offline_"))
     try:
         binary = build_c_loop(work)
-        runs: dict[str, list[float]] = {name: [] for name in (
-            "simulate short", "simulate long", "loop short", "loop long", "bag short", "bag long",
-            "c short", "c long")}
+        parts = ("simulate", "loop", "csv", "bag", "c")
+        runs: dict[str, list[float]] = {f"{name} {length}": []
+                                        for name in parts for length in ("short", "long")}
         for _ in range(args.repeats):  # interleaved, so that the machine's load hits all alike
             for length, duration in (("short", args.short), ("long", args.long)):
                 runs[f"simulate {length}"].append(simulate_seconds(duration, work / "cli"))
-                loop, bag = in_process_seconds(duration, work)
-                runs[f"loop {length}"].append(loop)
-                runs[f"bag {length}"].append(bag)
+                for name, seconds in zip(("loop", "csv", "bag"), in_process_seconds(duration, work)):
+                    runs[f"{name} {length}"].append(seconds)
                 runs[f"c {length}"].append(c_loop_seconds(binary, round(duration * 1000)))
         median = {name: statistics.median(values) for name, values in runs.items()}
 
         def per_second(name: str) -> float:  # marginal ms of wall per simulated second
             return 1e3 * (median[f"{name} long"] - median[f"{name} short"]) / span
 
-        command, loop, bag, c = (per_second(name) for name in ("simulate", "loop", "bag", "c"))
+        command, loop, csv, bag, c = (per_second(name) for name in parts)
         print(f"offline generic_orbit, marginal wall per simulated second ({args.long:g} s run - "
               f"{args.short:g} s run), medians of {args.repeats} interleaved repeats")
         print(f"  simulate command (csv, json, bag) {command:9.2f} ms/s   (target <= 40)")
         print(f"    closed loop (in process)        {loop:9.2f} ms/s")
+        print(f"    trajectory.csv                  {csv:9.2f} ms/s")
         print(f"    bag write_offline_run           {bag:9.2f} ms/s")
         print(f"  plain C loop, gcc -O2             {c:9.3f} ms/s")
         print(f"  ratio C / simulate                {c / command:9.4f}")
         print(f"  ratio C / closed loop             {c / loop:9.4f}")
         print()
-        encodings = window_encodings(args.repeats)
-        print(f"one 2001-point reference window, median of {args.repeats}")
-        for name, seconds in encodings.items():
-            print(f"  {name:18s} {1e3 * seconds:9.3f} ms")
-        rclpy = encodings["rclpy build"] + encodings["rclpy serialize"]
-        print(f"  ratio rclpy (build + serialize) / encode_window  {rclpy / encodings['encode_window']:7.1f}")
+        writer = writer_seconds(args.long, work, args.repeats)
+        print(f"the {args.long:g} s run's bag per message (encoding included), medians of {args.repeats}")
+        print(f"  write_batch (records in bulk)     {1e6 * writer['write_batch']:9.2f} us")
+        print(f"  write (mcap add_message, public)  {1e6 * writer['write']:9.2f} us")
+        print(f"  ratio write / write_batch         {writer['write'] / writer['write_batch']:9.1f}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

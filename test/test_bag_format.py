@@ -453,9 +453,26 @@ def test_write_batch_gives_the_file_of_message_by_message_writes(tmp_path, chunk
     assert fallback == one_by_one
 
 
+def _rosbags_window(stamp_ns: int, period_ns: int, samples) -> bytes:
+    """rosbags' CDR of a reference window: a JointTrajectory of joint "pendulum" starting at
+    stamp_ns with one point every period_ns, one (phi, phi_dot, phi_ddot) sample each."""
+    types = TYPESTORE.types
+    time, duration = types["builtin_interfaces/msg/Time"], types["builtin_interfaces/msg/Duration"]
+    point = types["trajectory_msgs/msg/JointTrajectoryPoint"]
+    points = [point(positions=np.array([s.phi]), velocities=np.array([s.phi_dot]),
+                    accelerations=np.array([s.phi_ddot]), effort=np.array([], dtype=float),
+                    time_from_start=duration(*divmod(j * period_ns, 10**9)))
+              for j, s in enumerate(samples)]
+    message = types["trajectory_msgs/msg/JointTrajectory"](
+        header=types["std_msgs/msg/Header"](stamp=time(*divmod(stamp_ns, 10**9)), frame_id=""),
+        joint_names=["pendulum"], points=points)
+    return bytes(TYPESTORE.serialize_cdr(message, "trajectory_msgs/msg/JointTrajectory"))
+
+
 def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_period=0.1):
     """The offline bag message by message (what write_offline_run wrote before it encoded in
-    bulk): the reference the bulk path must equal byte for byte."""
+    bulk), its reference windows from rosbags' encoder and sampled anew: the reference the
+    bulk path must equal byte for byte."""
     import math as m
 
     from pendulum_bag.run_info import RUN_RECORD, as_record, run_record
@@ -503,13 +520,9 @@ def _offline_one_by_one(result, path, reference_window=1.0, reference_publish_pe
             if not controlled:
                 continue
             if k % publish_every == 0:
-                points = []
-                for j in range(window_points):
-                    sample = scenario.reference.sample(time_from_nanoseconds(stamp + j * period_ns))
-                    points.append(codec.TrajectoryPoint([sample.phi], [sample.phi_dot], [sample.phi_ddot],
-                                                      j * period_ns))
-                window = codec.joint_trajectory(stamp, ["pendulum"], points)
-                bag.write("/pendulum/reference", window, stamp, stamp)
+                samples = [scenario.reference.sample(time_from_nanoseconds(stamp + j * period_ns))
+                           for j in range(window_points)]
+                bag.write("/pendulum/reference", _rosbags_window(stamp, period_ns, samples), stamp, stamp)
             if measured_stamp is None:
                 continue
             bag.write("/pendulum/command",

@@ -1,6 +1,6 @@
 """`afsmc_common.codec` against two independent codecs, both ways: rosbags (strict about length and
-padding) and rclpy's own serialiser (what the nodes exchange). The generic encoders of the bag,
-the fixed layouts of the hot loop and the reference windows write the same bytes."""
+padding) and rclpy's own serialiser (what the nodes exchange). The fixed layouts of the hot loop,
+the bulk encoders of the offline bag and the reference windows write the bytes rosbags writes."""
 
 from __future__ import annotations
 
@@ -44,7 +44,31 @@ def rosbags_round_trip(data: bytes, type_name: str) -> bytes:
     return TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(data, type_name), type_name)
 
 
-# --- generic encoders (the bag's) -------------------------------------------------------------
+def rosbags_joint_state(stamp_ns: int, names, position, velocity=(), effort=(), frame_id: str = ""):
+    """rosbags' own CDR of a sensor_msgs/JointState (an encoder independent of ours)."""
+    types = TYPESTORE.types
+    header = types["std_msgs/msg/Header"](
+        stamp=types["builtin_interfaces/msg/Time"](*divmod(stamp_ns, 10**9)), frame_id=frame_id)
+    arrays = (np.array(values, dtype=float) for values in (position, velocity, effort))
+    message = types[JOINT_STATE](header, list(names), *arrays)
+    return bytes(TYPESTORE.serialize_cdr(message, JOINT_STATE))
+
+
+def rosbags_window(stamp_ns: int, joint_name: str, offsets_ns, phi, phi_dot, phi_ddot) -> bytes:
+    """rosbags' own CDR of a one-joint JointTrajectory (a reference window)."""
+    types = TYPESTORE.types
+    point = types["trajectory_msgs/msg/JointTrajectoryPoint"]
+    duration = types["builtin_interfaces/msg/Duration"]
+    points = [point(positions=np.array([p]), velocities=np.array([v]), accelerations=np.array([a]),
+                    effort=np.array([], dtype=float), time_from_start=duration(*divmod(o, 10**9)))
+              for o, p, v, a in zip(offsets_ns, phi, phi_dot, phi_ddot)]
+    header = types["std_msgs/msg/Header"](
+        stamp=types["builtin_interfaces/msg/Time"](*divmod(stamp_ns, 10**9)), frame_id="")
+    message = types[TRAJECTORY](header=header, joint_names=[joint_name], points=points)
+    return bytes(TYPESTORE.serialize_cdr(message, TRAJECTORY))
+
+
+# --- JointState of any shape (the layout cached per shape) ------------------------------------
 
 JOINT_STATE_CASES = [
     (0, [], [], [], []),
@@ -58,7 +82,7 @@ JOINT_STATE_CASES = [
 @pytest.mark.parametrize("stamp, names, position, velocity, effort", JOINT_STATE_CASES)
 def test_joint_state_cdr_is_what_an_independent_encoder_writes(stamp, names, position, velocity, effort):
     data = codec.joint_state(stamp, names, position, velocity, effort)
-    assert data == codec.joint_state_generic(stamp, names, position, velocity, effort)
+    assert data == rosbags_joint_state(stamp, names, position, velocity, effort)
     assert rosbags_round_trip(data, JOINT_STATE) == data  # strict about length
     message = deserialize_message(data, JointState)
     assert (message.header.stamp.sec, message.header.stamp.nanosec) == divmod(stamp, 10**9)
@@ -90,23 +114,7 @@ def test_serialize_message_pads_empty_float64_sequences():
     assert JointStateLayout(["pendulum"], 1, 1).decode(theirs) == (0, (1.0,), (2.0,))
 
 
-def test_trajectory_and_clock_cdr():
-    points = [codec.TrajectoryPoint([0.1 * j], [0.2 * j], [0.3 * j], j * 1_000_000) for j in range(5)]
-    data = codec.joint_trajectory(3_000_000_001, ["pendulum"], points)
-    assert data == codec.joint_trajectory_generic(3_000_000_001, ["pendulum"], points)
-    assert rosbags_round_trip(data, TRAJECTORY) == data
-    message = deserialize_message(data, JointTrajectory)
-    assert list(message.joint_names) == ["pendulum"]
-    assert [p.positions[0] for p in message.points] == [0.1 * j for j in range(5)]
-    assert message.points[4].time_from_start.nanosec == 4_000_000
-    mixed = [codec.TrajectoryPoint([1.0, 2.0], [], [3.0], 5, [4.0]), codec.TrajectoryPoint([], [1.0], [], 6)]
-    data = codec.joint_trajectory(9, ["a", "b"], mixed, "frame")
-    assert rosbags_round_trip(data, TRAJECTORY) == data
-    message = deserialize_message(data, JointTrajectory)
-    assert message.header.frame_id == "frame" and list(message.joint_names) == ["a", "b"]
-    assert [(list(p.positions), list(p.velocities), list(p.accelerations), list(p.effort))
-            for p in message.points] == [([1.0, 2.0], [], [3.0], [4.0]), ([], [1.0], [], [])]
-    assert [p.time_from_start.nanosec for p in message.points] == [5, 6]
+def test_clock_cdr():
     clock = codec.clock(5_000_000_007)
     assert rosbags_round_trip(clock, "rosgraph_msgs/msg/Clock") == clock
     assert deserialize_message(clock, Clock).clock.nanosec == 7
@@ -196,9 +204,8 @@ def test_window_bytes_are_a_joint_trajectory():
     window = decode_window(serialize_message(msg), "pendulum")
     assert window.times_ns == tuple(1_500 * MS + o for o in offsets)
     assert (window.phi, window.phi_dot, window.phi_ddot) == (tuple(phi), tuple(phi_dot), tuple(phi_ddot))
-    # exactly the bag's encoding of those points, and what rosbags writes
-    points = [codec.TrajectoryPoint([p], [v], [a], o) for p, v, a, o in zip(phi, phi_dot, phi_ddot, offsets)]
-    assert data == codec.joint_trajectory(1_500 * MS, ["pendulum"], points)
+    # exactly what rosbags writes of those points
+    assert data == rosbags_window(1_500 * MS, "pendulum", offsets, phi, phi_dot, phi_ddot)
     assert rosbags_round_trip(data, TRAJECTORY) == data
 
 
@@ -300,19 +307,19 @@ def test_rows_encoders_give_the_bytes_of_the_one_message_encoders():
 def test_decode_joint_state_reads_what_rclpy_reads():
     """decode_joint_state (the ROS-free reader of bags and replays) gives every field that
     rclpy's deserialize_message gives, for any names, frame_id and array lengths (NaN and inf
-    included), and a CdrError for bytes that are not a JointState."""
+    included), also with the up to 3 bytes of padding a DDS payload may carry after the
+    message, and a CdrError for bytes that are not a JointState."""
     import random
 
     rng = random.Random(11)
-    for _ in range(400):
-        message = JointState()
-        message.header.stamp.sec, message.header.stamp.nanosec = rng.randrange(2**31), rng.randrange(10**9)
-        message.header.frame_id = rng.choice(["", "a", "base_link"])
-        message.name = [rng.choice(["pendulum", "phi_ref", "P_hat_12", ""]) for _ in range(rng.randrange(5))]
-        message.position = [rng.uniform(-1e3, 1e3) for _ in range(rng.randrange(40))]
-        message.velocity = [rng.choice([math.nan, math.inf, rng.random()]) for _ in range(rng.randrange(3))]
-        message.effort = [rng.random() for _ in range(rng.randrange(3))]
-        data = serialize_message(message)
+    for trial in range(400):
+        stamp = rng.randrange(2**31) * 1_000_000_000 + rng.randrange(10**9)
+        names = [rng.choice(["pendulum", "phi_ref", "P_hat_12", ""]) for _ in range(rng.randrange(5))]
+        data = rosbags_joint_state(
+            stamp, names, [rng.uniform(-1e3, 1e3) for _ in range(rng.randrange(40))],
+            [rng.choice([math.nan, math.inf, rng.random()]) for _ in range(rng.randrange(3))],
+            [rng.random() for _ in range(rng.randrange(3))], rng.choice(["", "a", "base_link"]))
+        data += bytes(trial % 4)
         fields, expected = codec.decode_joint_state(data), deserialize_message(data, JointState)
         assert fields.stamp_ns == expected.header.stamp.sec * 1_000_000_000 + expected.header.stamp.nanosec
         assert (fields.frame_id, fields.name) == (expected.header.frame_id, tuple(expected.name))
@@ -321,6 +328,7 @@ def test_decode_joint_state_reads_what_rclpy_reads():
             assert len(got) == len(want)
             assert all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(got, want))
     for damaged in (b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00" + bytes(20),
-                    b"\x00\x01\x00\x00" + b"\xff" * 40, serialize_message(JointState())[:9]):
+                    b"\x00\x01\x00\x00" + b"\xff" * 40, serialize_message(JointState())[:9],
+                    codec.joint_state(0, ["pendulum"], [1.0], [2.0]) + bytes(8)):
         with pytest.raises(codec.CdrError):
             codec.decode_joint_state(damaged)

@@ -15,13 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from afsmc_common.codec import (
-    TrajectoryPoint,
-    WindowError,
-    decode_window,
-    encode_window,
-    joint_trajectory,
-)
+from afsmc_common.codec import WindowError, decode_window, encode_window
 from afsmc_common.reference_window import OutsideWindow, ReferenceWindow
 from afsmc_common.signals import MEASUREMENT_KINDS, WINDOW_KINDS
 from afsmc_controller.reference_supervisor import (
@@ -384,8 +378,7 @@ def test_windows_are_checked_and_rejections_counted_by_kind():
     reference = Reference(supervisor)
     reference.send(_window_bytes(0))  # latched once used
     assert supervisor.window_for(50 * MS) is not None
-    bad_times = joint_trajectory(0, ["pendulum"], [TrajectoryPoint([0.0], [0.0], [0.0], t)
-                                                   for t in (0, 2 * MS, MS)])
+    bad_times = encode_window(0, "pendulum", [0, 2 * MS, MS], [0.0] * 3, [0.0] * 3, [0.0] * 3)
     for bad in (b"\x00\x01\x00\x00\x01",                           # truncated
                 _window_bytes(0, points=1),                         # one point
                 _window_bytes(0, joint="elbow"),                    # another joint
