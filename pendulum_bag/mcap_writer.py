@@ -79,14 +79,58 @@ class MessageBatch(NamedTuple):
 
 
 class _Records(NamedTuple):
-    """Whole MCAP Message records in file order: each one's bytes, log time [ns], channel id,
-    and its start and end offset counted from the first."""
+    """Whole MCAP Message records in file order: their bytes one after the other, and each
+    one's log time [ns], channel id, and start and end offset in `data`."""
 
-    pieces: list
+    data: memoryview
     log: np.ndarray
     channels: np.ndarray
     starts: np.ndarray
     ends: np.ndarray
+
+
+def _file_order_bytes(heads: Sequence[np.ndarray], messages: Sequence[np.ndarray], group: np.ndarray,
+                      row: np.ndarray, log: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
+    """The `size` bytes of the records in file order, one after the other: record k of the
+    file, at offset starts[k], is row row[k] of batch group[k] (its 31-byte record head in
+    heads[g], its message in messages[g], one per row), logged at log[k] (non-decreasing).
+
+    Where consecutive log times hold the same batches once each (a run: /clock, joint_states,
+    command, controller_state at every sample of an offline run, the reference at some), the
+    run's rows are put side by side with one numpy copy per batch, a row per log time; any
+    other record is copied on its own. Every byte is copied once."""
+    out = np.empty(size, dtype=np.uint8)
+    total = len(log)
+    time_start = np.flatnonzero(np.r_[True, log[1:] != log[:-1]])
+    if len(heads) < 63:  # a bit per batch: which batches a log time holds
+        bits = np.left_shift(np.int64(1), group.astype(np.int64))
+        masks = np.bitwise_or.reduceat(bits, time_start)
+        once = np.add.reduceat(bits, time_start) == masks  # no batch twice at that log time
+        run_first = np.flatnonzero(np.r_[True, (masks[1:] != masks[:-1]) | ~once[1:] | ~once[:-1]])
+    else:  # every log time on its own
+        once = np.zeros(len(time_start), dtype=bool)
+        run_first = np.arange(len(time_start))
+    run_times = np.diff(np.r_[run_first, len(time_start)]).tolist()
+    run_bounds = np.r_[time_start, total][np.r_[run_first, len(time_start)]].tolist()
+    for times, simple, first, stop in zip(run_times, once[run_first].tolist(), run_bounds, run_bounds[1:]):
+        width = (stop - first) // times
+        rows = row[first:stop].reshape(times, width)
+        if simple and np.array_equal(rows, rows[0] + np.arange(times)[:, None]):
+            slots = group[first:first + width].tolist()
+            stride = sum(31 + messages[g].shape[1] for g in slots)  # bytes per log time
+            target = out[starts[first]:starts[first] + times * stride].reshape(times, stride)
+            column = 0
+            for g, r in zip(slots, rows[0].tolist()):
+                length = messages[g].shape[1]
+                target[:, column:column + 31] = heads[g][r:r + times]
+                target[:, column + 31:column + 31 + length] = messages[g][r:r + times]
+                column += 31 + length
+        else:
+            for k, g, r in zip(range(first, stop), group[first:stop].tolist(), row[first:stop].tolist()):
+                offset = int(starts[k])
+                out[offset:offset + 31] = heads[g][r]
+                out[offset + 31:offset + 31 + messages[g].shape[1]] = messages[g][r]
+    return out
 
 
 class _PackedMessageIndex(MessageIndex):
@@ -386,9 +430,8 @@ class Ros2McapWriter:
                  ) -> _Records:
         """Every message of `batches` as its whole MCAP Message record, in the file order
         `order` (indexes into the batches' messages one after the other)."""
-        pieces: list = []
-        sizes, channels = [], []
-        for batch in batches:
+        heads, sizes, channels, groups, rows = [], [], [], [], []
+        for g, batch in enumerate(batches):
             count, size = batch.messages.shape
             channel = self._channels[batch.topic]
             head = np.zeros(count, dtype=_MESSAGE_HEAD)
@@ -397,17 +440,18 @@ class Ros2McapWriter:
             head["channel"] = channel
             head["log_time"] = batch.log_times_ns
             head["publish_time"] = batch.publish_times_ns
-            records = np.concatenate([head.view(np.uint8).reshape(count, 31), batch.messages], axis=1)
-            blob = memoryview(records.tobytes())
-            stride = 31 + size
-            pieces += [blob[i * stride:(i + 1) * stride] for i in range(count)]
-            sizes.append(np.full(count, stride, dtype=np.int64))
+            heads.append(head.view(np.uint8).reshape(count, 31))
+            sizes.append(np.full(count, 31 + size, dtype=np.int64))
             channels.append(np.full(count, channel, dtype=np.int64))
+            groups.append(np.full(count, g, dtype=np.int64))
+            rows.append(np.arange(count, dtype=np.int64))
             self._largest_message = max(self._largest_message, size)
         size_of = np.concatenate(sizes)[order]
         ends = np.cumsum(size_of)
-        return _Records([pieces[i] for i in order.tolist()], log, np.concatenate(channels)[order],
-                        ends - size_of, ends)
+        starts = ends - size_of
+        data = _file_order_bytes(heads, [batch.messages for batch in batches], np.concatenate(groups)[order],
+                                 np.concatenate(rows)[order], log, starts, int(ends[-1]))
+        return _Records(memoryview(data), log, np.concatenate(channels)[order], starts, ends)
 
     def _write_records(self, internals: tuple, records: _Records) -> None:
         """Append `records` to mcap's open chunk, closing chunks where `write` would: once the
@@ -430,7 +474,7 @@ class Ros2McapWriter:
                 stop = int(np.searchsorted(log, int(log[i]) + self.chunk_interval_ns, "left"))
             full = int(np.searchsorted(ends, chunk_size - builder.count + starts[i], "right")) + 1
             end = min(stop, full, total)
-            self._append(builder, statistics, records.pieces[i:end], log[i:end],
+            self._append(builder, statistics, records.data[starts[i]:ends[end - 1]], log[i:end],
                          records.channels[i:end], starts[i:end] - starts[i])
             if end == full:
                 try:
@@ -440,12 +484,13 @@ class Ros2McapWriter:
                     raise
             i = end
 
-    def _append(self, builder, statistics, pieces: list, log: np.ndarray, channel_of: np.ndarray,
+    def _append(self, builder, statistics, data: memoryview, log: np.ndarray, channel_of: np.ndarray,
                 offsets: np.ndarray) -> None:
-        """Append whole Message records to mcap's open chunk and count them as `write` does."""
-        count = len(pieces)
+        """Append whole Message records (`data`; each one's log time, channel and offset in
+        it) to mcap's open chunk and count them as `write` does."""
+        count = len(log)
         base = builder.count
-        builder.record_writer.write(b"".join(pieces))
+        builder.record_writer.write(data)
         first, last = int(log.min()), int(log.max())
         if builder.num_messages == 0:
             builder.message_start_time = first
