@@ -102,8 +102,12 @@ def _controlled_run(scenario: Scenario, plant: PendulumPlant, steps: int
             out = hold(t)
             given.append((-1, nan, nan, nan, nan, nan))
         else:
-            ref_measured = ref if measured.step == k else sample(time_of(measured.step))
-            out = law(time_of(measured.step), measured.phi, measured.phi_dot, *ref_measured)
+            if measured.step == k:
+                t_measured, ref_measured = t, ref
+            else:  # a delayed measurement, answered against the reference at its own stamp
+                t_measured = time_of(measured.step)
+                ref_measured = sample(t_measured)
+            out = law(t_measured, measured.phi, measured.phi_dot, *ref_measured)
             rate = nan if measured.phi_dot is None else measured.phi_dot
             given.append((measured.step, measured.phi, rate, *ref_measured))
         set_command(out.delta_l)
