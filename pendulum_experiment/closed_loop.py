@@ -42,9 +42,10 @@ class RunResult:
     #: error, error_rate, gain, u_hat, u, f_hat (and delta_l_raw, the command before the output
     #: limits, where the law has them) of shape (rows,), P_hat of shape (rows, rules)
     signals: dict[str, np.ndarray] | None = None
-    #: what the controller was given at each row (None without a controller): columns
+    #: what the controller was given at each row with a sensor model: columns
     #: MEASURED_COLUMNS, step = -1 where the sensor handed out nothing, phi_dot NaN where the
-    #: sensor measures no rate. With ideal sensing these equal the true state and reference.
+    #: sensor measures no rate. None without a controller, and with ideal sensing, where the
+    #: controller was given the true state and the reference of each row.
     measured: np.ndarray | None = None
 
     def column(self, name: str) -> np.ndarray:
@@ -56,43 +57,66 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
     duration = scenario.duration if duration is None else float(duration)
     steps = scenario.timing.steps_for(duration)
     plant = PendulumPlant(scenario.plant)
-    if scenario.controller_enabled:
-        rows, outputs, given = _controlled_run(scenario, plant, steps)
+    given: list[tuple] = []
+    if not scenario.controller_enabled:
+        rows, outputs = _free_run(scenario, plant, steps), []
+    elif scenario.plant.sensor.ideal:
+        rows, outputs = _ideal_run(scenario, plant, steps)
     else:
-        rows, outputs, given = _free_run(scenario, plant, steps), [], []
+        rows, outputs, given = _instrumented_run(scenario, plant, steps)
     LOG.debug("simulated %s: %d steps", scenario.name, steps)
     return RunResult(scenario, duration, np.array(rows, dtype=float), _signals(outputs),
                      np.array(given, dtype=float) if given else None)
 
 
+def _sampler(scenario: Scenario):
+    """The reference's `sample(t)`, NaNs without a reference."""
+    if scenario.reference is not None:
+        return scenario.reference.sample
+    no_reference = (math.nan,) * 3
+    return lambda t: no_reference
+
+
 def _free_run(scenario: Scenario, plant: PendulumPlant, steps: int) -> list[tuple]:
     """The rows of `steps` periods of the plant without a controller (zero command)."""
-    time_of = scenario.timing.time
-    reference = scenario.reference
+    time_of, sample = scenario.timing.time, _sampler(scenario)
     nan = math.nan
     rows = []
     for k in range(steps + 1):
         t = time_of(k)  # plant.time: the plant is at step k
-        ref = reference.sample(t) if reference is not None else (nan, nan, nan)
-        rows.append((t, plant.phi, plant.phi_dot, *ref, 0.0, nan, nan))
+        rows.append((t, plant.phi, plant.phi_dot, *sample(t), 0.0, nan, nan))
         plant.update()
     return rows
 
 
-def _controlled_run(scenario: Scenario, plant: PendulumPlant, steps: int
-                    ) -> tuple[list[tuple], list, list[tuple]]:
-    """(rows, controller outputs, what the controller was given) of `steps` closed-loop periods.
-
-    The loop's calls are bound once outside it: per period it costs the plant's RK4, the law
-    and the reference's sample, little else (bench/offline.py)."""
-    time_of = scenario.timing.time
+def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int) -> tuple[list[tuple], list]:
+    """(rows, controller outputs) of `steps` closed-loop periods with ideal sensing: the
+    controller is given the true state at t_k and the reference at t_k (the rows)."""
+    time_of, sample = scenario.timing.time, _sampler(scenario)
     controller = AfsmcController(scenario.controller, scenario.nominal)
-    reference = scenario.reference
-    nan = math.nan
-    no_reference = (nan, nan, nan)
-    sample = reference.sample if reference is not None else (lambda t: no_reference)
+    law, set_command, update = controller.step, plant.set_command, plant.update
+    rows, outputs = [], []
+    for k in range(steps + 1):
+        t = time_of(k)  # plant.time: the plant is at step k
+        ref = sample(t)
+        phi, phi_dot = plant.phi, plant.phi_dot
+        out = law(t, phi, phi_dot, *ref)
+        set_command(out.delta_l)
+        outputs.append(out)
+        rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
+        update()
+    return rows, outputs
+
+
+def _instrumented_run(scenario: Scenario, plant: PendulumPlant, steps: int
+                      ) -> tuple[list[tuple], list, list[tuple]]:
+    """(rows, controller outputs, what the controller was given) of `steps` closed-loop
+    periods with the scenario's sensor model (noise, quantisation, delay, angle only)."""
+    time_of, sample = scenario.timing.time, _sampler(scenario)
+    controller = AfsmcController(scenario.controller, scenario.nominal)
     measure, set_command, update = plant.measure, plant.set_command, plant.update
     law, hold = controller.step, controller.hold
+    nan = math.nan
     rows, outputs, given = [], [], []
     for k in range(steps + 1):
         t = time_of(k)  # plant.time: the plant is at step k
