@@ -50,6 +50,7 @@ test-core: $(STAMP)
 bench: setup
 	$(VPY) bench/core.py
 	$(VPY) bench/offline.py
+	$(VPY) bench/codec.py
 	$(VPY) bench/graph.py
 
 lint: setup
