@@ -22,6 +22,7 @@ Targets (issue of the offline path): simulate at most 40 ms per simulated second
 from __future__ import annotations
 
 import argparse
+import resource
 import shutil
 import statistics
 import subprocess
@@ -129,12 +130,16 @@ def c_loop_seconds(binary: Path, steps: int) -> float:
     return float(output.split()[0])
 
 
-def simulate_seconds(duration: float, out: Path) -> float:
-    """Wall time [s] of the `simulate` command for `duration` simulated seconds, with its bag."""
+def simulate_seconds(duration: float, out: Path) -> tuple[float, float]:
+    """(wall, CPU: user + system) time [s] of the `simulate` command for `duration` simulated
+    seconds, with its bag. CPU time is what a loaded machine disturbs least."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "pendulum_experiment.simulate_cli", "--scenario", "generic_orbit",
                     "--duration", str(duration), "--out", str(out), "--quiet"], check=True, cwd=ROOT)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def in_process_seconds(duration: float, out: Path) -> tuple[float, float, float]:
@@ -189,12 +194,14 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_offline_"))
     try:
         binary = build_c_loop(work)
-        parts = ("simulate", "loop", "csv", "bag", "c")
+        parts = ("simulate", "simulate cpu", "loop", "csv", "bag", "c")
         runs: dict[str, list[float]] = {f"{name} {length}": []
                                         for name in parts for length in ("short", "long")}
         for _ in range(args.repeats):  # interleaved, so that the machine's load hits all alike
             for length, duration in (("short", args.short), ("long", args.long)):
-                runs[f"simulate {length}"].append(simulate_seconds(duration, work / "cli"))
+                wall, cpu = simulate_seconds(duration, work / "cli")
+                runs[f"simulate {length}"].append(wall)
+                runs[f"simulate cpu {length}"].append(cpu)
                 for name, seconds in zip(("loop", "csv", "bag"), in_process_seconds(duration, work)):
                     runs[f"{name} {length}"].append(seconds)
                 runs[f"c {length}"].append(c_loop_seconds(binary, round(duration * 1000)))
@@ -203,10 +210,11 @@ def main(argv: list[str] | None = None) -> int:
         def per_second(name: str) -> float:  # marginal ms of wall per simulated second
             return 1e3 * (median[f"{name} long"] - median[f"{name} short"]) / span
 
-        command, loop, csv, bag, c = (per_second(name) for name in parts)
+        command, command_cpu, loop, csv, bag, c = (per_second(name) for name in parts)
         print(f"offline generic_orbit, marginal wall per simulated second ({args.long:g} s run - "
               f"{args.short:g} s run), medians of {args.repeats} interleaved repeats")
         print(f"  simulate command (csv, json, bag) {command:9.2f} ms/s   (target <= 40)")
+        print(f"    its CPU time (user + system)    {command_cpu:9.2f} ms/s")
         print(f"    closed loop (in process)        {loop:9.2f} ms/s")
         print(f"    trajectory.csv                  {csv:9.2f} ms/s")
         print(f"    bag write_offline_run           {bag:9.2f} ms/s")

@@ -113,9 +113,10 @@ def controller_state_rows(result: RunResult) -> tuple[list[str], np.ndarray]:
     return names, np.column_stack(table).astype(float) if table else np.empty((rows, 0))
 
 
-#: control samples whose messages are encoded and written together (bounds the memory a long
-#: run's bag needs while it is written)
-BLOCK_STEPS = 10_000
+#: control samples whose messages are encoded and written together: bounds the memory a long
+#: run's bag needs while it is written, and blocks of a few MB reuse the memory of the last one
+#: (10,000 cost a fresh process 2.6 times the page faults and 1.6 times the bag's time)
+BLOCK_STEPS = 1000
 
 
 def write_offline_run(result: RunResult, path: str | os.PathLike,
