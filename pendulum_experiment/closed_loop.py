@@ -57,16 +57,48 @@ def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
     duration = scenario.duration if duration is None else float(duration)
     steps = scenario.timing.steps_for(duration)
     plant = PendulumPlant(scenario.plant)
-    given: list[tuple] = []
+    trace = _Trace()
     if not scenario.controller_enabled:
-        rows, outputs = _free_run(scenario, plant, steps), []
+        _free_run(scenario, plant, steps, trace)
     elif scenario.plant.sensor.ideal:
-        rows, outputs = _ideal_run(scenario, plant, steps)
+        _ideal_run(scenario, plant, steps, trace)
     else:
-        rows, outputs, given = _instrumented_run(scenario, plant, steps)
+        _instrumented_run(scenario, plant, steps, trace)
     LOG.debug("simulated %s: %d steps", scenario.name, steps)
-    return RunResult(scenario, duration, np.array(rows, dtype=float), _signals(outputs),
-                     np.array(given, dtype=float) if given else None)
+    return trace.result(scenario, duration)
+
+
+#: steps whose rows and controller outputs are turned into arrays at once (their Python objects
+#: are then freed and their memory reused: a long run touches little new memory)
+_TRACE_BLOCK = 1000
+
+
+class _Trace:
+    """The rows, controller outputs and what the controller was given, step by step; every
+    _TRACE_BLOCK steps turned into arrays."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+        self.outputs: list = []
+        self.given: list[tuple] = []
+        self._blocks: list[tuple[np.ndarray, dict | None, np.ndarray | None]] = []
+
+    def flush(self) -> None:
+        if self.rows:
+            self._blocks.append((np.array(self.rows, dtype=float), _signals(self.outputs),
+                                 np.array(self.given, dtype=float) if self.given else None))
+            self.rows.clear()
+            self.outputs.clear()
+            self.given.clear()
+
+    def result(self, scenario: Scenario, duration: float) -> RunResult:
+        self.flush()
+        data = np.concatenate([block[0] for block in self._blocks])
+        parts = [block[1] for block in self._blocks if block[1] is not None]
+        signals = ({name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+                   if parts else None)
+        given = [block[2] for block in self._blocks if block[2] is not None]
+        return RunResult(scenario, duration, data, signals, np.concatenate(given) if given else None)
 
 
 def _sampler(scenario: Scenario):
@@ -77,25 +109,26 @@ def _sampler(scenario: Scenario):
     return lambda t: no_reference
 
 
-def _free_run(scenario: Scenario, plant: PendulumPlant, steps: int) -> list[tuple]:
+def _free_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Trace) -> None:
     """The rows of `steps` periods of the plant without a controller (zero command)."""
     time_of, sample = scenario.timing.time, _sampler(scenario)
     nan = math.nan
-    rows = []
+    rows = trace.rows
     for k in range(steps + 1):
         t = time_of(k)  # plant.time: the plant is at step k
         rows.append((t, plant.phi, plant.phi_dot, *sample(t), 0.0, nan, nan))
         plant.update()
-    return rows
+        if len(rows) == _TRACE_BLOCK:
+            trace.flush()
 
 
-def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int) -> tuple[list[tuple], list]:
-    """(rows, controller outputs) of `steps` closed-loop periods with ideal sensing: the
-    controller is given the true state at t_k and the reference at t_k (the rows)."""
+def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Trace) -> None:
+    """Trace `steps` closed-loop periods with ideal sensing: the controller is given the true
+    state at t_k and the reference at t_k (the rows)."""
     time_of, sample = scenario.timing.time, _sampler(scenario)
     controller = AfsmcController(scenario.controller, scenario.nominal)
     law, set_command, update = controller.step, plant.set_command, plant.update
-    rows, outputs = [], []
+    rows, outputs = trace.rows, trace.outputs
     for k in range(steps + 1):
         t = time_of(k)  # plant.time: the plant is at step k
         ref = sample(t)
@@ -105,19 +138,19 @@ def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int) -> tuple[li
         outputs.append(out)
         rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
         update()
-    return rows, outputs
+        if len(rows) == _TRACE_BLOCK:
+            trace.flush()
 
 
-def _instrumented_run(scenario: Scenario, plant: PendulumPlant, steps: int
-                      ) -> tuple[list[tuple], list, list[tuple]]:
-    """(rows, controller outputs, what the controller was given) of `steps` closed-loop
-    periods with the scenario's sensor model (noise, quantisation, delay, angle only)."""
+def _instrumented_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Trace) -> None:
+    """Trace `steps` closed-loop periods with the scenario's sensor model (noise,
+    quantisation, delay, angle only), and what the controller was given."""
     time_of, sample = scenario.timing.time, _sampler(scenario)
     controller = AfsmcController(scenario.controller, scenario.nominal)
     measure, set_command, update = plant.measure, plant.set_command, plant.update
     law, hold = controller.step, controller.hold
     nan = math.nan
-    rows, outputs, given = [], [], []
+    rows, outputs, given = trace.rows, trace.outputs, trace.given
     for k in range(steps + 1):
         t = time_of(k)  # plant.time: the plant is at step k
         ref = sample(t)
@@ -138,7 +171,8 @@ def _instrumented_run(scenario: Scenario, plant: PendulumPlant, steps: int
         outputs.append(out)
         rows.append((t, plant.phi, plant.phi_dot, *ref, out.delta_l, out.s, out.p_hat))
         update()
-    return rows, outputs, given
+        if len(rows) == _TRACE_BLOCK:
+            trace.flush()
 
 
 #: the controller's per-step signals RunResult.signals keeps beside COLUMNS
