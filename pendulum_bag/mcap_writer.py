@@ -78,6 +78,61 @@ class MessageBatch(NamedTuple):
     messages: np.ndarray
 
 
+class _Records(NamedTuple):
+    """Whole MCAP Message records in file order: their bytes one after the other, and each
+    one's log time [ns], channel id, and start and end offset in `data`."""
+
+    data: memoryview
+    log: np.ndarray
+    channels: np.ndarray
+    starts: np.ndarray
+    ends: np.ndarray
+
+
+def _file_order_bytes(heads: Sequence[np.ndarray], messages: Sequence[np.ndarray], group: np.ndarray,
+                      row: np.ndarray, log: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
+    """The `size` bytes of the records in file order, one after the other: record k of the
+    file, at offset starts[k], is row row[k] of batch group[k] (its 31-byte record head in
+    heads[g], its message in messages[g], one per row), logged at log[k] (non-decreasing).
+
+    Where consecutive log times hold the same batches once each (a run: /clock, joint_states,
+    command, controller_state at every sample of an offline run, the reference at some), the
+    run's rows are put side by side with one numpy copy per batch, a row per log time; any
+    other record is copied on its own. Every byte is copied once."""
+    out = np.empty(size, dtype=np.uint8)
+    total = len(log)
+    time_start = np.flatnonzero(np.r_[True, log[1:] != log[:-1]])
+    if len(heads) < 63:  # a bit per batch: which batches a log time holds
+        bits = np.left_shift(np.int64(1), group.astype(np.int64))
+        masks = np.bitwise_or.reduceat(bits, time_start)
+        once = np.add.reduceat(bits, time_start) == masks  # no batch twice at that log time
+        run_first = np.flatnonzero(np.r_[True, (masks[1:] != masks[:-1]) | ~once[1:] | ~once[:-1]])
+    else:  # every log time on its own
+        once = np.zeros(len(time_start), dtype=bool)
+        run_first = np.arange(len(time_start))
+    run_times = np.diff(np.r_[run_first, len(time_start)]).tolist()
+    run_bounds = np.r_[time_start, total][np.r_[run_first, len(time_start)]].tolist()
+    for times, simple, first, stop in zip(run_times, once[run_first].tolist(), run_bounds, run_bounds[1:]):
+        width = (stop - first) // times
+        rows = row[first:stop].reshape(times, width)
+        if simple and np.array_equal(rows, rows[0] + np.arange(times)[:, None]):
+            slots = group[first:first + width].tolist()
+            stride = sum(31 + messages[g].shape[1] for g in slots)  # bytes per log time
+            target = out[starts[first]:starts[first] + times * stride].reshape(times, stride)
+            column = 0
+            for g, r in zip(slots, rows[0].tolist()):
+                length = messages[g].shape[1]
+                target[:, column:column + 31] = heads[g][r:r + times]
+                target[:, column + 31:column + 31 + length] = messages[g][r:r + times]
+                column += 31 + length
+        else:
+            for k, g, r in zip(range(first, stop), group[first:stop].tolist(), row[first:stop].tolist()):
+                offset = int(starts[k])
+                out[offset:offset + 31] = heads[g][r]
+                out[offset + 31:offset + 31 + messages[g].shape[1]] = messages[g][r]
+    return out
+
+
 class _PackedMessageIndex(MessageIndex):
     """mcap's MessageIndex with entries (log_time, offset) held as packed bytes as well."""
 
@@ -359,21 +414,24 @@ class Ros2McapWriter:
         if self._failure is not None:
             self.messages_refused += total
             raise self._failure
-        internals = _open_chunk(self._writer)
         log = np.concatenate([np.asarray(b.log_times_ns, dtype=np.int64) for b in batches])
         group = np.concatenate([np.full(len(b.log_times_ns), g) for g, b in enumerate(batches)])
         order = np.lexsort((group, log))
+        internals = _open_chunk(self._writer)
         if internals is None:
-            rows = [(b.topic, b.log_times_ns, b.publish_times_ns, b.messages) for b in batches]
             for g, i in zip(group[order].tolist(), (order - np.searchsorted(group, group[order])).tolist()):
-                topic, log_times, publish_times, messages = rows[g]
-                self.write(topic, messages[i].tobytes(), int(log_times[i]), int(publish_times[i]))
+                batch = batches[g]
+                self.write(batch.topic, batch.messages[i].tobytes(), int(batch.log_times_ns[i]),
+                           int(batch.publish_times_ns[i]))
             return
-        builder, statistics, chunk_size = internals
-        # every message as its whole MCAP record, in file order
-        pieces: list = []
-        sizes, channels = [], []
-        for batch in batches:
+        self._write_records(internals, self._records(batches, order, log[order]))
+
+    def _records(self, batches: Sequence[MessageBatch], order: np.ndarray, log: np.ndarray
+                 ) -> _Records:
+        """Every message of `batches` as its whole MCAP Message record, in the file order
+        `order` (indexes into the batches' messages one after the other)."""
+        heads, sizes, channels, groups, rows = [], [], [], [], []
+        for g, batch in enumerate(batches):
             count, size = batch.messages.shape
             channel = self._channels[batch.topic]
             head = np.zeros(count, dtype=_MESSAGE_HEAD)
@@ -382,19 +440,25 @@ class Ros2McapWriter:
             head["channel"] = channel
             head["log_time"] = batch.log_times_ns
             head["publish_time"] = batch.publish_times_ns
-            records = np.concatenate([head.view(np.uint8).reshape(count, 31), batch.messages], axis=1)
-            blob = memoryview(records.tobytes())
-            stride = 31 + size
-            pieces += [blob[i * stride:(i + 1) * stride] for i in range(count)]
-            sizes.append(np.full(count, stride, dtype=np.int64))
+            heads.append(head.view(np.uint8).reshape(count, 31))
+            sizes.append(np.full(count, 31 + size, dtype=np.int64))
             channels.append(np.full(count, channel, dtype=np.int64))
+            groups.append(np.full(count, g, dtype=np.int64))
+            rows.append(np.arange(count, dtype=np.int64))
             self._largest_message = max(self._largest_message, size)
-        order_list = order.tolist()
-        pieces = [pieces[i] for i in order_list]
-        log = log[order]
-        channel_of = np.concatenate(channels)[order]
-        ends = np.cumsum(np.concatenate(sizes)[order])
-        starts = ends - np.concatenate(sizes)[order]
+        size_of = np.concatenate(sizes)[order]
+        ends = np.cumsum(size_of)
+        starts = ends - size_of
+        data = _file_order_bytes(heads, [batch.messages for batch in batches], np.concatenate(groups)[order],
+                                 np.concatenate(rows)[order], log, starts, int(ends[-1]))
+        return _Records(memoryview(data), log, np.concatenate(channels)[order], starts, ends)
+
+    def _write_records(self, internals: tuple, records: _Records) -> None:
+        """Append `records` to mcap's open chunk, closing chunks where `write` would: once the
+        open chunk spans chunk_interval_ns of log time, or after the record that takes it
+        beyond chunk_size bytes."""
+        builder, statistics, chunk_size = internals
+        log, starts, ends, total = records.log, records.starts, records.ends, len(records.log)
         i = 0
         while i < total:
             if self._chunk_start_ns is not None:
@@ -408,11 +472,10 @@ class Ros2McapWriter:
                     continue
             else:
                 stop = int(np.searchsorted(log, int(log[i]) + self.chunk_interval_ns, "left"))
-            # mcap closes the chunk after the message that takes it beyond chunk_size bytes
             full = int(np.searchsorted(ends, chunk_size - builder.count + starts[i], "right")) + 1
             end = min(stop, full, total)
-            self._append(builder, statistics, pieces[i:end], log[i:end], channel_of[i:end],
-                         starts[i:end] - starts[i])
+            self._append(builder, statistics, records.data[starts[i]:ends[end - 1]], log[i:end],
+                         records.channels[i:end], starts[i:end] - starts[i])
             if end == full:
                 try:
                     self._guarded(self._writer._Writer__maybe_finalize_chunk)
@@ -421,12 +484,13 @@ class Ros2McapWriter:
                     raise
             i = end
 
-    def _append(self, builder, statistics, pieces: list, log: np.ndarray, channel_of: np.ndarray,
+    def _append(self, builder, statistics, data: memoryview, log: np.ndarray, channel_of: np.ndarray,
                 offsets: np.ndarray) -> None:
-        """Append whole Message records to mcap's open chunk and count them as `write` does."""
-        count = len(pieces)
+        """Append whole Message records (`data`; each one's log time, channel and offset in
+        it) to mcap's open chunk and count them as `write` does."""
+        count = len(log)
         base = builder.count
-        builder.record_writer.write(b"".join(pieces))
+        builder.record_writer.write(data)
         first, last = int(log.min()), int(log.max())
         if builder.num_messages == 0:
             builder.message_start_time = first

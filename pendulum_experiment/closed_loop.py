@@ -42,9 +42,10 @@ class RunResult:
     #: error, error_rate, gain, u_hat, u, f_hat (and delta_l_raw, the command before the output
     #: limits, where the law has them) of shape (rows,), P_hat of shape (rows, rules)
     signals: dict[str, np.ndarray] | None = None
-    #: what the controller was given at each row (None without a controller): columns
+    #: what the controller was given at each row with a sensor model: columns
     #: MEASURED_COLUMNS, step = -1 where the sensor handed out nothing, phi_dot NaN where the
-    #: sensor measures no rate. With ideal sensing these equal the true state and reference.
+    #: sensor measures no rate. None without a controller, and with ideal sensing, where the
+    #: controller was given the true state and the reference of each row.
     measured: np.ndarray | None = None
 
     def column(self, name: str) -> np.ndarray:
@@ -54,48 +55,137 @@ class RunResult:
 def simulate(scenario: Scenario, duration: float | None = None) -> RunResult:
     """Run the scenario's closed loop for `duration` s (default: the scenario's) and return it."""
     duration = scenario.duration if duration is None else float(duration)
-    timing = scenario.timing
-    steps = timing.steps_for(duration)
+    steps = scenario.timing.steps_for(duration)
     plant = PendulumPlant(scenario.plant)
-    controller = (AfsmcController(scenario.controller, scenario.nominal)
-                  if scenario.controller_enabled else None)
-    reference = scenario.reference
-    nan = math.nan
-    rows = []
-    outputs = []
-    given = []
-    for _ in range(steps + 1):
-        t, phi, phi_dot = plant.state
-        ref = reference.sample(t) if reference is not None else (nan, nan, nan)
-        if controller is not None:
-            measured = plant.measure()
-            if measured is None:  # the sensor's delay line is still filling
-                out = controller.hold(t)
-                given.append((-1, nan, nan, nan, nan, nan))
-            else:
-                t_measured = timing.time(measured.step)
-                ref_measured = ref if measured.step == plant.step_index else reference.sample(t_measured)
-                out = controller.step(t_measured, measured.phi, measured.phi_dot, *ref_measured)
-                rate = nan if measured.phi_dot is None else measured.phi_dot
-                given.append((measured.step, measured.phi, rate, *ref_measured))
-            plant.set_command(out.delta_l)
-            outputs.append(out)
-            rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
-        else:
-            rows.append((t, phi, phi_dot, *ref, 0.0, nan, nan))
-        plant.update()
+    trace = _Trace()
+    if not scenario.controller_enabled:
+        _free_run(scenario, plant, steps, trace)
+    elif scenario.plant.sensor.ideal:
+        _ideal_run(scenario, plant, steps, trace)
+    else:
+        _instrumented_run(scenario, plant, steps, trace)
     LOG.debug("simulated %s: %d steps", scenario.name, steps)
-    return RunResult(scenario, duration, np.array(rows, dtype=float), _signals(outputs),
-                     np.array(given, dtype=float) if given else None)
+    return trace.result(scenario, duration)
+
+
+#: steps whose rows and controller outputs are turned into arrays at once (their Python objects
+#: are then freed and their memory reused: a long run touches little new memory)
+_TRACE_BLOCK = 1000
+
+
+class _Trace:
+    """The rows, controller outputs and what the controller was given, step by step; every
+    _TRACE_BLOCK steps turned into arrays."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+        self.outputs: list = []
+        self.given: list[tuple] = []
+        self._blocks: list[tuple[np.ndarray, dict | None, np.ndarray | None]] = []
+
+    def flush(self) -> None:
+        if self.rows:
+            self._blocks.append((np.array(self.rows, dtype=float), _signals(self.outputs),
+                                 np.array(self.given, dtype=float) if self.given else None))
+            self.rows.clear()
+            self.outputs.clear()
+            self.given.clear()
+
+    def result(self, scenario: Scenario, duration: float) -> RunResult:
+        self.flush()
+        data = np.concatenate([block[0] for block in self._blocks])
+        parts = [block[1] for block in self._blocks if block[1] is not None]
+        signals = ({name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+                   if parts else None)
+        given = [block[2] for block in self._blocks if block[2] is not None]
+        return RunResult(scenario, duration, data, signals, np.concatenate(given) if given else None)
+
+
+def _sampler(scenario: Scenario):
+    """The reference's `sample(t)`, NaNs without a reference."""
+    if scenario.reference is not None:
+        return scenario.reference.sample
+    no_reference = (math.nan,) * 3
+    return lambda t: no_reference
+
+
+def _free_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Trace) -> None:
+    """The rows of `steps` periods of the plant without a controller (zero command)."""
+    time_of, sample = scenario.timing.time, _sampler(scenario)
+    nan = math.nan
+    rows = trace.rows
+    for k in range(steps + 1):
+        t = time_of(k)  # plant.time: the plant is at step k
+        rows.append((t, plant.phi, plant.phi_dot, *sample(t), 0.0, nan, nan))
+        plant.update()
+        if len(rows) == _TRACE_BLOCK:
+            trace.flush()
+
+
+def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Trace) -> None:
+    """Trace `steps` closed-loop periods with ideal sensing: the controller is given the true
+    state at t_k and the reference at t_k (the rows)."""
+    time_of, sample = scenario.timing.time, _sampler(scenario)
+    controller = AfsmcController(scenario.controller, scenario.nominal)
+    law, set_command, update = controller.step, plant.set_command, plant.update
+    rows, outputs = trace.rows, trace.outputs
+    for k in range(steps + 1):
+        t = time_of(k)  # plant.time: the plant is at step k
+        ref = sample(t)
+        phi, phi_dot = plant.phi, plant.phi_dot
+        out = law(t, phi, phi_dot, *ref)
+        set_command(out.delta_l)
+        outputs.append(out)
+        rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
+        update()
+        if len(rows) == _TRACE_BLOCK:
+            trace.flush()
+
+
+def _instrumented_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Trace) -> None:
+    """Trace `steps` closed-loop periods with the scenario's sensor model (noise,
+    quantisation, delay, angle only), and what the controller was given."""
+    time_of, sample = scenario.timing.time, _sampler(scenario)
+    controller = AfsmcController(scenario.controller, scenario.nominal)
+    measure, set_command, update = plant.measure, plant.set_command, plant.update
+    law, hold = controller.step, controller.hold
+    nan = math.nan
+    rows, outputs, given = trace.rows, trace.outputs, trace.given
+    for k in range(steps + 1):
+        t = time_of(k)  # plant.time: the plant is at step k
+        ref = sample(t)
+        measured = measure()
+        if measured is None:  # the sensor's delay line is still filling
+            out = hold(t)
+            given.append((-1, nan, nan, nan, nan, nan))
+        else:
+            if measured.step == k:
+                t_measured, ref_measured = t, ref
+            else:  # a delayed measurement, answered against the reference at its own stamp
+                t_measured = time_of(measured.step)
+                ref_measured = sample(t_measured)
+            out = law(t_measured, measured.phi, measured.phi_dot, *ref_measured)
+            rate = nan if measured.phi_dot is None else measured.phi_dot
+            given.append((measured.step, measured.phi, rate, *ref_measured))
+        set_command(out.delta_l)
+        outputs.append(out)
+        rows.append((t, plant.phi, plant.phi_dot, *ref, out.delta_l, out.s, out.p_hat))
+        update()
+        if len(rows) == _TRACE_BLOCK:
+            trace.flush()
+
+
+#: the controller's per-step signals RunResult.signals keeps beside COLUMNS
+_SIGNALS = ("error", "error_rate", "gain", "u_hat", "u", "f_hat", "delta_l_raw")
 
 
 def _signals(outputs: list) -> dict[str, np.ndarray] | None:
     if not outputs:
         return None
-    names = [name for name in ("error", "error_rate", "gain", "u_hat", "u", "f_hat", "delta_l_raw")
-             if hasattr(outputs[0], name)]
-    signals = {name: np.array([getattr(out, name) for out in outputs], dtype=float) for name in names}
-    signals["P_hat"] = np.array([out.adaptive_vector for out in outputs], dtype=float)
+    fields = type(outputs[0])._fields
+    columns = dict(zip(fields, zip(*outputs)))
+    signals = {name: np.array(columns[name], dtype=float) for name in _SIGNALS if name in columns}
+    signals["P_hat"] = np.array(columns["adaptive_vector"], dtype=float)
     return signals
 
 
@@ -134,10 +224,25 @@ def run_metrics(result: RunResult) -> dict:
                            result.scenario.timing.control_period)
 
 
+#: rows of trajectory.csv formatted in one `%` operation (bounds the text held at once)
+_CSV_BLOCK_ROWS = 10_000
+
+
 def write_trajectory(path: Path, data: np.ndarray) -> None:
-    """Write rows as CSV with the header COLUMNS; floats round-trip exactly (17 digits)."""
+    """Write rows as CSV with the header COLUMNS; floats round-trip exactly (17 digits).
+
+    The text is that of `np.savetxt(fmt="%.17g", delimiter=",")`, formatted a block of rows
+    per `%` operation on Python floats rather than row by row on numpy scalars."""
     tmp = path.with_name(path.name + ".partial")
-    np.savetxt(tmp, data, fmt="%.17g", delimiter=",", header=",".join(COLUMNS), comments="")
+    data = np.asarray(data, dtype=float)
+    if data.ndim == 1:  # one value per row, as savetxt writes it
+        data = data[:, None]
+    row = ",".join(["%.17g"] * data.shape[1]) + "\n"
+    with open(tmp, "w", encoding="ascii") as file:
+        file.write(",".join(COLUMNS) + "\n")
+        for first in range(0, len(data), _CSV_BLOCK_ROWS):
+            block = data[first:first + _CSV_BLOCK_ROWS]
+            file.write((row * len(block)) % tuple(block.ravel().tolist()))
     tmp.replace(path)
 
 
