@@ -37,7 +37,7 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile
 
-from . import contract
+from . import contract, status
 from .health import Health, Level, value_text
 from .runtime import DEFAULT_NAMESPACE, one_line, qos_profile
 
@@ -56,7 +56,7 @@ class ManagedNode(LifecycleNode):
 
     def __init__(self, name: str, **kwargs) -> None:
         super().__init__(name, namespace=DEFAULT_NAMESPACE, **kwargs)
-        self.lifecycle_state = "unconfigured"
+        self._lifecycle_state = "unconfigured"
         self.configure_error: str | None = None  # why the last configure failed
         self._autostarting = False  # start() reports a failed configure itself
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC.name,
@@ -64,6 +64,17 @@ class ManagedNode(LifecycleNode):
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics,
                                                     clock=steady)
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The state's label: unconfigured, inactive, active or finalized."""
+        return self._lifecycle_state
+
+    @lifecycle_state.setter
+    def lifecycle_state(self, label: str) -> None:
+        if label != self._lifecycle_state:
+            status.emit("state", node=self.get_name(), state=label)
+        self._lifecycle_state = label
 
     # what a node supplies -----------------------------------------------------------------
     def configure_core(self) -> None:

@@ -31,7 +31,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from . import contract
+from . import contract, status
 from .parameters import (
     ParameterSpec,
     ParameterTable,
@@ -206,16 +206,32 @@ def apply_realtime_priority(node: Node, priority: int) -> bool:
         "running with normal scheduling")
 
 
+def scheduling() -> dict[str, Any]:
+    """This process's scheduling as the `scheduling` status event states it: fifo (SCHED_FIFO),
+    priority, cpu (the one CPU it is pinned to, -1: any)."""
+    try:
+        fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
+        priority = os.sched_getparam(0).sched_priority
+        cpus = os.sched_getaffinity(0)
+    except (OSError, AttributeError):
+        return {"fifo": False, "priority": 0, "cpu": -1}
+    return {"fifo": fifo, "priority": priority, "cpu": next(iter(cpus)) if len(cpus) == 1 else -1}
+
+
 def _for_every_thread(node: Node, apply: Callable[[int], None], done: str, failed: str,
                       instead: str) -> bool:
-    """Apply a scheduling setting to every thread of this process; log the outcome."""
+    """Apply a scheduling setting to every thread of this process; log the outcome and emit
+    it as a `scheduling` status event (the process's scheduling after it, and why it failed)."""
     try:
         for task in os.listdir("/proc/self/task"):
             apply(int(task))
     except (OSError, AttributeError) as error:
-        node.get_logger().warn(f"{failed}: {error}; {instead}")
+        reason = f"{failed}: {error}; {instead}"
+        node.get_logger().warn(reason)
+        status.emit("scheduling", **scheduling(), reason=reason)
         return False
     node.get_logger().info(done)
+    status.emit("scheduling", **scheduling(), reason="")
     return True
 
 

@@ -49,7 +49,11 @@ by hand next to a running graph goes away rather than re-publish t0 into it. Thi
 to the start-up: the check runs on the re-publishing timer, and DDS discovery may take up to
 3 s to show a node that was there first. A plant that runs already keeps running.
 
-At exit (and on reaching the duration) the node logs one summary line that tools parse:
+The protocol itself is `pendulum_sim.stepper.PlantStepper` (ROS-free); this node declares the
+parameters, builds the plant and its stepper, and wires topics and timers to it. With
+AFSMC_STATUS_FILE set it emits the status events `started` (the first command came), `finished`
+(the duration reached) and `exit`, with the stepper's counters (docs/architecture.md). At exit
+(and on reaching the duration) it logs one summary line formatted from the same counters:
 "<steps> steps to t = <t> s; <n> lockstep timeouts, <n> ignored and <n> rejected commands;
 <rate> steps/s of wall time" (realtime adds "; command latency median <ms> ms, p99 <ms> ms,
 <n> late periods (<share> %)"), then "; published <n> joint_states and <n> /clock, received
@@ -77,24 +81,15 @@ lockstep_timeout, real_time_factor, duration and clock_period may change live.
 
 from __future__ import annotations
 
-import math
-import statistics
-import time
-from dataclasses import replace
-
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from afsmc_common import contract
-from afsmc_common.codec import ClockLayout, JointStateLayout
-from afsmc_common.health import Health, LatencyFigures, Level, late_share
+from afsmc_common import contract, status
+from afsmc_common.health import Health, Level
 from afsmc_common.managed import DeadlineCounter, ManagedNode, with_deadline
-from afsmc_common.parameters import (
-    check_finite,
-    group,
-)
+from afsmc_common.parameters import check_finite, group
 from afsmc_common.runtime import (
     CLOCK_QOS,
     STREAM_QOS,
@@ -109,23 +104,27 @@ from afsmc_common.runtime import (
 from .model import Disturbance
 from .node_parameters import MODES, PARAMETERS, check_live, plant_config_from
 from .plant import PendulumPlant
+from .stepper import CLOCK, STATE, TRUE_STATE, Outgoing, PlantStepper
 
 NODE_NAME = "pendulum_sim"
 #: wall period of re-publishing t0 before the first command, and of the lockstep timeout check [s]
 WAIT_PERIOD = 0.1
 #: exit status of a plant that found another node of its name on the domain before it started
 EXIT_ANOTHER_PLANT = 3
-#: share of the periods [%] without their command in time above which the plant's
-#: /diagnostics status is WARN (realtime)
-LATE_SHARE_WARN = 1.0
+
+
+def decode_command(data: bytes) -> tuple[int, list[str], list[float]]:
+    """A command of any layout, through rclpy: (stamp_ns, names, positions)."""
+    msg = deserialize_message(data, JointState)
+    return stamp_to_ns(msg.header.stamp), list(msg.name), list(msg.position)
 
 
 class PendulumSimNode(ManagedNode):
     """Publishes the simulated pendulum's state and applies its commands (module docstring).
 
-    A lifecycle node (afsmc_common.managed): configure builds the plant from the parameters,
-    activate publishes its first sample and waits for the first command, deactivate stops
-    stepping and ignores commands, cleanup drops the plant."""
+    A lifecycle node (afsmc_common.managed): configure builds the plant and its stepper from
+    the parameters, activate publishes its first sample and waits for the first command,
+    deactivate stops stepping and ignores commands, cleanup drops the plant."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -133,88 +132,64 @@ class PendulumSimNode(ManagedNode):
         if values["mode"] not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {values['mode']!r}")
         self.mode = values["mode"]
-        self.actuator_name = values["actuator_name"]
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
         apply_cpu_pinning(self, values["pin_cpu"])
-        self.plant: PendulumPlant | None = None  # built by configure
-        self.stepping = False                    # active: the plant steps and takes commands
+        self.stepper: PlantStepper | None = None  # built by configure
+        self.stepping = False                      # active: the plant steps and takes commands
         self.refusal: str | None = None  # why the plant ended before its start, if it did
-        self._reset_counters()
+        self._make_interfaces(values)
 
-        # made now, whatever the state (entities made in a callback may not be served)
+    def _make_interfaces(self, values: dict) -> None:
+        """Publishers, the command subscription and the timers, made now whatever the state
+        (entities made in a callback may not be served; timers made there may not fire)."""
         self.deadlines = DeadlineCounter()
         period = values["control_period"] if values["control_period"] > 0.0 else WAIT_PERIOD
-        self._state_publisher = self.create_lifecycle_publisher(
+        state = self.create_lifecycle_publisher(
             JointState, contract.JOINT_STATES.name,
             with_deadline(STREAM_QOS, max(2.0 * period, 2.0 * WAIT_PERIOD)),
             event_callbacks=self.deadlines.publisher(contract.JOINT_STATES.name))
-        self._true_publisher = (self.create_lifecycle_publisher(JointState, contract.TRUE_STATE.name,
-                                                                STREAM_QOS)
-                                if values["publish_true_state"] else None)
-        self._clock_publisher = self.create_lifecycle_publisher(Clock, contract.CLOCK_TOPIC.name, CLOCK_QOS)
-        self._on_command = (self._on_command_lockstep if self.mode == "lockstep"
-                            else self._on_command_realtime)
-        self.create_subscription(JointState, contract.COMMAND.name, self._on_command_bytes, STREAM_QOS,
+        true_state = (self.create_lifecycle_publisher(JointState, contract.TRUE_STATE.name, STREAM_QOS)
+                      if values["publish_true_state"] else None)
+        clock = self.create_lifecycle_publisher(Clock, contract.CLOCK_TOPIC.name, CLOCK_QOS)
+        self._outlets = {STATE: state, TRUE_STATE: true_state, CLOCK: clock}
+        self.create_subscription(JointState, contract.COMMAND.name, self._on_command, STREAM_QOS,
                                  raw=True)
         self._wait_timer = self.create_timer(WAIT_PERIOD, self._on_wait_timer)
         self._wait_timer.cancel()
         self._tick_timer = None
-        if self.mode == "realtime":  # made now (timers made in a callback may not fire), started later
+        if self.mode == "realtime":
             self._tick_timer = self.create_timer(period, self._on_tick)
             self._tick_timer.cancel()
 
-    def _reset_counters(self) -> None:
-        self.timeouts = 0            # lockstep: samples stepped on with the held command
-        self.ignored_commands = 0    # commands for another stamp (or another actuator)
-        self.rejected_commands = 0   # malformed or non-finite commands
-        self.late_periods = 0        # realtime: ticks whose command had not come
-        self.latencies: list[float] = []  # realtime: wall s from publishing t_k to its command
-        self.states_published = 0    # joint_states messages sent (re-sent t0 samples too)
-        self.clocks_published = 0    # /clock messages sent
-        self.commands_received = 0   # command messages received, whatever became of them
-        self.started = False
-        self.finished = False
-        self._reported = (0, 0, 0)   # steps, late periods, latencies up to the last /diagnostics
+    @property
+    def plant(self) -> PendulumPlant | None:
+        return self.stepper.plant if self.stepper is not None else None
 
     # lifecycle ----------------------------------------------------------------------------
     def configure_core(self) -> None:
-        """Build the plant from the parameters."""
+        """Build the plant and its stepper from the parameters."""
         values = self._values
         check_live(values)
-        self.plant = PendulumPlant(plant_config_from(values))
-        self._timing = self.plant.config.timing
-        self._period_ns = self._timing.period_ns
-        self._apply_live(values)
-        self._reset_counters()
-        self._start_wall = 0.0
-        self._finish_wall = 0.0
-        self._stamp_ns = self._timing.stamp_ns(0)  # the sample published last
-        self._answered = False                       # its command has come
-        self._applied_ns = -1                        # realtime: stamp of the command applied
-        self._published_wall = 0.0
-        self._pace_origin: tuple[float, int] | None = None
-        # the hot loop's messages as CDR bytes of a fixed layout (see afsmc_common.codec)
-        self._state_layout = JointStateLayout([values["joint_name"]], positions=1,
-                                              velocities=0 if values["sensor.angle_only"] else 1)
-        self._state_bytes = b""  # the measurement published last (re-sent before the start)
-        self._command_layout = JointStateLayout([self.actuator_name], positions=1)
-        self._true_layout = JointStateLayout([values["joint_name"]], positions=1, velocities=1)
-        self._true_before_start: list[bytes] = []  # re-sent with the first measurement
+        logger = self.get_logger()
+        self.stepper = PlantStepper(
+            PendulumPlant(plant_config_from(values)), self.mode, values["joint_name"],
+            values["actuator_name"], values, angle_only=values["sensor.angle_only"],
+            true_state=values["publish_true_state"], info=logger.info, warn=logger.warn)
 
     def activate_core(self) -> None:
         """Publish the first sample and wait for its command (re-sent every WAIT_PERIOD)."""
-        if not self.started:
-            while not self._publish_state():  # a delayed sensor: step on (delta_l = 0) until it
-                self.plant.update()             # hands out its first sample, as the offline loop does
+        stepper = self.stepper
+        self._send(stepper.first_sample())
         self.stepping = True
         self._wait_timer.reset()
-        if self.started and self._tick_timer is not None:
+        if stepper.started and self._tick_timer is not None:
             self._tick_timer.reset()
+        timing = stepper.timing
         self.get_logger().info(
-            f"{self.mode} plant on {self.get_namespace()}: period {self._period_ns} ns, "
-            f"{self._timing.substeps} RK4 substeps, t0 = {self._timing.t0} s; "
-            + ("waiting for the first command" if not self.started else
+            f"{self.mode} plant on {self.get_namespace()}: period {timing.period_ns} ns, "
+            f"{timing.substeps} RK4 substeps, t0 = {timing.t0} s; "
+            + ("waiting for the first command" if not stepper.started else
                f"stepping on from t = {self.plant.time} s"))
 
     def deactivate_core(self) -> None:
@@ -227,52 +202,17 @@ class PendulumSimNode(ManagedNode):
 
     def release_core(self) -> None:
         self.stepping = False
-        self.plant = None
+        self.stepper = None
 
     def health(self) -> Health:
-        """Steps, the late share and command latency of the last period, lockstep timeouts."""
-        if self.plant is None:
+        """The stepper's figures of the last period (see PlantStepper.health)."""
+        if self.stepper is None:
             if self.configure_error:
                 return Health(Level.ERROR, f"configure failed: {self.configure_error}")
             return Health(Level.OK, "unconfigured: no plant built", dict(self.deadlines.counts))
-        steps, late, heard = self._reported
-        self._reported = (self.plant.step_index, self.late_periods, len(self.latencies))
-        period_steps = self.plant.step_index - steps
-        period_late = self.late_periods - late
-        latency = LatencyFigures.of(self.latencies[heard:])
-        values: dict[str, float | int | str] = {
-            "mode": self.mode, "t": self.plant.time, "steps": self.plant.step_index,
-            "steps_last_period": period_steps, "lockstep_timeouts": self.timeouts,
-            "ignored_commands": self.ignored_commands, "rejected_commands": self.rejected_commands,
-            "late_periods": self.late_periods,
-            "late_share_percent": late_share(self.late_periods, self.plant.step_index),
-            "late_share_last_period_percent": late_share(period_late, period_steps),
-            "latency_median_ms": latency.median * 1e3, "latency_p99_ms": latency.p99 * 1e3,
-            "joint_states_published": self.states_published,
-            "commands_received": self.commands_received, **self.deadlines.counts}
-        if not self.stepping:
-            return Health(Level.OK, f"inactive at t = {self.plant.time} s: not stepping", values)
-        if not self.started:
-            return Health(Level.OK, "waiting for the first command", values)
-        if self.finished:
-            return Health(Level.OK, f"reached the duration at t = {self.plant.time} s: idling", values)
-        if late_share(period_late, period_steps) > LATE_SHARE_WARN:
-            return Health(Level.WARN, f"{late_share(period_late, period_steps):.1f} % of the last "
-                                      f"{period_steps} periods had no command in time", values)
-        return Health(Level.OK, f"running at t = {self.plant.time} s", values)
+        return self.stepper.health(self.stepping, self.deadlines.counts)
 
     # parameters ---------------------------------------------------------------------------
-    def _apply_live(self, values: dict) -> None:
-        self._timeout = values["lockstep_timeout"]
-        self.wait_for_subscribers = values["wait_for_subscribers"]
-        self.wait_for_true_state_subscribers = values["wait_for_true_state_subscribers"]
-        self._real_time_factor = values["real_time_factor"]
-        duration = values["duration"]
-        self._last_step = self._timing.steps_for(duration) if duration > 0.0 else None
-        self._clock_period_ns = round(values["clock_period"] * 1e9)
-        self._next_clock_ns = 0
-        self._pace_origin = None
-
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         changes = changed_values(parameters)
         candidate = {**self._values, **changes}
@@ -283,197 +223,44 @@ class PendulumSimNode(ManagedNode):
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         self._values = candidate
-        if self.plant is None:  # unconfigured: configure takes the new values
+        if self.stepper is None:  # unconfigured: configure takes the new values
             return SetParametersResult(successful=True)
         if any(name.startswith("disturbance.") for name in changes):
-            self._set_disturbance(disturbance)
-        self._apply_live(candidate)
+            self.stepper.set_disturbance(disturbance)
+        self.stepper.set_live(candidate)
         return SetParametersResult(successful=True)
 
-    def _set_disturbance(self, disturbance: Disturbance) -> None:
-        """Swap the plant for one with the new p(t), carrying its state over."""
-        old = self.plant
-        plant = PendulumPlant(replace(old.config, disturbance=disturbance))
-        plant.step_index, plant.phi, plant.phi_dot, plant.delta_l, plant.applied = (
-            old.step_index, old.phi, old.phi_dot, old.delta_l, old.applied)
-        plant.sensor, plant.actuator = old.sensor, old.actuator  # delay line, noise, lag go on
-        self.plant = plant
-
-    # publishing and stepping --------------------------------------------------------------
-    def _publish_state(self) -> bool:
-        """Publish joint_states with what the sensor hands out at the plant's current sample
-        (stamped with its own sample time) and /clock = the current sample time; return False
-        when the sensor's delay line is still filling (then no joint_states is published)."""
-        plant = self.plant
-        now_ns = self._timing.t0_ns + plant.step_index * self._period_ns
-        measured = plant.measure()
-        if measured is not None:
-            stamp_ns = self._timing.t0_ns + measured.step * self._period_ns
-            self._stamp_ns = stamp_ns
-            self._published_wall = time.monotonic()
-            velocity = () if measured.phi_dot is None else (measured.phi_dot,)
-            # the measurement first: it is what the controller waits for
-            self._state_bytes = self._state_layout.encode(stamp_ns, (measured.phi,), velocity)
-            self._state_publisher.publish(self._state_bytes)
-            self.states_published += 1
-        if self._true_publisher is not None:
-            true_bytes = self._true_layout.encode(now_ns, (plant.phi,), (plant.phi_dot,))
-            self._true_publisher.publish(true_bytes)
-            if not self.started:
-                self._true_before_start.append(true_bytes)
-        if not self.started:
-            if measured is not None:  # the run's time starts with its first sample
-                self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
-                self.clocks_published += 1
-        elif now_ns >= self._next_clock_ns or self.finished:
-            self._clock_publisher.publish(ClockLayout.encode(now_ns))
-            self.clocks_published += 1
-            self._next_clock_ns = now_ns + self._clock_period_ns
-        return measured is not None
-
-    def _republish(self) -> None:
-        """Send the first measurement and /clock = its stamp again (before the first command)."""
-        self._published_wall = time.monotonic()
-        self._state_publisher.publish(self._state_bytes)
-        for true_bytes in self._true_before_start:
-            self._true_publisher.publish(true_bytes)
-        self._clock_publisher.publish(ClockLayout.encode(self._stamp_ns))
-        self.states_published += 1
-        self.clocks_published += 1
-
-    def _step(self) -> None:
-        """Integrate one control period with the held command, then publish the new sample."""
-        if self.finished:
-            return
-        self.plant.update()
-        self._answered = False
-        if self._last_step is not None and self.plant.step_index >= self._last_step:
-            self.finished = True
-            self._finish_wall = time.monotonic()
-            self.get_logger().info(f"reached the duration: idling; {self.summary()}")
-        if self._real_time_factor > 0.0 and self.mode == "lockstep":
-            self._pace()
-        self._publish_state()
-
-    def _pace(self) -> None:
-        if self._pace_origin is None:
-            self._pace_origin = (time.monotonic(), self.plant.step_index)
-            return
-        wall0, step0 = self._pace_origin
-        due = wall0 + (self.plant.step_index - step0) * self._timing.control_period / self._real_time_factor
-        delay = due - time.monotonic()
-        if delay > 0.0:
-            time.sleep(delay)
-
-    def _on_command_bytes(self, data: bytes) -> None:
-        """Decode a command: the fixed layout at known offsets, any other through rclpy.
-        Not active: ignored."""
-        if not self.stepping:
-            return
-        self.commands_received += 1
-        decoded = self._command_layout.decode(data)
-        if decoded is not None:
-            stamp_ns, (value,), _ = decoded
-        else:
-            try:
-                msg = deserialize_message(data, JointState)
-            except Exception as error:  # noqa: BLE001 - a malformed message must not stop the plant
-                self.rejected_commands += 1
-                self.get_logger().warn(f"rejecting an undecodable command: {error}",
-                                       throttle_duration_sec=2.0)
-                return
-            stamp_ns = stamp_to_ns(msg.header.stamp)
-            value = self._command_value(msg)
-            if value is None:
-                return
-        if not math.isfinite(value):
-            self.rejected_commands += 1
-            self.get_logger().warn(f"rejecting a non-finite command ({self.rejected_commands} so far): "
-                                   "holding the last one", throttle_duration_sec=2.0)
-            return
-        self._on_command(stamp_ns, value)
-
-    def _command_value(self, msg: JointState) -> float | None:
-        names = msg.name
-        if len(names) and names[0] != self.actuator_name:
-            if self.actuator_name not in names:
-                self.ignored_commands += 1
-                return None
-            index = names.index(self.actuator_name)
-        else:
-            index = 0
-        position = msg.position
-        if len(position) <= index or not math.isfinite(position[index]):
-            self.rejected_commands += 1
-            self.get_logger().warn(f"rejecting a malformed or non-finite command ({self.rejected_commands} "
-                                   "so far): holding the last one", throttle_duration_sec=2.0)
-            return None
-        return position[index]
+    # topics and timers --------------------------------------------------------------------
+    def _send(self, out: Outgoing) -> None:
+        outlets = self._outlets
+        for topic, data in out:
+            outlets[topic].publish(data)
 
     def _everyone_listens(self) -> bool:
         """True once wait_for_subscribers subscriptions have met joint_states (and
         wait_for_true_state_subscribers true_state): the run may start."""
-        return self._state_publisher.get_subscription_count() >= self.wait_for_subscribers and (
-            self._true_publisher is None
-            or self._true_publisher.get_subscription_count() >= self.wait_for_true_state_subscribers)
+        values, true_state = self._values, self._outlets[TRUE_STATE]
+        return self._outlets[STATE].get_subscription_count() >= values["wait_for_subscribers"] and (
+            true_state is None
+            or true_state.get_subscription_count() >= values["wait_for_true_state_subscribers"])
 
-    def _on_command_lockstep(self, stamp_ns: int, value: float) -> None:
-        if stamp_ns != self._stamp_ns or self._answered or (
-                not self.started and not self._everyone_listens()):
-            self.ignored_commands += 1  # (before the start: answered again on the next re-send)
+    def _on_command(self, data: bytes) -> None:
+        """A command message, to the stepper. Not active: ignored."""
+        if not self.stepping:
             return
-        self.plant.set_command(value)
-        self._answered = True
-        if not self.started:
-            self._start()
-        self._step()
-
-    def _on_command_realtime(self, stamp_ns: int, value: float) -> None:
-        # the latest command wins, also one that answers an earlier sample and comes late;
-        # commands older than the one applied, or for samples not yet published, are ignored
-        if stamp_ns <= self._applied_ns or stamp_ns > self._stamp_ns or (
-                not self.started and not self._everyone_listens()):
-            self.ignored_commands += 1
-            return
-        self._applied_ns = stamp_ns
-        self.plant.set_command(value)
-        if stamp_ns != self._stamp_ns:
-            return  # late: counted by the tick that went without it
-        self.latencies.append(time.monotonic() - self._published_wall)
-        self._answered = True
-        if not self.started:
-            self._start()
+        stepper = self.stepper
+        started = stepper.started
+        self._send(stepper.command(data, decode_command, self._everyone_listens))
+        if not started and stepper.started and self._tick_timer is not None:
             self._tick_timer.reset()
 
-    def _start(self) -> None:
-        self.started = True
-        for true_bytes in self._true_before_start:  # once more: every listener is matched now
-            self._true_publisher.publish(true_bytes)
-        self._true_before_start.clear()
-        self._start_wall = time.monotonic()
-        self.get_logger().info(f"first command came: running from t = {self.plant.time} s")
-
     def _on_tick(self) -> None:
-        if not self._answered:
-            self.late_periods += 1
-        self._step()
+        self._send(self.stepper.tick())
 
     def _on_wait_timer(self) -> None:
-        if self.finished:
+        if not self.stepper.started and not self.stepper.finished and self._another_plant():
             return
-        if not self.started:
-            if self._another_plant():
-                return
-            self._republish()  # the first sample again, until controller and reference are up
-            return
-        if self.mode == "lockstep" and not self._answered \
-                and time.monotonic() - self._published_wall > self._timeout:
-            self.timeouts += 1
-            self.get_logger().warn(
-                f"no command for t = {self.plant.time} s within {self._timeout} s: holding "
-                f"delta_l = {self.plant.delta_l} m ({self.timeouts} timeouts)",
-                throttle_duration_sec=5.0)
-            self._step()
+        self._send(self.stepper.wait())
 
     def _another_plant(self) -> bool:
         """Before the start: if the graph lists this node's fully qualified name twice, log why
@@ -489,29 +276,14 @@ class PendulumSimNode(ManagedNode):
         self.context.try_shutdown()  # run_node's spin loop ends; the node is torn down as on SIGINT
         return True
 
-    def summary(self) -> str:
-        """Return the run's counters (and realtime latency figures) as one line."""
-        text = (f"{self.plant.step_index} steps to t = {self.plant.time} s; {self.timeouts} lockstep "
-                f"timeouts, {self.ignored_commands} ignored and {self.rejected_commands} rejected "
-                "commands")
-        if self.started:
-            wall = (self._finish_wall if self.finished else time.monotonic()) - self._start_wall
-            text += f"; {self.plant.step_index / max(wall, 1e-9):.0f} steps/s of wall time"
-        if self.mode == "realtime" and self.latencies:
-            ordered = sorted(self.latencies)
-            p99 = ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
-            text += (f"; command latency median {statistics.median(ordered) * 1e3:.3f} ms, "
-                     f"p99 {p99 * 1e3:.3f} ms, {self.late_periods} late periods "
-                     f"({100.0 * self.late_periods / max(self.plant.step_index, 1):.3f} %)")
-        text += (f"; published {self.states_published} joint_states and {self.clocks_published} "
-                 f"/clock, received {self.commands_received} commands")
-        return text
-
     def close(self) -> None:
-        if self.plant is None:
+        """At exit: the counters as the `exit` status event and the summary line."""
+        if self.stepper is None:
+            status.emit("exit", state=self.lifecycle_state)
             self.get_logger().info(f"{self.lifecycle_state}: no plant built")
             return
-        self.get_logger().info(self.summary())
+        status.emit("exit", **self.stepper.counters())
+        self.get_logger().info(self.stepper.summary())
 
 
 def main(args: list[str] | None = None) -> int:
@@ -521,8 +293,8 @@ def main(args: list[str] | None = None) -> int:
         made.append(PendulumSimNode())
         return made[-1]
 
-    status = run_node(make, args)
-    return EXIT_ANOTHER_PLANT if made and made[0].refusal else status
+    status_code = run_node(make, args)
+    return EXIT_ANOTHER_PLANT if made and made[0].refusal else status_code
 
 
 if __name__ == "__main__":

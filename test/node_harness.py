@@ -1,7 +1,8 @@
 """Helpers of the node tests: node processes that always die, and an rclpy probe node.
 
 `NodeProcess` starts one node (`python -m module` or an installed executable) with the test's
-ROS environment and kills it on exit even when the test fails. `Probe` is an rclpy node in the
+ROS environment and a status file of its own (AFSMC_STATUS_FILE), and kills it on exit even
+when the test fails. `Probe` is an rclpy node in the
 test process, on its own context and domain, that records what it hears and can wait for it.
 """
 
@@ -20,6 +21,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from afsmc_common import status
 
 ROOT = Path(__file__).resolve().parent.parent
 MODULES = {"pendulum_sim": "pendulum_sim.node", "afsmc_controller": "afsmc_controller.node",
@@ -47,6 +50,8 @@ class NodeProcess:
         self.name = name
         self.stdout_path = log_dir / f"{name}.{id(self)}.out"
         self.stderr_path = log_dir / f"{name}.{id(self)}.err"
+        self.status_path = log_dir / f"{name}.{id(self)}.jsonl"
+        env[status.ENVIRONMENT] = str(self.status_path)
         self._stdout = open(self.stdout_path, "w")
         self._stderr = open(self.stderr_path, "w")
         self.process = subprocess.Popen(command, env=env, stdout=self._stdout, stderr=self._stderr,
@@ -88,6 +93,12 @@ class NodeProcess:
     def stderr(self) -> str:
         self._stderr.flush()
         return self.stderr_path.read_text()
+
+    def last_event(self, event: str) -> dict:
+        """The node's last status event named `event` (AssertionError when there is none)."""
+        found = status.last_event(self.status_path, event)
+        assert found is not None, f"{self.name} emitted no {event!r} event: {self.output()[-2000:]}"
+        return found
 
 
 class Probe:

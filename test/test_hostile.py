@@ -356,7 +356,7 @@ def test_a_lockstep_loop_under_hostile_messages_equals_simulate(ros_env, tmp_pat
             assert not accepted and reason, (node_name, name, value)
         # the plant stepped on every sample's own answer (no timeout: no answer went missing)
         assert nodes["pendulum_sim"].stop(signal.SIGINT) == 0
-        assert " 0 lockstep timeouts" in nodes["pendulum_sim"].output()
+        assert nodes["pendulum_sim"].last_event("exit")["lockstep_timeouts"] == 0
         for name, node in nodes.items():
             if name != "pendulum_sim":
                 assert node.stop(signal.SIGINT) == 0, name

@@ -158,46 +158,23 @@ def test_plant_transitions_publish_step_and_stop(private_context):
     from pendulum_sim.node import PendulumSimNode
 
     node = _make(private_context, PendulumSimNode)
-    assert node.plant is None and node.lifecycle_state == "unconfigured"
-    assert _ok(node.trigger_configure()) and node.states_published == 0, "inactive: silent"
-    assert _ok(node.trigger_activate()) and node.states_published == 1, "the first sample"
+    assert node.stepper is None and node.lifecycle_state == "unconfigured"
+    assert _ok(node.trigger_configure()) and node.stepper.states_published == 0, "inactive: silent"
+    stepper = node.stepper
+    assert _ok(node.trigger_activate()) and stepper.states_published == 1, "the first sample"
     assert node.health().message == "waiting for the first command"
-    node._everyone_listens = lambda: True
-    command = node._command_layout.encode(node._stamp_ns, (0.01,))
-    node._on_command_bytes(command)
-    assert node.started and node.plant.step_index == 1 and node.plant.delta_l == 0.01
+    command = stepper.command_layout.encode(stepper.stamp_ns, (0.01,))
+    node._on_command(command)
+    assert stepper.started and node.plant.step_index == 1 and node.plant.delta_l == 0.01
     assert _ok(node.trigger_deactivate()) and not node.stepping
-    node._on_command_bytes(node._command_layout.encode(node._stamp_ns, (0.02,)))
-    assert node.plant.step_index == 1 and node.commands_received == 1, "inactive: ignored"
+    node._on_command(stepper.command_layout.encode(stepper.stamp_ns, (0.02,)))
+    assert node.plant.step_index == 1 and stepper.commands_received == 1, "inactive: ignored"
     health = node.health()
     assert health.level == Level.OK and health.values["steps"] == 1
     assert _ok(node.trigger_activate()) and node.stepping
-    node._on_command_bytes(node._command_layout.encode(node._stamp_ns, (0.02,)))
+    node._on_command(stepper.command_layout.encode(stepper.stamp_ns, (0.02,)))
     assert node.plant.step_index == 2, "active again: it steps on where it stopped"
-    assert _ok(node.trigger_deactivate()) and _ok(node.trigger_cleanup()) and node.plant is None
-
-
-def test_plant_diagnostics_give_the_late_share_and_latency_of_the_last_period(private_context):
-    from afsmc_common.health import Level
-    from pendulum_sim.node import PendulumSimNode
-
-    node = _make(private_context, PendulumSimNode, mode="realtime")
-    assert _ok(node.trigger_configure()) and _ok(node.trigger_activate())
-    node._tick_timer.cancel()
-    node.started = True
-    node.plant.step_index, node.late_periods = 100, 0
-    node.latencies = [0.001] * 99 + [0.010]
-    first = node.health()
-    assert first.level == Level.OK and first.values["latency_median_ms"] == pytest.approx(1.0)
-    assert first.values["latency_p99_ms"] == pytest.approx(10.0)
-    node.plant.step_index, node.late_periods = 200, 5  # 5 of the last 100 periods late
-    node.latencies += [0.002] * 95
-    second = node.health()
-    assert second.level == Level.WARN and "5.0 %" in second.message
-    assert second.values["late_share_last_period_percent"] == pytest.approx(5.0)
-    assert second.values["late_share_percent"] == pytest.approx(2.5)
-    assert second.values["latency_median_ms"] == pytest.approx(2.0), "this period's only"
-    assert _ok(node.trigger_deactivate()) and _ok(node.trigger_cleanup())
+    assert _ok(node.trigger_deactivate()) and _ok(node.trigger_cleanup()) and node.stepper is None
 
 
 def test_reference_transitions_stream_and_stop(private_context):

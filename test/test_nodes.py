@@ -193,8 +193,10 @@ def test_plant_lockstep_contract(ros_env, tmp_path):
         held = states[_stamps(states).index(final + MS)]
         assert (held.position[0], held.velocity[0]) == (offline.phi, offline.phi_dot)
         assert sim.stop(signal.SIGINT) == 0
-        output = sim.output()
-        assert "1 lockstep timeouts" in output and f"{steps} ignored" in output
+        counters = sim.last_event("exit")
+        assert counters["lockstep_timeouts"] == 1 and counters["ignored_commands"] == steps
+        assert counters["steps"] == steps + 1 and counters["commands_received"] >= 2 * steps
+        assert sim.last_event("started")["t"] == 0.0
 
 
 def test_plant_realtime_runs_on_the_wall_clock(ros_env, tmp_path):
@@ -228,7 +230,10 @@ def test_plant_realtime_runs_on_the_wall_clock(ros_env, tmp_path):
         # sim time follows the wall clock (loosely: the machine is shared, the timer may lag)
         assert 0.3 * wall * 1e9 <= elapsed_ns <= 1.1 * wall * 1e9 + 50 * MS
         assert sim.stop(signal.SIGINT) == 0
-        assert "command latency median" in sim.output() and "late periods" in sim.output()
+        counters = sim.last_event("exit")
+        assert 0.0 < counters["latency_median"] <= counters["latency_p99"] < 1.0
+        assert 0 <= counters["late_periods"] <= counters["steps"]
+        assert "command latency median" in sim.output(), "the log line, from the same counters"
 
 
 def test_plant_parameters_refused_with_reason_and_disturbance_live(ros_env, tmp_path):

@@ -1,0 +1,228 @@
+"""The plant node's stepping protocol on plain calls (pendulum_sim.stepper, no ROS): which command
+steps the plant, the lockstep timeout, realtime latency and late periods, /clock thinning, the
+duration, and the counters the `exit` status event carries.
+
+Wall time is a hand-driven clock; messages are the CDR bytes the stepper returns, read back with
+the fixed layouts of afsmc_common.codec.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from afsmc_common.codec import ClockLayout, JointStateLayout
+from afsmc_common.health import Level
+from pendulum_sim.instruments import SensorConfig
+from pendulum_sim.model import Disturbance
+from pendulum_sim.plant import PendulumPlant, PlantConfig
+from pendulum_sim.stepper import CLOCK, STATE, TRUE_STATE, PlantStepper, summary_line
+
+MS = 1_000_000
+JOINT, ACTUATOR = "pendulum", "string_actuator"
+LIVE = {"lockstep_timeout": 0.5, "real_time_factor": 0.0, "duration": 0.0, "clock_period": 0.0}
+
+
+class Wall:
+    """A steady clock moved by hand [s]."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _config(**overrides) -> PlantConfig:
+    return PlantConfig(disturbance=Disturbance(bias=1.5), initial_state=(0.3, -0.2), **overrides)
+
+
+def _stepper(mode: str = "lockstep", live: dict | None = None, events: list | None = None,
+             config: PlantConfig | None = None, **options) -> tuple[PlantStepper, Wall]:
+    wall = Wall()
+    emitted = events if events is not None else []
+    stepper = PlantStepper(PendulumPlant(config or _config()), mode, JOINT, ACTUATOR,
+                           {**LIVE, **(live or {})}, clock=wall,
+                           emit=lambda event, **fields: emitted.append((event, fields)), **options)
+    return stepper, wall
+
+
+def _states(out) -> list[tuple[int, float, float | None]]:
+    layout = JointStateLayout([JOINT], positions=1, velocities=1)
+    decoded = [layout.decode(data) for topic, data in out if topic == STATE]
+    return [(stamp, position[0], velocity[0]) for stamp, position, velocity in decoded]
+
+
+def _clocks(out) -> list[int]:
+    return [ClockLayout.decode(data) for topic, data in out if topic == CLOCK]
+
+
+def _command(stepper: PlantStepper, stamp_ns: int, value: float) -> bytes:
+    return stepper.command_layout.encode(stamp_ns, (value,))
+
+
+def _no_other_layout(data: bytes):
+    raise ValueError("not a JointState")
+
+
+def _listening() -> bool:
+    return True
+
+
+def test_lockstep_steps_exactly_as_the_plant_on_the_command_for_the_stamp_published_last():
+    stepper, _ = _stepper()
+    offline = PendulumPlant(_config())
+    out = stepper.first_sample()
+    assert _states(out) == [(0, 0.3, -0.2)] and _clocks(out) == [0]
+    for k in range(20):
+        delta_l = 1e-3 * math.sin(0.3 * k)
+        assert stepper.command(_command(stepper, k * MS + 7 * MS, 0.05), _no_other_layout,
+                               _listening) == [], "another stamp: ignored"
+        out = stepper.command(_command(stepper, k * MS, delta_l), _no_other_layout, _listening)
+        assert stepper.command(_command(stepper, k * MS, 0.05), _no_other_layout,
+                               _listening) == [], "the answer again, after its step: ignored"
+        offline.set_command(delta_l)
+        offline.update()
+        assert _states(out) == [((k + 1) * MS, offline.phi, offline.phi_dot)], f"step {k}"
+        assert _clocks(out) == [(k + 1) * MS], "/clock at every sample"
+    counters = stepper.counters()
+    assert counters["steps"] == 20 and counters["commands_received"] == 60
+    assert counters["ignored_commands"] == 40 and counters["lockstep_timeouts"] == 0
+
+
+def test_before_the_start_the_first_sample_is_re_sent_and_commands_wait_for_the_listeners():
+    stepper, _ = _stepper()
+    first = stepper.first_sample()
+    again = stepper.wait()
+    assert _states(again) == _states(first) and _clocks(again) == [0]
+    assert stepper.command(_command(stepper, 0, 0.01), _no_other_layout, lambda: False) == []
+    assert not stepper.started and stepper.ignored_commands == 1, "nobody listens yet: ignored"
+    out = stepper.command(_command(stepper, 0, 0.01), _no_other_layout, _listening)
+    assert stepper.started and [s for s, _, _ in _states(out)] == [MS]
+
+
+def test_a_missing_lockstep_command_is_held_after_the_timeout():
+    warnings: list[str] = []
+    stepper, wall = _stepper(warn=warnings.append)
+    stepper.first_sample()
+    stepper.command(_command(stepper, 0, 0.02), _no_other_layout, _listening)
+    wall.now += 0.4
+    assert stepper.wait() == [], "within lockstep_timeout: waits"
+    wall.now += 0.2
+    out = stepper.wait()
+    offline = PendulumPlant(_config())
+    offline.set_command(0.02)
+    offline.update()
+    offline.update()
+    assert _states(out) == [(2 * MS, offline.phi, offline.phi_dot)], "the held command, one step"
+    assert stepper.lockstep_timeouts == 1 and len(warnings) == 1 and "holding" in warnings[0]
+
+
+def test_realtime_latency_late_ticks_and_the_newest_command_held():
+    stepper, wall = _stepper("realtime")
+    stepper.first_sample()
+    wall.now += 0.0004
+    stepper.command(_command(stepper, 0, 0.01), _no_other_layout, _listening)
+    assert stepper.started and stepper.latencies == [pytest.approx(0.0004)]
+    stepper.tick()  # on time: t_1 out
+    stepper.tick()  # no command for t_1: late, t_2 out
+    assert stepper.late_periods == 1
+    stepper.command(_command(stepper, 1 * MS, 0.03), _no_other_layout, _listening)
+    assert stepper.plant.delta_l == 0.03 and len(stepper.latencies) == 1, "late: applied, not timed"
+    stepper.command(_command(stepper, 0, 0.05), _no_other_layout, _listening)
+    stepper.command(_command(stepper, 3 * MS, 0.05), _no_other_layout, _listening)
+    assert stepper.plant.delta_l == 0.03 and stepper.ignored_commands == 2, \
+        "older than the one applied, or for a sample not published yet: ignored"
+    counters = stepper.counters()
+    assert counters["late_periods"] == 1 and counters["latency_median"] == pytest.approx(0.0004)
+    assert "command latency median 0.400 ms" in summary_line(counters)
+
+
+def test_bad_commands_are_rejected_and_other_layouts_read_by_actuator_name():
+    warnings: list[str] = []
+    stepper, wall = _stepper(warn=warnings.append)
+    stepper.first_sample()
+    for _ in range(3):
+        stepper.command(_command(stepper, 0, math.nan), _no_other_layout, _listening)
+    stepper.command(b"\x00\x01\x00\x00garbage", _no_other_layout, _listening)
+    assert stepper.rejected_commands == 4 and len(warnings) == 2, "throttled per kind"
+    assert stepper.command(b"x", lambda data: (0, ["motor"], [1.0]), _listening) == []
+    assert stepper.ignored_commands == 1, "other actuators only: ignored"
+    out = stepper.command(b"x", lambda data: (0, ["motor", ACTUATOR], [9.0, 0.01]), _listening)
+    assert stepper.plant.delta_l == 0.01 and _states(out)[0][0] == MS
+    assert stepper.plant.step_index == 1 and stepper.commands_received == 6
+
+
+def test_a_delayed_sensor_is_stepped_through_its_delay_line_and_true_states_re_sent():
+    config = _config(sensor=SensorConfig(delay_periods=2))
+    stepper, _ = _stepper(config=config, true_state=True)
+    out = stepper.first_sample()
+    assert stepper.plant.step_index == 2 and [s for s, _, _ in _states(out)] == [0]
+    assert [topic for topic, _ in out].count(TRUE_STATE) == 3 and _clocks(out) == [0]
+    again = stepper.wait()
+    assert [topic for topic, _ in again].count(TRUE_STATE) == 3, "the delay line's true states"
+    started = stepper.command(_command(stepper, 0, 0.0), _no_other_layout, _listening)
+    assert [topic for topic, _ in started].count(TRUE_STATE) == 4, "once more, then the new one"
+    assert _clocks(started) == [3 * MS]
+
+
+def test_clock_thinned_to_its_period_and_the_duration_ends_the_run_with_its_counters():
+    events: list = []
+    stepper, wall = _stepper(live={"clock_period": 0.005, "duration": 0.012}, events=events)
+    stepper.first_sample()
+    clocks = []
+    for k in range(20):
+        wall.now += 0.001
+        clocks += _clocks(stepper.command(_command(stepper, k * MS, 0.0), _no_other_layout,
+                                          _listening))
+    assert stepper.finished and stepper.plant.step_index == 12
+    assert clocks == [1 * MS, 6 * MS, 11 * MS, 12 * MS], "every clock_period, and the last sample"
+    assert [event for event, _ in events] == ["started", "finished"]
+    finished = events[-1][1]
+    assert finished["steps"] == 12 and finished["published_clock"] == 5, "the last sample's too"
+    assert finished["steps_per_second"] == pytest.approx(12 / 0.011), \
+        "12 steps in the 11 ms from the first command to the last step"
+    assert stepper.plant.step_index == 12 and stepper.ignored_commands == 7, \
+        "finished: the answer to the last sample is taken, not stepped; later stamps are ignored"
+
+
+def test_health_gives_the_late_share_and_latency_of_the_last_period():
+    stepper, _ = _stepper("realtime")
+    stepper.first_sample()
+    stepper.command(_command(stepper, 0, 0.0), _no_other_layout, _listening)
+    stepper.latencies[:] = [0.001] * 99 + [0.010]
+    stepper.plant.step_index = 100
+    first = stepper.health(True)
+    assert first.level == Level.OK and first.values["latency_median_ms"] == pytest.approx(1.0)
+    assert first.values["latency_p99_ms"] == pytest.approx(10.0)
+    stepper.plant.step_index, stepper.late_periods = 200, 5  # 5 of the last 100 periods late
+    stepper.latencies += [0.002] * 95
+    second = stepper.health(True, {"deadline_missed": 0})
+    assert second.level == Level.WARN and "5.0 %" in second.message
+    assert second.values["late_share_last_period_percent"] == pytest.approx(5.0)
+    assert second.values["late_share_percent"] == pytest.approx(2.5)
+    assert second.values["latency_median_ms"] == pytest.approx(2.0), "this period's only"
+    assert stepper.health(False).message.startswith("inactive")
+
+
+def test_a_live_disturbance_carries_the_state_over():
+    stepper, _ = _stepper()
+    stepper.first_sample()
+    stepper.command(_command(stepper, 0, 0.01), _no_other_layout, _listening)
+    stepper.set_disturbance(Disturbance(bias=-2.0))
+    out = stepper.command(_command(stepper, MS, 0.01), _no_other_layout, _listening)
+    offline = PendulumPlant(_config())
+    offline.set_command(0.01)
+    offline.update()
+    offline = _carry(offline, Disturbance(bias=-2.0))
+    offline.update()
+    assert _states(out) == [(2 * MS, offline.phi, offline.phi_dot)]
+
+
+def _carry(old: PendulumPlant, disturbance: Disturbance) -> PendulumPlant:
+    from dataclasses import replace
+    plant = PendulumPlant(replace(old.config, disturbance=disturbance))
+    plant.step_index, plant.phi, plant.phi_dot, plant.delta_l, plant.applied = (
+        old.step_index, old.phi, old.phi_dot, old.delta_l, old.applied)
+    return plant
