@@ -1,10 +1,10 @@
 """Faults a rig meets, injected: bad measurements, a dead plant, a restarted one, bad parameters.
 
-In-process tests drive the controller node's handlers directly (no spin: the publishers are
-replaced by lists); the graph tests run plant, controller, reference and the recorder as
-processes in the test's own ROS domain, inject faults and read the bag afterwards. The lockstep
-test checks that the plant node with the rig_rehearsal sensor and actuator models gives the
-offline loop's numbers.
+In-process tests drive the controller's ROS-free supervisor (afsmc_controller.supervisor) by
+plain calls, and the node only for its parameter refusals; the graph tests run plant,
+controller, reference and the recorder as processes in the test's own ROS domain, inject
+faults and read the bag afterwards. The lockstep test checks that the plant node with the
+rig_rehearsal sensor and actuator models gives the offline loop's numbers.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 from conftest import ROS
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from node_harness import ROOT, NodeProcess, Probe
 
@@ -35,18 +35,41 @@ FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
 # ---------------------------------------------------------------------------------------------
-# the controller node in-process: handlers called directly
+# the controller in-process: its supervisor called directly
 
 
-class Published:
-    """Stands in for a publisher: keeps the CDR bytes it is given."""
+class Loop:
+    """A ControllerSupervisor on the node's parameter defaults (and `overrides`), driven by
+    plain calls on a hand-moved steady clock; keeps the CDR bytes it gives to publish."""
 
-    def __init__(self) -> None:
-        self.messages: list[bytes] = []
+    def __init__(self, **overrides) -> None:
+        from afsmc_controller.node_parameters import PARAMETERS
+        from afsmc_controller.supervisor import ControllerSupervisor
+        values = {**{spec.name: spec.default for spec in PARAMETERS}, **overrides}
+        self.now = 100.0
+        self.supervisor = ControllerSupervisor(values, JOINT, ACTUATOR, values["watchdog_timeout"],
+                                               ros_now=lambda: 0, clock=lambda: self.now)
+        self.law = self.supervisor.law
+        self.commands: list[bytes] = []
+        self.states: list[bytes] = []
 
-    def publish(self, data) -> None:
-        from rclpy.serialization import serialize_message
-        self.messages.append(data if isinstance(data, bytes) else serialize_message(data))
+    def take(self, out) -> None:
+        from afsmc_controller.supervisor import COMMAND
+        for topic, data in out:
+            (self.commands if topic == COMMAND else self.states).append(data)
+
+    def window(self, data: bytes) -> None:
+        self.take(self.supervisor.window(data, None))
+
+    def measurement(self, msg) -> None:
+        """A sensor_msgs/JointState of any layout, as the node's rclpy path hands it over."""
+        from afsmc_common.runtime import stamp_to_ns
+        self.take(self.supervisor.joint_state(stamp_to_ns(msg.header.stamp), list(msg.name),
+                                              list(msg.position), list(msg.velocity), None))
+
+    def measurement_bytes(self, data: bytes) -> None:
+        from afsmc_controller.node import decode_measurement
+        self.take(self.supervisor.measurement(data, None, decode_measurement))
 
 
 @pytest.fixture(scope="module")
@@ -74,9 +97,6 @@ def controller_factory():
         node = AfsmcControllerNode(context=context, parameter_overrides=parameters)
         made.append(node)
         node.start()  # autostart: configured and active, as run_node leaves it
-        node._command_publisher = Published()
-        node._state_publisher = Published()
-        node._watchdog_timer.cancel()  # the watchdog is driven by hand here
         return node
 
     yield make
@@ -96,23 +116,23 @@ def _window_bytes(start_ns: int = 0, points: int = 2001) -> bytes:
                          [s.phi_dot for s in samples], [s.phi_ddot for s in samples])
 
 
-def _commands(node) -> list[tuple[int, float]]:
+def _commands(loop: Loop) -> list[tuple[int, float]]:
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
     from afsmc_common.runtime import stamp_to_ns
     out = []
-    for data in node._command_publisher.messages:
+    for data in loop.commands:
         msg = deserialize_message(data, JointState)
         assert list(msg.name) == [ACTUATOR] and len(msg.position) == 1
         out.append((stamp_to_ns(msg.header.stamp), msg.position[0]))
     return out
 
 
-def _last_signals(node) -> dict[str, float]:
+def _last_signals(loop: Loop) -> dict[str, float]:
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
-    msg = deserialize_message(node._state_publisher.messages[-1], JointState)
+    msg = deserialize_message(loop.states[-1], JointState)
     return dict(zip(msg.name, msg.position))
 
 
@@ -134,27 +154,27 @@ measurements = st.tuples(
 )
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=150, deadline=None)
 @given(st.lists(measurements, min_size=1, max_size=30))
-def test_arbitrary_messages_never_escape_and_commands_stay_within_limits(controller_factory, sequence):
+def test_arbitrary_messages_never_escape_and_commands_stay_within_limits(sequence):
     """Any stamps, names, floats (NaN, inf, huge) and array lengths through both handlers (the
     rclpy message and the raw bytes): no exception, every command finite, |delta_l| within
     output_limit and each step within output_rate_limit * control_period of the one before."""
     from rclpy.serialization import serialize_message
-    node = controller_factory(output_limit=0.03, output_rate_limit=0.5, watchdog_timeout=30.0)
-    node._on_reference(_window_bytes())
+    node = Loop(output_limit=0.03, output_rate_limit=0.5, watchdog_timeout=30.0)
+    node.window(_window_bytes())
     for stamp_ns, names, position, velocity, as_bytes in sequence:
         msg = _joint_state(stamp_ns, names, position, velocity)
         if as_bytes:
-            node._on_measurement_bytes(serialize_message(msg))
+            node.measurement_bytes(serialize_message(msg))
         else:
-            node._on_measurement(msg)
-    node._on_stale_tick()
+            node.measurement(msg)
+    node.take(node.supervisor.stale_tick())
     values = [value for _, value in _commands(node)]
     assert all(math.isfinite(v) and abs(v) <= 0.03 for v in values)
-    step = 0.5 * node.controller.config.control_period
+    step = 0.5 * node.law.config.control_period
     assert all(abs(b - a) <= step + 1e-15 for a, b in zip([0.0, *values], values))
-    assert all(math.isfinite(p) for p in node.controller.adaptive_vector)
+    assert all(math.isfinite(p) for p in node.law.adaptive_vector)
 
 
 @settings(max_examples=300, deadline=None)
@@ -193,11 +213,11 @@ def test_watchdog_reaction_reads_the_send_times():
         watchdog_reaction([], answers)
 
 
-def test_each_bad_measurement_is_rejected_and_counted_by_kind(controller_factory):
-    node = controller_factory(watchdog_timeout=30.0)
-    node._on_reference(_window_bytes())
+def test_each_bad_measurement_is_rejected_and_counted_by_kind():
+    node = Loop(watchdog_timeout=30.0)
+    node.window(_window_bytes())
     for _ in range(2):  # a time base opens on two samples that agree: the first one re-sent
-        node._on_measurement(_joint_state(5 * MS, [JOINT], [0.1], [0.0]))
+        node.measurement(_joint_state(5 * MS, [JOINT], [0.1], [0.0]))
     bad = [
         ("nonfinite", _joint_state(6 * MS, [JOINT], [math.nan], [0.0])),
         ("nonfinite", _joint_state(6 * MS, [JOINT], [0.1], [math.inf])),
@@ -208,9 +228,9 @@ def test_each_bad_measurement_is_rejected_and_counted_by_kind(controller_factory
         ("backwards", _joint_state(4 * MS, [JOINT], [0.1], [0.0])),
     ]
     for _, msg in bad:
-        node._on_measurement(msg)
-    node._on_measurement_bytes(b"\x00\x01\x00\x00garbage")  # undecodable: a layout fault
-    node._on_measurement(_joint_state(6 * MS, [JOINT], [0.11], [0.1]))
+        node.measurement(msg)
+    node.measurement_bytes(b"\x00\x01\x00\x00garbage")  # undecodable: a layout fault
+    node.measurement(_joint_state(6 * MS, [JOINT], [0.11], [0.1]))
     counters = _last_signals(node)
     assert counters["rejected_nonfinite"] == 2 and counters["rejected_joint"] == 1
     assert counters["rejected_layout"] == 4 and counters["rejected_backwards"] == 1
@@ -218,83 +238,83 @@ def test_each_bad_measurement_is_rejected_and_counted_by_kind(controller_factory
     assert [stamp for stamp, _ in _commands(node)] == [5 * MS, 6 * MS]  # only the good ones
 
 
-def test_angle_only_measurements_use_the_observer(controller_factory):
+def test_angle_only_measurements_use_the_observer():
     from afsmc_common.codec import JointStateLayout
-    node = controller_factory(watchdog_timeout=30.0)
-    node._on_reference(_window_bytes())
+    node = Loop(watchdog_timeout=30.0)
+    node.window(_window_bytes())
     layout = JointStateLayout([JOINT], positions=1)  # what an angle-only plant publishes
-    node._on_measurement_bytes(layout.encode(0, (0.0,)))  # the first sample, re-sent below
+    node.measurement_bytes(layout.encode(0, (0.0,)))  # the first sample, re-sent below
     for k in range(50):
-        node._on_measurement_bytes(layout.encode(k * MS, (0.01 * k,)))
+        node.measurement_bytes(layout.encode(k * MS, (0.01 * k,)))
     assert len(_commands(node)) == 50
-    assert abs(node.controller.observer.phi_dot - 10.0) < 1.0  # d(0.01 k)/dt = 10 rad/s
+    assert abs(node.law.observer.phi_dot - 10.0) < 1.0  # d(0.01 k)/dt = 10 rad/s
 
 
-def test_output_limits_act_live_and_services_disable_and_reset(controller_factory):
-    from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - the callback's answer type
-    from rclpy.parameter import Parameter
-    from std_srvs.srv import SetBool, Trigger
-    node = controller_factory(watchdog_timeout=30.0)
-    node._on_reference(_window_bytes())
-    results = node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, -1.0)])
-    assert not results[0].successful and "output_limit" in results[0].reason
-    assert node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, 1e-3)])[0].successful
-    node._on_measurement(_joint_state(0, [JOINT], [0.5], [0.0]))  # the first sample, re-sent below
+def test_output_limits_act_live_and_services_disable_and_reset():
+    from afsmc_controller.node_parameters import GAIN_NAMES, PARAMETERS, config_from
+    gains = {spec.name: spec.default for spec in PARAMETERS if spec.name in GAIN_NAMES}
+    node = Loop(watchdog_timeout=30.0)
+    node.window(_window_bytes())
+    with pytest.raises(ValueError, match="output_limit"):
+        config_from({**gains, "output_limit": -1.0})
+    node.supervisor.reconfigure(config_from({**gains, "output_limit": 1e-3}))
+    node.measurement(_joint_state(0, [JOINT], [0.5], [0.0]))  # the first sample, re-sent below
     for k in range(20):
-        node._on_measurement(_joint_state(k * MS, [JOINT], [0.5], [0.0]))  # far off the orbit
+        node.measurement(_joint_state(k * MS, [JOINT], [0.5], [0.0]))  # far off the orbit
     values = [v for _, v in _commands(node)]
     assert max(abs(v) for v in values) == pytest.approx(1e-3)
     signals = _last_signals(node)
     assert abs(signals["delta_l_raw"]) > 1e-3 and signals["delta_l"] == pytest.approx(
         math.copysign(1e-3, signals["delta_l_raw"]))
     # limited all along: anti-windup kept P_hat at 0
-    assert node.controller.adaptive_vector == [0.0] * node.controller.partition.size
+    assert node.law.adaptive_vector == [0.0] * node.law.partition.size
 
-    node.set_parameters([Parameter("output_limit", Parameter.Type.DOUBLE, 10.0)])
+    node.supervisor.reconfigure(config_from({**gains, "output_limit": 10.0}))
     for k in range(20, 40):
-        node._on_measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
-    learnt = list(node.controller.adaptive_vector)
+        node.measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
+    learnt = list(node.law.adaptive_vector)
     assert any(learnt), "not limited: the adaptation runs"
-    answer = node._on_enable_output(SetBool.Request(data=False), SetBool.Response())
-    assert answer.success and "disabled" in answer.message
+    assert "disabled" in node.supervisor.set_output(False)
     for k in range(40, 60):
-        node._on_measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
+        node.measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
     assert [v for _, v in _commands(node)[-20:]] == [0.0] * 20
-    assert node.controller.adaptive_vector == learnt, "adaptation frozen while disabled"
+    assert node.law.adaptive_vector == learnt, "adaptation frozen while disabled"
     assert _last_signals(node)["output_enabled"] == 0.0 and _last_signals(node)["delta_l_raw"] != 0.0
-    node._on_enable_output(SetBool.Request(data=True), SetBool.Response())
-    node._on_measurement(_joint_state(60 * MS, [JOINT], [0.3], [0.0]))
+    node.supervisor.set_output(True)
+    node.measurement(_joint_state(60 * MS, [JOINT], [0.3], [0.0]))
     assert _commands(node)[-1][1] != 0.0 and _last_signals(node)["output_enabled"] == 1.0
-    answer = node._on_reset_adaptation(Trigger.Request(), Trigger.Response())
-    assert answer.success
-    assert node.controller.adaptive_vector == [0.0] * node.controller.partition.size
+    assert "reset to 0" in node.supervisor.reset_adaptation()
+    assert node.law.adaptive_vector == [0.0] * node.law.partition.size
 
 
-def test_watchdog_zeros_are_published_and_a_sample_on_the_time_base_ends_them(controller_factory):
+def test_watchdog_zeros_are_published_and_a_sample_on_the_time_base_ends_them():
     """The node's side of the watchdog (the rules are test_timebase.py's): stale, each tick
     publishes delta_l = 0 stamped with the last answered stamp and controller_state with
     stale = 1; the last answered stamp re-sent gets delta_l = 0, no adaptation step; the next
     sample of the time base is answered by the law, with its state kept."""
-    node = controller_factory(watchdog_timeout=0.05)
-    node._on_reference(_window_bytes())
+    node = Loop(watchdog_timeout=0.05)
+    node.window(_window_bytes())
     for k in (0, 0, 1, 2, 3):
-        node._on_measurement(_joint_state((1000 + k) * MS, [JOINT], [0.1], [0.0]))
+        node.measurement(_joint_state((1000 + k) * MS, [JOINT], [0.1], [0.0]))
     assert [stamp for stamp, _ in _commands(node)] == [(1000 + k) * MS for k in range(4)]
-    assert not node.timebase.check(time.monotonic()), "just answered: not stale"
-    assert node.timebase.check(time.monotonic() + 0.036), "0.72 of the timeout later: stale"
-    node._on_stale_tick()
+    node.now += 0.034
+    assert node.supervisor.watchdog() == [], "0.68 of the timeout later: not stale yet"
+    node.now += 0.002
+    node.take(node.supervisor.watchdog())  # 0.72 of the timeout: stale, the first zero
     assert _commands(node)[-1] == (1003 * MS, 0.0)
+    node.take(node.supervisor.stale_tick())
+    assert _commands(node)[-2:] == [(1003 * MS, 0.0)] * 2, "a zero every stale tick"
     signals = _last_signals(node)
     assert signals["stale"] == 1.0 and signals["delta_l"] == 0.0 and math.isnan(signals["s"])
     assert signals["watchdog_trips"] == 1.0
-    learnt = list(node.controller.adaptive_vector)
-    node._on_measurement(_joint_state(1003 * MS, [JOINT], [0.1], [0.0]))  # re-sent while stale
-    assert _commands(node)[-1] == (1003 * MS, 0.0) and node.controller.adaptive_vector == learnt
-    observer = (node.controller.observer.phi, node.controller.observer.initialised)
-    node._on_measurement(_joint_state(1004 * MS, [JOINT], [0.1], [0.0]))
+    learnt = list(node.law.adaptive_vector)
+    node.measurement(_joint_state(1003 * MS, [JOINT], [0.1], [0.0]))  # re-sent while stale
+    assert _commands(node)[-1] == (1003 * MS, 0.0) and node.law.adaptive_vector == learnt
+    observer = (node.law.observer.phi, node.law.observer.initialised)
+    node.measurement(_joint_state(1004 * MS, [JOINT], [0.1], [0.0]))
     assert _commands(node)[-1][0] == 1004 * MS and _last_signals(node)["stale"] == 0.0
-    assert (node.controller.observer.phi, node.controller.observer.initialised) == observer
-    node._on_stale_tick()  # a tick after the stale period: nothing
+    assert (node.law.observer.phi, node.law.observer.initialised) == observer
+    assert node.supervisor.stale_tick() == [], "a tick after the stale period: nothing"
     assert _commands(node)[-1][0] == 1004 * MS and _commands(node)[-1][1] != 0.0
 
 

@@ -510,3 +510,55 @@ def test_a_second_reference_node_counting_like_ours_is_told_apart_by_its_values(
     assert supervisor.window_for(60 * MS).sample(60 * MS).phi == math.sin(0.06)
     ours.send(_window_bytes(3000 * MS))  # overlaps nothing: ours by its number
     assert supervisor.window_for(3050 * MS) is not None
+
+
+# ---------------------------------------------------------------------------------------------
+# the controller's supervisor: the law answering through the time base and the windows
+
+
+def _controller_supervisor(events: list, now: list[float], **overrides):
+    from afsmc_controller.node_parameters import PARAMETERS
+    from afsmc_controller.supervisor import ControllerSupervisor
+    values = {**{spec.name: spec.default for spec in PARAMETERS}, **overrides}
+    return ControllerSupervisor(values, "pendulum", "string_actuator", values["watchdog_timeout"],
+                                ros_now=lambda: 0, clock=lambda: now[0],
+                                emit=lambda event, **fields: events.append((event, fields)))
+
+
+def test_supervisor_answers_once_per_stamp_trips_the_watchdog_and_counts():
+    from afsmc_common.codec import JointStateLayout
+    from afsmc_controller.supervisor import COMMAND, CONTROLLER_STATE
+    from upo_planner.reference import GenericOrbit
+    orbit = GenericOrbit()
+    samples = [orbit.sample(j * 1e-3) for j in range(2001)]
+    window = encode_window(0, "pendulum", [j * MS for j in range(2001)], [s.phi for s in samples],
+                           [s.phi_dot for s in samples], [s.phi_ddot for s in samples])
+    events: list = []
+    now = [10.0]
+    supervisor = _controller_supervisor(events, now, watchdog_timeout=0.05)
+    measurement = JointStateLayout(["pendulum"], positions=1, velocities=1)
+    command = JointStateLayout(["string_actuator"], positions=1)
+
+    def measure(stamp_ns: int) -> list:
+        return supervisor.measurement(measurement.encode(stamp_ns, (0.1,), (0.0,)), None,
+                                      lambda data: (_ for _ in ()).throw(ValueError("no")))
+
+    assert measure(0) == [], "one sample opens no time base"
+    assert measure(0) == [], "the same stamp again opens it, but no window covers it: it waits"
+    first = supervisor.window(window, None)
+    assert [topic for topic, _ in first] == [COMMAND, CONTROLLER_STATE], "answered once covered"
+    assert measure(0) == [(COMMAND, first[0][1])], "a re-send: the cached command again"
+    for k in (1, 2):
+        assert [topic for topic, _ in measure(k * MS)] == [COMMAND, CONTROLLER_STATE]
+    assert supervisor.measurement(b"junk", None, lambda data: (_ for _ in ()).throw(
+        ValueError("undecodable"))) == []
+    now[0] += 0.036  # 0.72 of the timeout without an answer: stale
+    zeros = supervisor.watchdog()
+    assert command.decode(zeros[0][1])[:2] == (2 * MS, (0.0,)), "the last answered stamp, 0"
+    assert events == [("watchdog_trip", {"silence": pytest.approx(0.036), "trips": 1})]
+    assert supervisor.watchdog() == [], "one trip per stale period"
+    counters = supervisor.counters()
+    assert counters["watchdog_trips"] == 1 and counters["rejected_layout"] == 1
+    assert counters["uncovered_measurements"] == 1 and counters["commands"] == 5
+    assert counters["controller_states"] == 4
+    assert "1 watchdog trips; published 5 commands and 4 controller_state" in supervisor.summary()

@@ -16,7 +16,9 @@ import time
 import pytest
 from conftest import ROS
 from node_harness import NodeProcess, Probe
-from test_faults import ACTUATOR, JOINT, MS, Published, _commands, _joint_state, _window_bytes
+from test_faults import ACTUATOR, JOINT, MS, _joint_state, _window_bytes
+
+from afsmc_controller.supervisor import COMMAND, CONTROLLER_STATE
 
 pytestmark = ROS
 
@@ -36,6 +38,31 @@ def private_context():
         node.destroy_node()
     rclpy.try_shutdown(context=context)
     lock.close()
+
+
+class Published:
+    """Stands in for a publisher: keeps the CDR bytes it is given."""
+
+    def __init__(self) -> None:
+        self.messages: list[bytes] = []
+
+    def publish(self, data) -> None:
+        from rclpy.serialization import serialize_message
+        self.messages.append(data if isinstance(data, bytes) else serialize_message(data))
+
+
+def _commands(node) -> list[tuple[int, float]]:
+    """(stamp_ns, delta_l) of the commands the controller node published."""
+    from afsmc_common.codec import JointStateLayout
+    layout = JointStateLayout([ACTUATOR], positions=1)
+    return [(stamp, position[0]) for stamp, position, _ in
+            (layout.decode(data) for data in node.outlets[COMMAND].messages)]
+
+
+def _measure(node, msg) -> None:
+    """A sensor_msgs/JointState into the controller node's joint_states callback."""
+    from rclpy.serialization import serialize_message
+    node._on_measurement(serialize_message(msg))
 
 
 def _make(private_context, factory, **overrides):
@@ -61,23 +88,23 @@ def test_controller_transitions_build_arm_zero_and_release(private_context):
     from afsmc_controller.node import AfsmcControllerNode
 
     node = _make(private_context, AfsmcControllerNode)
-    node._command_publisher = commands = Published()
-    node._state_publisher = Published()
+    node.outlets[COMMAND] = commands = Published()
+    node.outlets[CONTROLLER_STATE] = Published()
     assert node.lifecycle_state == "unconfigured" and node.controller is None
     node._on_reference(_window_bytes())  # kept for configure (transient_local comes once)
-    node._on_measurement(_joint_state(0, [JOINT], [0.1], [0.0]))
+    _measure(node, _joint_state(0, [JOINT], [0.1], [0.0]))
     assert commands.messages == [], "unconfigured: nothing answered"
 
     assert _ok(node.trigger_configure()) and node.lifecycle_state == "inactive"
-    assert node.controller is not None and node.reference.window_for(0) is not None
-    node._on_measurement_bytes(b"\x00\x01\x00\x00" + bytes(40))
-    assert commands.messages == [] and node.measurement_rejections.total == 0, \
+    assert node.controller is not None and node.supervisor.reference.window_for(0) is not None
+    node._on_measurement(b"\x00\x01\x00\x00" + bytes(40))
+    assert commands.messages == [] and node.supervisor.measurement_rejections.total == 0, \
         "inactive: measurements are not even looked at"
 
     assert _ok(node.trigger_activate()) and node.lifecycle_state == "active"
     node._watchdog_timer.cancel()  # driven by hand below
     for k in (0, 0, 1, 2, 3):
-        node._on_measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
+        _measure(node, _joint_state(k * MS, [JOINT], [0.3], [0.0]))
     answered = _commands(node)
     assert [stamp for stamp, _ in answered] == [k * MS for k in range(4)]
     assert all(value != 0.0 for _, value in answered), "e = 0.3 rad: the law commands"
@@ -86,7 +113,7 @@ def test_controller_transitions_build_arm_zero_and_release(private_context):
     assert _ok(node.trigger_deactivate()) and node.lifecycle_state == "inactive"
     assert _commands(node)[-1] == (3 * MS, 0.0), "deactivate sends delta_l = 0, last stamp"
     sent = len(commands.messages)
-    node._on_measurement(_joint_state(4 * MS, [JOINT], [0.3], [0.0]))
+    _measure(node, _joint_state(4 * MS, [JOINT], [0.3], [0.0]))
     assert len(commands.messages) == sent, "inactive: no answer"
     assert node.health().message.startswith("inactive")
 
@@ -96,8 +123,8 @@ def test_controller_transitions_build_arm_zero_and_release(private_context):
     node._watchdog_timer.cancel()
     assert node.controller.adaptive_vector == [0.0] * node.controller.partition.size, \
         "cleanup dropped what was learnt"
-    node._on_measurement(_joint_state(10 * MS, [JOINT], [0.3], [0.0]))
-    node._on_measurement(_joint_state(10 * MS, [JOINT], [0.3], [0.0]))
+    _measure(node, _joint_state(10 * MS, [JOINT], [0.3], [0.0]))
+    _measure(node, _joint_state(10 * MS, [JOINT], [0.3], [0.0]))
     assert _commands(node)[-1][0] == 10 * MS and _commands(node)[-1][1] != 0.0
     assert _ok(node.trigger_shutdown()) and node.lifecycle_state == "finalized"
     assert _commands(node)[-1] == (10 * MS, 0.0), "shutdown from active: delta_l = 0 first"
@@ -124,16 +151,16 @@ def test_controller_diagnostics_report_the_watchdog_rejections_and_adaptation(pr
     from afsmc_controller.node import AfsmcControllerNode
 
     node = _make(private_context, AfsmcControllerNode, watchdog_timeout=0.05)
-    node._command_publisher = Published()
-    node._state_publisher = Published()
+    node.outlets[COMMAND] = Published()
+    node.outlets[CONTROLLER_STATE] = Published()
     node._diagnostics_publisher = diagnostics = Published()
     assert _ok(node.trigger_configure()) and _ok(node.trigger_activate())
     node._watchdog_timer.cancel()
     node._on_reference(_window_bytes())
     for k in (0, 0, 1, 2):
-        node._on_measurement(_joint_state(k * MS, [JOINT], [0.3], [0.0]))
-    node._on_measurement(_joint_state(3 * MS, [JOINT], [math.nan], [0.0]))
-    node._on_measurement(_joint_state(3 * MS, ["motor"], [0.1], [0.0]))
+        _measure(node, _joint_state(k * MS, [JOINT], [0.3], [0.0]))
+    _measure(node, _joint_state(3 * MS, [JOINT], [math.nan], [0.0]))
+    _measure(node, _joint_state(3 * MS, ["motor"], [0.1], [0.0]))
     node.publish_diagnostics()
     status = deserialize_message(diagnostics.messages[-1], DiagnosticArray).status[0]
     values = {kv.key: kv.value for kv in status.values}
@@ -146,7 +173,7 @@ def test_controller_diagnostics_report_the_watchdog_rejections_and_adaptation(pr
     assert float(values["P_hat_max_abs"]) == pytest.approx(max(abs(v) for v in p_hat), rel=1e-5)
     assert node.health().level == Level.OK, "no new rejections since the last status"
 
-    assert node.timebase.check(time.monotonic() + 0.04), "0.8 of the timeout later: stale"
+    assert node.supervisor.timebase.check(time.monotonic() + 0.04), "0.8 of the timeout later: stale"
     node.publish_diagnostics()
     status = deserialize_message(diagnostics.messages[-1], DiagnosticArray).status[0]
     assert status.level == bytes([Level.ERROR]) and status.message.startswith("stale")
