@@ -208,14 +208,15 @@ def test_reference_transitions_stream_and_stop(private_context):
     from upo_planner.reference_node import OrbitReferenceNode
 
     node = _make(private_context, OrbitReferenceNode)
-    assert node.reference is None
-    assert _ok(node.trigger_configure()) and node.windows_published == 0
-    assert _ok(node.trigger_activate()) and node.windows_published == 1, "the first window at once"
+    assert node.stream is None
+    assert _ok(node.trigger_configure()) and node.stream.windows_published == 0
+    assert _ok(node.trigger_activate()) and node.stream.windows_published == 1, \
+        "the first window at once"
     assert _ok(node.trigger_deactivate()) and not node.streaming
     node._on_clock(b"")  # ignored while inactive (not even counted as malformed)
-    assert node.malformed_clock == 0
+    assert node.stream.malformed_clock == 0
     assert node.health().values["windows_published"] == 1
-    assert _ok(node.trigger_cleanup()) and node.reference is None
+    assert _ok(node.trigger_cleanup()) and node.stream is None
 
 
 def test_launch_arguments_pick_the_nodes_and_their_overrides():
