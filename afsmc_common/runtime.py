@@ -8,6 +8,7 @@ conversion to seconds goes through `afsmc_common.stamps.time_from_nanoseconds`.
 from __future__ import annotations
 
 import faulthandler
+import inspect
 import math
 import os
 import re
@@ -233,6 +234,23 @@ def _for_every_thread(node: Node, apply: Callable[[int], None], done: str, faile
     node.get_logger().info(done)
     status.emit("scheduling", **scheduling(), reason="")
     return True
+
+
+class WithMessageInfo:
+    """A subscription callback given (message, message info dict) under either rclpy executor:
+    its signature takes (message, info), so rclpy hands it the message info; rclpy 7's
+    EventsExecutor passes the pair as one tuple, the SingleThreadedExecutor as two."""
+
+    __signature__ = inspect.Signature([
+        inspect.Parameter("message", inspect.Parameter.POSITIONAL_ONLY),
+        inspect.Parameter("info", inspect.Parameter.POSITIONAL_ONLY)])
+
+    def __init__(self, callback: Callable[[Any, dict | None], None]) -> None:
+        self._callback = callback
+
+    def __call__(self, *args) -> None:
+        message, info = args if len(args) == 2 else args[0]
+        self._callback(message, info)
 
 
 def make_executor(kind: str = "events") -> rclpy.executors.Executor:

@@ -78,9 +78,6 @@ building a new AfsmcConfig (refused with its ValueError text) and applied with
 
 from __future__ import annotations
 
-import inspect
-from collections.abc import Callable
-
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
@@ -96,6 +93,7 @@ from afsmc_common.runtime import (
     MEASUREMENT_QOS,
     REFERENCE_QOS,
     STREAM_QOS,
+    WithMessageInfo,
     apply_cpu_pinning,
     apply_realtime_priority,
     changed_values,
@@ -110,23 +108,6 @@ from .supervisor import COMMAND, CONTROLLER_STATE, ControllerSupervisor, Outgoin
 from .timebase import WATCHDOG_CHECKS, sequence_number
 
 NODE_NAME = "afsmc_controller"
-
-
-class WithMessageInfo:
-    """A subscription callback given (message, publication sequence number) under either rclpy
-    executor: its signature takes (message, info), so rclpy hands it the message info; rclpy
-    7's EventsExecutor passes the pair as one tuple, the SingleThreadedExecutor as two."""
-
-    __signature__ = inspect.Signature([
-        inspect.Parameter("message", inspect.Parameter.POSITIONAL_ONLY),
-        inspect.Parameter("info", inspect.Parameter.POSITIONAL_ONLY)])
-
-    def __init__(self, callback: Callable[[bytes, int | None], None]) -> None:
-        self._callback = callback
-
-    def __call__(self, *args) -> None:
-        message, info = args if len(args) == 2 else args[0]
-        self._callback(message, sequence_number(info))
 
 
 def decode_measurement(data: bytes) -> tuple[int, list[str], list[float], list[float]]:
@@ -254,19 +235,20 @@ class AfsmcControllerNode(ManagedNode):
         for topic, data in out:
             outlets[topic].publish(data)
 
-    def _on_reference(self, data: bytes, seq: int | None = None) -> None:
+    def _on_reference(self, data: bytes, info: dict | None = None) -> None:
         """A reference window. Unconfigured, the newest is kept for configure (a
         transient_local window is delivered once, when the topic matches)."""
+        seq = sequence_number(info)
         if self.supervisor is None:
             self._last_window = (data, seq)
             return
         self._last_window = None
         self._send(self.supervisor.window(data, seq))
 
-    def _on_measurement(self, data: bytes, seq: int | None = None) -> None:
+    def _on_measurement(self, data: bytes, info: dict | None = None) -> None:
         """A measurement, to the supervisor. Not active: ignored (nothing is answered)."""
         if self.answering:
-            self._send(self.supervisor.measurement(data, seq, decode_measurement))
+            self._send(self.supervisor.measurement(data, sequence_number(info), decode_measurement))
 
     def _on_watchdog(self) -> None:
         out = self.supervisor.watchdog()
