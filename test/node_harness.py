@@ -94,6 +94,14 @@ class NodeProcess:
         self._stderr.flush()
         return self.stderr_path.read_text()
 
+    def wait_active(self, timeout: float = 30.0) -> None:
+        """Wait for the node's `state` event "active" (a managed node takes no input before)."""
+        def check() -> None:
+            if self.process.poll() is not None:
+                raise AssertionError(f"{self.name} ended: {self.output()[-2000:]}")
+        status.wait_for_event(self.status_path, "state", lambda e: e["state"] == "active",
+                              timeout=timeout, check=check)
+
     def last_event(self, event: str) -> dict:
         """The node's last status event named `event` (AssertionError when there is none)."""
         found = status.last_event(self.status_path, event)
