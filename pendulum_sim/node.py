@@ -152,7 +152,7 @@ class PendulumSimNode(ManagedNode):
         true_state = (self.create_lifecycle_publisher(JointState, contract.TRUE_STATE.name, STREAM_QOS)
                       if values["publish_true_state"] else None)
         clock = self.create_lifecycle_publisher(Clock, contract.CLOCK_TOPIC.name, CLOCK_QOS)
-        self._outlets = {STATE: state, TRUE_STATE: true_state, CLOCK: clock}
+        self.outlets = {STATE: state, TRUE_STATE: true_state, CLOCK: clock}  # by the stepper's keys
         self.create_subscription(JointState, contract.COMMAND.name, self._on_command, STREAM_QOS,
                                  raw=True)
         self._wait_timer = self.create_timer(WAIT_PERIOD, self._on_wait_timer)
@@ -232,15 +232,15 @@ class PendulumSimNode(ManagedNode):
 
     # topics and timers --------------------------------------------------------------------
     def _send(self, out: Outgoing) -> None:
-        outlets = self._outlets
+        outlets = self.outlets
         for topic, data in out:
             outlets[topic].publish(data)
 
     def _everyone_listens(self) -> bool:
         """True once wait_for_subscribers subscriptions have met joint_states (and
         wait_for_true_state_subscribers true_state): the run may start."""
-        values, true_state = self._values, self._outlets[TRUE_STATE]
-        return self._outlets[STATE].get_subscription_count() >= values["wait_for_subscribers"] and (
+        values, true_state = self._values, self.outlets[TRUE_STATE]
+        return self.outlets[STATE].get_subscription_count() >= values["wait_for_subscribers"] and (
             true_state is None
             or true_state.get_subscription_count() >= values["wait_for_true_state_subscribers"])
 
