@@ -39,7 +39,7 @@ from rclpy.qos import QoSProfile
 
 from . import contract, status
 from .health import Health, Level, value_text
-from .runtime import DEFAULT_NAMESPACE, one_line, qos_profile, set_stamp
+from .runtime import DEFAULT_NAMESPACE, one_line, qos_profile
 
 #: steady time between two /diagnostics messages of one node [s]
 DIAGNOSTICS_PERIOD = 1.0
@@ -91,10 +91,6 @@ class ManagedNode(LifecycleNode):
 
     def health(self) -> Health:
         return Health(Level.OK, self.lifecycle_state)
-
-    def now_ns(self) -> int:
-        """The node's time [ns]: its ROS clock (a node that takes no /clock states its own)."""
-        return self.get_clock().now().nanoseconds
 
     # the transitions ----------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -176,8 +172,7 @@ def diagnostic_array(node, health: Health) -> DiagnosticArray:
         message=health.message, hardware_id=node.get_name(),
         values=[KeyValue(key=key, value=value_text(value)) for key, value in health.values.items()])
     array = DiagnosticArray(status=[status])
-    set_stamp(array.header.stamp, node.now_ns() if hasattr(node, "now_ns")
-              else node.get_clock().now().nanoseconds)
+    array.header.stamp = node.get_clock().now().to_msg()
     return array
 
 

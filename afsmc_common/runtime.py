@@ -187,18 +187,6 @@ def use_sim_time_by_default(node: Node) -> None:
         node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
 
 
-def stop_clock_subscription(node: Node) -> None:
-    """End rclpy's own /clock subscription of `node` (its TimeSource's, made for use_sim_time).
-
-    For a node whose time comes from messages it takes anyway (the stamps of joint_states, or a
-    /clock subscription of its own): every /clock message it no longer receives spares the
-    plant a delivery and the node a wake-up, a Clock message built and a clock update. Its ROS
-    clock then stays on ROS time at the last time set (0 before any): the node states its time
-    through ManagedNode.now_ns instead. rclpy has no public call for this; detaching the node
-    from its TimeSource is what a node's destruction does."""
-    node._time_source.detach_node()
-
-
 def apply_cpu_pinning(node: Node, cpu: int) -> bool:
     """Pin every thread of this process (the executor's and the middleware's) to CPU `cpu`;
     return whether it worked (-1: leave the affinity as it is). Threads made later inherit it."""

@@ -302,6 +302,7 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
         probe.wait_for_subscriber(reference)
         probe.spin_until(lambda: probe.node.count_publishers("/pendulum/command") > 0, 20.0,
                          "the command publisher")
+        ctl.wait_active()  # measurements before that are not looked at
         time.sleep(0.3)  # let the reverse (publisher -> probe) match settle
 
         offline = AfsmcController()
@@ -423,7 +424,7 @@ def test_reference_windows_follow_the_sim_clock(ros_env, tmp_path, publish_perio
             Probe(ros_env) as probe:
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
-        probe.spin_until(lambda: clock.get_subscription_count() >= 1, 20.0, "the /clock subscription")
+        probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
         ref.wait_active()
         probe.spin_until(lambda: probe.node.count_publishers("/pendulum/reference") > 0, 20.0,
                          "the reference publisher")
@@ -572,7 +573,7 @@ def test_reference_switches_live_and_continuously(ros_env, tmp_path):
             Probe(ros_env) as probe:
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
-        probe.spin_until(lambda: clock.get_subscription_count() >= 1, 20.0, "the /clock subscription")
+        probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
         ref.wait_active()
 
         def tick(t_ns: int) -> None:
@@ -632,8 +633,8 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         plant_clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
         foreign_clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
-        probe.spin_until(lambda: plant_clock.get_subscription_count() >= 1
-                         and foreign_clock.get_subscription_count() >= 1, 20.0, "the /clock subscription")
+        probe.spin_until(lambda: plant_clock.get_subscription_count() >= 2
+                         and foreign_clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
         ref.wait_active()
         foreign = 0
         last_ns = 0
@@ -668,26 +669,25 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
 
 
 def test_a_clock_before_zero_ends_no_node_on_sim_time(ros_env, tmp_path):
-    """rclpy's own /clock subscription raises on a negative time: the controller on sim time logs
-    it in one line and goes on (before, one such message on the domain ended it); the reference,
-    which reads /clock itself (no rclpy subscription), counts it out of range and streams on."""
+    """rclpy's own /clock subscription raises on a negative time; the nodes on sim time log it in
+    one line and go on (before, one such message on the domain ended controller and reference)."""
     with NodeProcess("afsmc_controller", ros_env, tmp_path) as ctl, \
             NodeProcess("orbit_reference", ros_env, tmp_path) as ref, Probe(ros_env) as probe:
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
-        probe.spin_until(lambda: clock.get_subscription_count() >= 2, 30.0, "the /clock subscriptions")
+        probe.spin_until(lambda: clock.get_subscription_count() >= 3, 30.0, "the /clock subscriptions")
+        ctl.wait_active()
+        ref.wait_active()
         negative = Clock()
         negative.clock.sec = -1
         for _ in range(3):
             clock.publish(negative)
             probe.spin_for(0.2)
         probe.spin_for(1.0)
-        assert "a callback raised ValueError: Seconds value must not be negative" in ctl.stderr()
-        assert "ignoring /clock t = -1.0 s: no window from there can be stamped" in ref.stderr()
         for node in (ctl, ref):
             assert node.process.poll() is None, node.stderr()
+            assert "a callback raised ValueError: Seconds value must not be negative" in node.stderr()
             assert node.stop(signal.SIGTERM) == 0
             assert "Traceback" not in node.stderr()
-        assert ref.last_event("exit")["clock_out_of_range"] == 3
 
 
 def test_reference_parameters_are_bounded_and_a_failing_window_goes_back(ros_env, tmp_path):
@@ -705,7 +705,7 @@ def test_reference_parameters_are_bounded_and_a_failing_window_goes_back(ros_env
                      ["-p", "window:=0.5", "-p", "publish_period:=0.1"]) as ref, Probe(ros_env) as probe:
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
-        probe.spin_until(lambda: clock.get_subscription_count() >= 1, 20.0, "the /clock subscription")
+        probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
         ref.wait_active()
 
         def tick(t_ns: int) -> None:

@@ -21,10 +21,8 @@ time it is driven by /clock itself: on every /clock message (t = 0 is a valid si
 publishes a window when one is due: the first one, one publish_period of ROS time after the
 last, as soon as the clock passes the middle of the last window, or at once when the clock
 restarted. No rcl timer runs on sim time, so the stream keeps up however fast the lockstep
-clock runs. On sim time rclpy's own /clock subscription is ended (the node's raw one is all it
-needs; one delivery less per /clock message); the node's clock (a switch before any time taken,
-/diagnostics) is then the newest time taken. With system time a wall timer checks the same
-rule every publish_period (every quarter window when publish_period > window / 2).
+clock runs. With system time a wall timer checks the same rule every publish_period (every
+quarter window when publish_period > window / 2).
 
 The windows never go back on a foreign clock (`upo_planner.clock_supervisor`): a /clock behind
 the newest time taken is not taken, and counted (backwards by more than one sample period:
@@ -81,7 +79,6 @@ from afsmc_common.runtime import (
     REFERENCE_QOS,
     declare_parameters,
     run_node,
-    stop_clock_subscription,
     use_sim_time_by_default,
 )
 from afsmc_common.stamps import time_from_nanoseconds
@@ -109,8 +106,6 @@ class OrbitReferenceNode(ManagedNode):
         self._publisher = self.create_lifecycle_publisher(JointTrajectory, contract.REFERENCE_WINDOWS.name,
                                                           REFERENCE_QOS)
         self._sim_time = self.get_parameter("use_sim_time").value
-        if self._sim_time:  # its time comes from the messages it takes itself
-            stop_clock_subscription(self)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._timer = None
         self.time_source = values["time_source"]
@@ -132,13 +127,6 @@ class OrbitReferenceNode(ManagedNode):
             self._timer = self.create_timer(time_from_nanoseconds(timing.check_period_ns()),
                                             self._on_timer)
             self._timer.cancel()
-
-    def now_ns(self) -> int:
-        """The node's time [ns]: with sim time the newest time taken (0 before any), else the
-        ROS clock."""
-        if not self._sim_time:
-            return super().now_ns()
-        return self.stream.now_ns if self.stream is not None and self.stream.now_ns is not None else 0
 
     @property
     def reference(self):
@@ -198,7 +186,7 @@ class OrbitReferenceNode(ManagedNode):
         try:
             restart = next((p.value for p in parameters if p.name == "clock_restart_after"), None)
             restart_ns = restart_after_ns(restart) if restart is not None else None
-            window = (self.stream.switch(current, changes, self.now_ns())
+            window = (self.stream.switch(current, changes, self.get_clock().now().nanoseconds)
                       if changes else None)
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
