@@ -193,8 +193,10 @@ def test_plant_lockstep_contract(ros_env, tmp_path):
         held = states[_stamps(states).index(final + MS)]
         assert (held.position[0], held.velocity[0]) == (offline.phi, offline.phi_dot)
         assert sim.stop(signal.SIGINT) == 0
-        output = sim.output()
-        assert "1 lockstep timeouts" in output and f"{steps} ignored" in output
+        counters = sim.last_event("exit")
+        assert counters["lockstep_timeouts"] == 1 and counters["ignored_commands"] == steps
+        assert counters["steps"] == steps + 1 and counters["commands_received"] >= 2 * steps
+        assert sim.last_event("started")["t"] == 0.0
 
 
 def test_plant_realtime_runs_on_the_wall_clock(ros_env, tmp_path):
@@ -228,7 +230,10 @@ def test_plant_realtime_runs_on_the_wall_clock(ros_env, tmp_path):
         # sim time follows the wall clock (loosely: the machine is shared, the timer may lag)
         assert 0.3 * wall * 1e9 <= elapsed_ns <= 1.1 * wall * 1e9 + 50 * MS
         assert sim.stop(signal.SIGINT) == 0
-        assert "command latency median" in sim.output() and "late periods" in sim.output()
+        counters = sim.last_event("exit")
+        assert 0.0 < counters["latency_median"] <= counters["latency_p99"] < 1.0
+        assert 0 <= counters["late_periods"] <= counters["steps"]
+        assert "command latency median" in sim.output(), "the log line, from the same counters"
 
 
 def test_plant_parameters_refused_with_reason_and_disturbance_live(ros_env, tmp_path):
@@ -297,6 +302,7 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
         probe.wait_for_subscriber(reference)
         probe.spin_until(lambda: probe.node.count_publishers("/pendulum/command") > 0, 20.0,
                          "the command publisher")
+        ctl.wait_active()  # measurements before that are not looked at
         time.sleep(0.3)  # let the reverse (publisher -> probe) match settle
 
         offline = AfsmcController()
@@ -419,6 +425,7 @@ def test_reference_windows_follow_the_sim_clock(ros_env, tmp_path, publish_perio
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
         probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+        ref.wait_active()
         probe.spin_until(lambda: probe.node.count_publishers("/pendulum/reference") > 0, 20.0,
                          "the reference publisher")
         probe.spin_for(0.5)
@@ -567,6 +574,7 @@ def test_reference_switches_live_and_continuously(ros_env, tmp_path):
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
         probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+        ref.wait_active()
 
         def tick(t_ns: int) -> None:
             now = Clock()
@@ -627,6 +635,7 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
         foreign_clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
         probe.spin_until(lambda: plant_clock.get_subscription_count() >= 2
                          and foreign_clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+        ref.wait_active()
         foreign = 0
         last_ns = 0
         for k in range(400):  # about 2 s of wall time
@@ -666,6 +675,8 @@ def test_a_clock_before_zero_ends_no_node_on_sim_time(ros_env, tmp_path):
             NodeProcess("orbit_reference", ros_env, tmp_path) as ref, Probe(ros_env) as probe:
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
         probe.spin_until(lambda: clock.get_subscription_count() >= 3, 30.0, "the /clock subscriptions")
+        ctl.wait_active()
+        ref.wait_active()
         negative = Clock()
         negative.clock.sec = -1
         for _ in range(3):
@@ -695,6 +706,7 @@ def test_reference_parameters_are_bounded_and_a_failing_window_goes_back(ros_env
         windows = probe.listen(JointTrajectory, "/pendulum/reference", REFERENCE_QOS)
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
         probe.spin_until(lambda: clock.get_subscription_count() >= 2, 20.0, "the /clock subscriptions")
+        ref.wait_active()
 
         def tick(t_ns: int) -> None:
             now = Clock()
