@@ -11,7 +11,6 @@ import faulthandler
 import math
 import os
 import re
-import signal
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -39,6 +38,7 @@ from .parameters import (
     yaml_scalar,
     yaml_value,
 )
+from .processes import StopRequest as StopSignals
 from .ros_arguments import ArgumentError, CommandLine
 from .stamps import NANOSECONDS_PER_SECOND
 
@@ -228,38 +228,6 @@ def make_executor(kind: str = "events") -> rclpy.executors.Executor:
         except ImportError:  # pragma: no cover - rclpy without the experimental executor
             pass
     return rclpy.executors.SingleThreadedExecutor()
-
-
-class StopSignals:
-    """SIGINT and SIGTERM as a request to stop, not an exception: while active (a context
-    manager), each only appends its number to `signals`, so no callback is cut off halfway
-    (a KeyboardInterrupt raised inside a bag writer's record would leave a chunk no reader
-    can parse). `ignore()` (and leaving) ignores both from then on, for good (the process is
-    ending; children started later inherit it): a teardown that writes a file's end runs to
-    completion. Truthy once a stop was requested."""
-
-    HANDLED = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        self.signals: list[int] = []
-
-    def __enter__(self) -> StopSignals:
-        for sig in self.HANDLED:
-            signal.signal(sig, self._request)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.ignore()
-
-    def __bool__(self) -> bool:
-        return bool(self.signals)
-
-    def _request(self, signum: int, _frame: object) -> None:
-        self.signals.append(signum)
-
-    def ignore(self) -> None:
-        for sig in self.HANDLED:
-            signal.signal(sig, signal.SIG_IGN)
 
 
 #: wall time between two log lines about callbacks that raised [s]

@@ -55,8 +55,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import jitter  # noqa: E402
 import yaml  # noqa: E402
-from recording import stop as stop_group  # noqa: E402
 
+from afsmc_common.processes import stop_group  # noqa: E402
 from pendulum_experiment.bringup import child_environment, find_executable  # noqa: E402
 from pendulum_experiment.watchdog import watchdog_reaction  # noqa: E402
 

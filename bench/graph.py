@@ -43,7 +43,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -57,6 +56,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import jitter  # noqa: E402
 
+from afsmc_common.processes import stop_group  # noqa: E402
 from pendulum_experiment.bringup import (  # noqa: E402
     BringupError,
     RunOptions,
@@ -292,7 +292,7 @@ def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], c
                                            "--realtime-priority", str(priority), "--loop-cpu", str(cpu)],
                                  env=env, capture_output=True, text=True, timeout=duration + 90)
         finally:
-            _stop(answerer)
+            stop_group(answerer, 10.0)
         pong_log.seek(0)
         pong_fifo = "running with SCHED_FIFO" in pong_log.read()
     lines = out.stdout.strip().splitlines()
@@ -301,16 +301,6 @@ def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], c
         raise RuntimeError(f"realtime ping-pong failed: {figures['error']}")
     figures["pong_sched_fifo"] = pong_fifo
     return figures
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """SIGINT, then SIGKILL, to the process group of a process this script started."""
-    os.killpg(process.pid, signal.SIGINT)
-    try:
-        process.wait(10)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
 
 
 def format_pingpong(figures: dict) -> str:
@@ -342,7 +332,7 @@ def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> fl
             raise RuntimeError(f"ping-pong failed: {out.stdout} {out.stderr}")
         return float(value)
     finally:
-        _stop(answerer)
+        stop_group(answerer, 10.0)
 
 
 def run_lockstep(duration: float, work: Path, record: bool, executor: str = "events") -> float:

@@ -46,6 +46,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from afsmc_common.processes import stop_group  # noqa: E402
 from pendulum_experiment.bringup import child_environment, find_executable  # noqa: E402
 
 NAMESPACE = "/pendulum"
@@ -64,22 +65,6 @@ def ros_environment(domain: int) -> dict[str, str]:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(domain)
     return env
-
-
-def stop(process: subprocess.Popen, timeout: float = 10.0) -> None:
-    """SIGINT, then SIGKILL, to the process group of a process this script started."""
-    if process.poll() is not None:
-        return
-    for signum in (signal.SIGINT, signal.SIGKILL):
-        try:
-            os.killpg(process.pid, signum)
-        except ProcessLookupError:
-            return
-        try:
-            process.wait(timeout)
-            return
-        except subprocess.TimeoutExpired:
-            continue
 
 
 # --- CPU of a process ----------------------------------------------------------------------------
@@ -242,7 +227,7 @@ def realtime_run(duration: float, out: Path, domain: int, priority: int) -> dict
                 time.sleep(0.02)
         output, _ = process.communicate(timeout=duration * 3 + 180)
     finally:
-        stop(process)
+        stop_group(process, 10.0)
     if watch is not None:
         watch.join(5)
     result = {"exit": process.returncode, "wall": time.monotonic() - started, "output": output,
@@ -360,9 +345,9 @@ def kill_run(duration: float, kill_after: float, work: Path, domain: int) -> dic
         bringup_log.close()
         result.update(probe_ns=loop_ns, kill_ns=kill_ns, bringup_exit=bringup.returncode)
     finally:
-        stop(recorder)
+        stop_group(recorder, 10.0)
         if bringup is not None:
-            stop(bringup)
+            stop_group(bringup, 10.0)
     result["stream"] = stream_read(broken)
     result["size"] = broken.stat().st_size
     recovered = subprocess.run([str(find_executable("recover")), str(broken), str(fixed)], env=env,

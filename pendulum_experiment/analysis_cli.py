@@ -11,10 +11,10 @@ import math
 import sys
 from pathlib import Path
 
+from afsmc_common.progress import ProgressBar
 from pendulum_sim.model import PendulumParameters
 from upo_planner import analysis
 from upo_planner.catalog import DEFAULT_CATALOG, CatalogError, load_catalog
-from upo_planner.cli import ProgressBar
 from upo_planner.section import DEFAULT_STEPS_PER_PERIOD
 
 from .closed_loop import run_metrics, simulate

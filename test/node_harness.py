@@ -21,6 +21,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from afsmc_common import status
+from afsmc_common.processes import stop_group
+
 ROOT = Path(__file__).resolve().parent.parent
 MODULES = {"pendulum_sim": "pendulum_sim.node", "afsmc_controller": "afsmc_controller.node",
            "orbit_reference": "upo_planner.reference_node"}
@@ -45,6 +48,9 @@ class NodeProcess:
         if ros_args:
             command += ["--ros-args", *ros_args]
         self.name = name
+        #: the node's status events (afsmc_common.status)
+        self.status_path = log_dir / f"{name}.{id(self)}.jsonl"
+        env[status.ENVIRONMENT] = str(self.status_path)
         self.stdout_path = log_dir / f"{name}.{id(self)}.out"
         self.stderr_path = log_dir / f"{name}.{id(self)}.err"
         self._stdout = open(self.stdout_path, "w")
@@ -69,16 +75,14 @@ class NodeProcess:
             raise AssertionError(f"{self.name} did not exit within {timeout} s of signal {signum}") from None
 
     def kill(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout=5.0)
+        stop_group(self.process, timeout=5.0, name=self.name)
         for handle in (self._stdout, self._stderr):
             if not handle.closed:
                 handle.close()
+
+    def last_event(self, event: str) -> dict | None:
+        """The node's last status event named `event`, or None."""
+        return status.last_event(self.status_path, event)
 
     def output(self) -> str:
         self._stdout.flush()

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from afsmc_common.progress import ProgressBar
 from pendulum_sim.model import PendulumParameters
 
 from .catalog import DEFAULT_CATALOG, UpoCatalog
@@ -17,39 +18,6 @@ from .search import CloseReturnSearch, OrbitFinder, find_orbits, parse_periods
 from .section import DEFAULT_STEPS_PER_PERIOD
 
 LOG = logging.getLogger(__name__)
-
-
-class ProgressBar:
-    """A one-line text progress bar on stderr: `stage [#####.....] done/total`."""
-
-    def __init__(self, stream=None, width: int = 30, enabled: bool = True) -> None:
-        self.stream = stream if stream is not None else sys.stderr
-        self.width = width
-        # redrawn in place on a terminal only; a log file gets nothing
-        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._stage = None
-        self._drawn = None
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        if stage != self._stage and self._stage is not None:
-            self.stream.write("\n")
-        self._stage = stage
-        fraction = min(max(done / total, 0.0), 1.0) if total else 1.0
-        filled = int(round(fraction * self.width))
-        if (stage, filled, done == total) == self._drawn:
-            return
-        self._drawn = (stage, filled, done == total)
-        self.stream.write(f"\r{stage:<16} [{'#' * filled}{'.' * (self.width - filled)}] {done}/{total}")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled and self._stage is not None:
-            self.stream.write("\n")
-            self.stream.flush()
-        self._stage = None
-        self._drawn = None
 
 
 def _parameter_overrides(items: list[str]) -> dict[str, float]:
