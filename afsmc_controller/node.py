@@ -132,7 +132,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from afsmc_common import contract
+from afsmc_common import contract, status
 from afsmc_common.codec import JointStateLayout
 from afsmc_common.health import Health, Level
 from afsmc_common.managed import DIAGNOSTICS_PERIOD, DeadlineCounter, ManagedNode, with_deadline
@@ -460,6 +460,7 @@ class AfsmcControllerNode(ManagedNode):
                 f"no measurement answered for {self.timebase.silence(now) * 1e3:.1f} ms "
                 f"(watchdog_timeout {self.watchdog_timeout * 1e3:.1f} ms): commanding delta_l = 0 "
                 f"until measurements return ({self.timebase.trips} trips)", throttle_duration_sec=2.0)
+            status.emit("watchdog_trip", silence=self.timebase.silence(now), trips=self.timebase.trips)
             self._on_stale_tick()
 
     def _on_stale_tick(self) -> None:
@@ -573,6 +574,8 @@ class AfsmcControllerNode(ManagedNode):
             self._command_publisher.publish(self._command_layout.encode(stamp_ns, (0.0,)))
             self.commands_published += 1
         self.get_logger().info(f"{self.summary()}; sent delta_l = 0 last")
+        status.emit("exit", commands=self.commands_published, controller_states=self.states_published,
+                    watchdog_trips=self.timebase.trips)
 
 
 def main(args: list[str] | None = None) -> int:

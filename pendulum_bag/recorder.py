@@ -61,7 +61,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from afsmc_common import contract
+from afsmc_common import contract, status
 from afsmc_common.health import Health, Level
 from afsmc_common.managed import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, diagnostic_array
 from afsmc_common.ros_arguments import ArgumentError
@@ -202,12 +202,13 @@ class RecorderNode(Node):
         return topic == "/clock" or in_namespace(topic, self.namespace)
 
     def _report_matches(self) -> None:
-        """Log `matched <topic>` once a subscription is matched to a publisher: a launcher that
-        starts the recorder first (bringup) waits for these lines before letting a run begin."""
+        """Log `matched <topic>` and emit a `matched` status event once a subscription is matched to
+        a publisher: a launcher (bringup) waits for these events before letting a run begin."""
         for topic, subscription in self._recorded.items():
             if topic not in self._matched and subscription.get_publisher_count() > 0:
                 self._matched.add(topic)
                 self.get_logger().info(f"{MATCHED} {topic}")
+                status.emit("matched", topic=topic)
 
     def _discover(self) -> None:
         self._report_matches()
@@ -241,6 +242,7 @@ class RecorderNode(Node):
         self._recorded[topic] = self._subscriber.create_subscription(
             msg_type, topic, lambda data, info: None, subscription_qos(offers), raw=True)
         self.get_logger().info(f"recording {topic} ({type_name})")
+        status.emit("subscribed", topic=topic, type=type_name)
 
     def _query_parameters(self) -> None:
         """Ask each node of the namespace, once, for all its parameters; each answer becomes a
@@ -446,6 +448,8 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
         lost = f"; {node.not_recorded} messages taken after it were not recorded" if node.not_recorded else ""
         print(f"recorder: {writer.failure or failure}{lost}", file=sys.stderr)
         return 1
+    status.emit("wrote", path=str(options.out), messages=counts,
+                dropped=sum(node.lost.values()) if node is not None else 0)
     print(f"recorder: wrote {options.out}: "
           + ", ".join(f"{topic} {count}" for topic, count in sorted(counts.items())), file=sys.stderr)
     return 0

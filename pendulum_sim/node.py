@@ -87,7 +87,7 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from afsmc_common import contract
+from afsmc_common import contract, status
 from afsmc_common.codec import ClockLayout, JointStateLayout
 from afsmc_common.health import Health, LatencyFigures, Level, late_share
 from afsmc_common.managed import DeadlineCounter, ManagedNode, with_deadline
@@ -351,6 +351,7 @@ class PendulumSimNode(ManagedNode):
             self.finished = True
             self._finish_wall = time.monotonic()
             self.get_logger().info(f"reached the duration: idling; {self.summary()}")
+            status.emit("finished", **self.counters())
         if self._real_time_factor > 0.0 and self.mode == "lockstep":
             self._pace()
         self._publish_state()
@@ -452,6 +453,7 @@ class PendulumSimNode(ManagedNode):
         self._true_before_start.clear()
         self._start_wall = time.monotonic()
         self.get_logger().info(f"first command came: running from t = {self.plant.time} s")
+        status.emit("started", t=self.plant.time)
 
     def _on_tick(self) -> None:
         if not self._answered:
@@ -489,6 +491,20 @@ class PendulumSimNode(ManagedNode):
         self.context.try_shutdown()  # run_node's spin loop ends; the node is torn down as on SIGINT
         return True
 
+    def counters(self) -> dict:
+        """The run's counters (docs/architecture.md, "Status events"); times in s."""
+        wall = ((self._finish_wall if self.finished else time.monotonic()) - self._start_wall
+                if self.started else math.nan)
+        ordered = sorted(self.latencies)
+        p99 = ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))] if ordered else math.nan
+        return {"steps": self.plant.step_index, "t": self.plant.time, "lockstep_timeouts": self.timeouts,
+                "ignored_commands": self.ignored_commands, "rejected_commands": self.rejected_commands,
+                "commands_received": self.commands_received, "published_joint_states": self.states_published,
+                "published_clock": self.clocks_published,
+                "steps_per_second": self.plant.step_index / max(wall, 1e-9) if self.started else math.nan,
+                "latency_median": statistics.median(ordered) if ordered else math.nan, "latency_p99": p99,
+                "late_periods": self.late_periods}
+
     def summary(self) -> str:
         """Return the run's counters (and realtime latency figures) as one line."""
         text = (f"{self.plant.step_index} steps to t = {self.plant.time} s; {self.timeouts} lockstep "
@@ -512,6 +528,7 @@ class PendulumSimNode(ManagedNode):
             self.get_logger().info(f"{self.lifecycle_state}: no plant built")
             return
         self.get_logger().info(self.summary())
+        status.emit("exit", **self.counters())
 
 
 def main(args: list[str] | None = None) -> int:
