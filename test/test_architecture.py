@@ -39,6 +39,8 @@ ROS_MODULES = {
     "pendulum_bag.recorder",
     "pendulum_bag.player",
     "pendulum_experiment.bringup",
+    "pendulum_experiment.graph_watch",
+    "pendulum_experiment.installed",
 }
 
 #: top-level names of ROS packages, beside every *_msgs, *_srvs, rosidl* and rclpy*

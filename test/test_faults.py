@@ -390,7 +390,7 @@ def _params_files(tmp_path: Path, scenario: str, mode: str, duration: float,
     A realtime loop runs plant and controller under SCHED_FIFO REALTIME_PRIORITY, as on a rig,
     where the machine allows it (else the nodes warn and run with normal scheduling: the
     assertions hold either way, with less margin)."""
-    from pendulum_experiment.bringup import RunOptions, node_parameters, write_params_file
+    from pendulum_experiment.launch_plan import RunOptions, node_parameters, write_params_file
     from pendulum_experiment.scenario import load_scenario
     # the nodes of these tests are started by hand: the plant and the reference wait for the
     # controller only (not for bringup's recordings)
@@ -514,7 +514,6 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
         probe.spin_for(0.5)
         assert recorder.finish() == 0
         recorder.plant.stop()
-        plant_log = recorder.plant.output()
     topics = _read_bag(bag)
     published = {stamp_of(m): m for _, m in topics["/pendulum/joint_states"]}
     commands = [m for _, m in topics["/pendulum/command"]]
@@ -523,7 +522,7 @@ def test_rig_rehearsal_lockstep_equals_simulate(ros_env, tmp_path):
     # samples): every sample it has is compared; a chaotic loop that parted anywhere would
     # differ in all that follow, and the plant's own summary says it never held a command
     assert set(published) <= set(offline) and len(published) >= 0.9 * len(offline)
-    assert " 0 lockstep timeouts" in plant_log
+    assert recorder.plant.last_event("exit")["lockstep_timeouts"] == 0
     worst = max(abs(m.position[0] - offline[s][0]) for s, m in published.items())
     first = min((s for s, m in published.items() if abs(m.position[0] - offline[s][0]) > 1e-9),
                 default=None)

@@ -110,10 +110,12 @@ class Bringup:
         return self.process.returncode
 
     def wait_until_running(self, timeout: float = RUN_TIMEOUT) -> None:
-        """Return once bringup says its loop runs (every node up, the reference adopted as the run's);
-        fail with bringup's output if it ended first."""
+        """Return once bringup's `running` status event says its loop runs (every node up, the
+        graph adopted as the run's); fail with bringup's output if it ended first."""
+        from afsmc_common.status import last_event
+
         deadline = time.monotonic() + timeout
-        while "bringup: graph up after" not in self.stderr:
+        while last_event(self.out / "status" / "bringup.jsonl", "running") is None:
             if self.process.poll() is not None:
                 self.wait()
                 raise AssertionError(f"bringup ended early (status {self.process.returncode}): "
@@ -147,7 +149,7 @@ def assert_no_process_left(run: Bringup) -> None:
 def test_scenario_reaches_the_nodes_unchanged(tmp_path):
     """The params files bringup writes, read back by the nodes' own readers, give the scenario."""
     from afsmc_controller.node_parameters import config_from
-    from pendulum_experiment.bringup import RunOptions, node_parameters, write_params_file
+    from pendulum_experiment.launch_plan import RunOptions, node_parameters, write_params_file
     from pendulum_sim.node_parameters import plant_config_from
 
     scenario = load_scenario("generic_orbit")
@@ -296,15 +298,14 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     the bag (readable by rosbags) ends on delta_l = 0, only zeros once the first zero is sent
     (about the watchdog time after the last sample, both send times: the bag's publish_time),
     at the control rate, with stale = 1."""
-    import re
-
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import JointState
 
     from afsmc_common.codec import JointStateLayout, header_stamp_ns
-    from pendulum_experiment.bringup import format_commands
+    from afsmc_common.status import last_event
+    from pendulum_experiment.run_rows import format_commands
     from pendulum_experiment.watchdog import watchdog_reaction
 
     package_prefix(ros_env)
@@ -343,8 +344,8 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     # last, the delta_l = 0 it publishes inside its own teardown, may go with its writer)
     counted = json.loads((run.out / "graph.json").read_text())["commands"]
     assert format_commands(counted) in last
-    controller_log = (run.out / "logs" / "afsmc_controller.log").read_text(errors="replace")
-    assert counted["published"] == int(re.findall(r"published (\d+) commands", controller_log)[-1])
+    controller_exit = last_event(run.out / "status" / "afsmc_controller.jsonl", "exit")
+    assert counted["published"] == controller_exit["commands"]
     assert counted["in_bag"] == len(commands) and counted["missing"] == max(
         0, counted["published"] - len(commands)), counted
     with AnyReader([bag]) as reader:  # an independent reader decodes the whole bag
@@ -448,15 +449,16 @@ def test_cpu_pinning_reaches_every_thread_and_a_bad_cpu_is_refused(ros_env, tmp_
 def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatch):
     """A scenario setting that no node declares (here: a plant node without the sensor's delay
     line) is refused by name before anything starts, exit 2, rather than run differently."""
-    from pendulum_experiment import bringup
-    from pendulum_experiment.bringup import RunOptions, UnsupportedScenario, main, node_parameters
+    from pendulum_experiment import launch_plan
+    from pendulum_experiment.bringup import main
+    from pendulum_experiment.launch_plan import RunOptions, UnsupportedScenario, node_parameters
 
-    tables = bringup._node_tables()
+    tables = launch_plan._node_tables()
 
     def without_delay_line():
         return {**tables, "pendulum_sim": {name: spec for name, spec in tables["pendulum_sim"].items()
                                            if name != "sensor.delay_periods"}}
-    monkeypatch.setattr(bringup, "_node_tables", without_delay_line)
+    monkeypatch.setattr(launch_plan, "_node_tables", without_delay_line)
     with pytest.raises(UnsupportedScenario, match="sensor.delay_periods"):
         node_parameters(load_scenario("rig_rehearsal"), 5.0, RunOptions())
     assert main(["--scenario", "rig_rehearsal", "--duration", "1", "--quiet", "--out", str(tmp_path)]) == 2
@@ -472,7 +474,7 @@ def test_rows_of_a_delayed_sensor_are_simulates(delay_periods):
     from dataclasses import replace
 
     from afsmc_common.codec import JointStateLayout, encode_window
-    from pendulum_experiment.bringup import Recording, assemble_rows
+    from pendulum_experiment.run_rows import Recording, assemble_rows
 
     base = load_scenario("rig_rehearsal")
     scenario = replace(base, plant=replace(base.plant, sensor=replace(base.plant.sensor,

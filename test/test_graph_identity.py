@@ -186,12 +186,12 @@ def test_a_short_message_has_no_stamp():
 
 
 def test_a_dead_node_is_reported_by_its_reason_not_a_traceback(tmp_path):
-    from pendulum_experiment.bringup import NodeProcess
+    from afsmc_common.processes import ChildProcess
 
     def reason(text: str, name: str = "recorder") -> str:
         log = tmp_path / f"{name}.log"
         log.write_text(text)
-        return NodeProcess(name, ["/usr/bin/setpriv", "--pdeathsig", "TERM", "--", f"/x/lib/{name}"],
+        return ChildProcess(name, ["/usr/bin/setpriv", "--pdeathsig", "TERM", "--", f"/x/lib/{name}"],
                            log).reason()
 
     traceback = ('Traceback (most recent call last):\n  File "x.py", line 3, in <module>\n'
@@ -207,22 +207,24 @@ def test_a_dead_node_is_reported_by_its_reason_not_a_traceback(tmp_path):
 
 
 def test_the_command_count_compares_the_controllers_with_the_bags(tmp_path):
-    from pendulum_experiment.bringup import NodeProcess, command_accounting, format_commands
+    from afsmc_common.processes import ChildProcess
+    from afsmc_common.status import StatusFile
+    from pendulum_experiment.run_rows import command_accounting, format_commands
 
     logs = {}
-    for name, text in (("afsmc_controller", "[INFO] x: 0 measurements rejected; published 3251 commands and "
-                                              "3250 controller_state; sent delta_l = 0 last\n"),
-                       ("pendulum_sim", "[INFO] 10 steps; published 11 joint_states and 11 /clock, "
-                                        "received 3249 commands\n")):
-        (tmp_path / f"{name}.log").write_text(text)
-        logs[name] = NodeProcess(name, [name], tmp_path / f"{name}.log")
+    for name, counters in (("afsmc_controller", {"commands": 3251, "controller_states": 3250}),
+                           ("pendulum_sim", {"steps": 10, "published_joint_states": 11,
+                                             "commands_received": 3249})):
+        StatusFile(tmp_path / f"{name}.jsonl").emit("exit", **counters)
+        logs[name] = ChildProcess(name, [name], tmp_path / f"{name}.log", tmp_path / f"{name}.jsonl")
     counts = command_accounting(logs, None, "/pendulum")
     assert counts == {"published": 3251, "received_by_plant": 3249, "in_bag": None, "missing": None}
     assert "unknown" in format_commands(counts)
     assert format_commands({**counts, "in_bag": 3200, "missing": 51}) == \
         "the bag holds 3200 of the 3251 commands the controller published: 51 are not in it"
     # a killed controller leaves no count: the plant's is what was sent at least
-    (tmp_path / "afsmc_controller.log").write_text("[INFO] running\n")
+    (tmp_path / "afsmc_controller.jsonl").unlink()
+    StatusFile(tmp_path / "afsmc_controller.jsonl").emit("state", state="active")
     counts = command_accounting(logs, None, "/pendulum")
     assert counts["published"] is None and counts["received_by_plant"] == 3249
     assert format_commands({**counts, "in_bag": 3249, "missing": 0}) == \
@@ -391,11 +393,10 @@ def test_a_killed_controller_says_how_many_of_its_commands_the_bag_holds(ros_env
     """SIGKILL the controller of a lockstep run: bringup ends with status 1 and one line that
     names it and says how many of the commands the plant received are in the bag; graph.json
     has the same figures, which are the plant's own count and the bag's."""
-    import re
-
     from mcap.reader import make_reader
 
-    from pendulum_experiment.bringup import format_commands
+    from afsmc_common.status import last_event
+    from pendulum_experiment.run_rows import format_commands
 
     package_prefix(ros_env)
     with Bringup(ros_env, tmp_path / "run", "--duration", "600") as run:
@@ -409,8 +410,7 @@ def test_a_killed_controller_says_how_many_of_its_commands_the_bag_holds(ros_env
     assert "node afsmc_controller exited with status -9" in line, line
     commands = json.loads((run.out / "graph.json").read_text())["commands"]
     assert format_commands(commands) in line
-    plant_log = (run.out / "logs" / "pendulum_sim.log").read_text()
-    received = int(re.findall(r"received (\d+) commands", plant_log)[-1])
+    received = last_event(run.out / "status" / "pendulum_sim.jsonl", "exit")["commands_received"]
     with open(run.out / "run.mcap", "rb") as handle:
         in_bag = sum(1 for _, channel, _ in make_reader(handle).iter_messages()
                      if channel.topic == "/pendulum/command")
