@@ -108,7 +108,7 @@ from .graph_identity import (
     owner_text,
     parse_domain_id,
 )
-from .graph_watch import GraphRecorder, GraphWatch, spin_for
+from .graph_watch import GraphRecorder, GraphWatch, announcing_participant, spin_for
 from .installed import child_environment, find_executable
 from .launch_plan import (
     BAG_RECORDER,
@@ -249,7 +249,8 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
     run = GraphRun(scenario, duration, out, options, plan, domain_id, env, log)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
     try:
-        with StopRequest(hangup=True, restore=True) as stop:
+        with StopRequest(hangup=True, restore=True) as stop, \
+                announcing_participant(out / "bringup_participant.xml"):
             run.go(stop, progress)
     except NodeDiedInRun as error:
         raise run.died(error, write) from None
@@ -346,7 +347,7 @@ class GraphRun:
         active and connected, the recorder's subscriptions matched to every stream's publisher
         (so that the bag holds each stream from its first sample)."""
         names = self.plan.nodes + ([BAG_RECORDER] if self.bag_process is not None else [])
-        missing = self.node.missing(names)
+        missing = self.node.missing(names, self.said_active)
         if self.bag_process is not None:
             topics = self.node.topic
             streams = [topics["joint_states"], topics["clock"]]
@@ -357,6 +358,11 @@ class GraphRun:
             matched = {event.get("topic") for event in self.bag_process.events("matched")}
             missing += [f"the recorder has not matched {topic}" for topic in streams if topic not in matched]
         return missing
+
+    def said_active(self, name: str) -> bool:
+        """True once node `name`'s last `state` status event says it is active."""
+        event = self.processes[name].last_event("state")
+        return event is not None and event.get("state") == "active"
 
     def wait_for(self, lacking: Callable[[], list[str]], what: str) -> None:
         deadline = self.started + self.options.graph_timeout

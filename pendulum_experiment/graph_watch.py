@@ -13,8 +13,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
 
 from afsmc_common import contract
 from afsmc_common.codec import joint_state
@@ -36,6 +39,20 @@ from .run_rows import Recording, RunStreams
 UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
 #: wall time [s] between two reviews of the graph (GraphWatch) while bringup waits or runs
 CENSUS_PERIOD = 0.25
+#: bringup's own DDS participant (Fast DDS, the default rmw) announces itself every 0.1 s for
+#: its first 4 s instead of Fast DDS's 5 times, then every 3 s: created before every process of
+#: the run, it otherwise heard of their nodes only at its next periodic announcement (the graph
+#: was up 3.8 s after the start instead of 1 s). The nodes keep Fast DDS's defaults.
+PARTICIPANT_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="bringup" is_default_profile="true">
+    <rtps><builtin><discovery_config>
+      <initialAnnouncements><count>40</count><period><nanosec>100000000</nanosec></period></initialAnnouncements>
+    </discovery_config></builtin></rtps>
+  </participant>
+</profiles>
+"""
+PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: the recorded topics and the node that publishes each
 _PUBLISHED_BY = {"joint_states": PLANT, "true_state": PLANT, "controller_state": CONTROLLER,
                  "command": CONTROLLER}
@@ -178,8 +195,10 @@ class GraphRecorder:
             return None
         return {name for name, _ in pubs}, {name for name, _ in subs}
 
-    def missing(self, nodes: Sequence[str]) -> list[str]:
-        """Return what the graph still lacks for `nodes` to run together, in words ([] = ready)."""
+    def missing(self, nodes: Sequence[str], active: Callable[[str], bool] = lambda name: False) -> list[str]:
+        """Return what the graph still lacks for `nodes` to run together, in words ([] = ready).
+        `active(name)`: the node said it is active (its `state` status event), so its lifecycle
+        service need not be asked."""
         t = self.topic
         needs = {
             PLANT: ({t["joint_states"], t["clock"]}, {t["command"]}),
@@ -189,7 +208,7 @@ class GraphRecorder:
         }
         missing = []
         for name in nodes:  # the managed nodes: ready once active (autostart configures them)
-            if name in self.lifecycle.labels:
+            if name in self.lifecycle.labels and not active(name):
                 state = self.lifecycle.state(name)
                 if state != "active":
                     missing.append(f"{name} is not active ({state or 'no lifecycle state yet'})")
@@ -336,6 +355,23 @@ class GraphWatch:
                                for k, n in sorted(recording.malformed.items()))
             lines.append(f"ignored {sum(recording.malformed.values())} malformed messages ({counts})")
         return lines
+
+
+@contextmanager
+def announcing_participant(path: Path) -> Iterator[None]:
+    """While inside, a participant this process creates (its first node) takes PARTICIPANT_PROFILE,
+    written to `path`; not when the user chose a profiles file or another rmw. Processes
+    started later do not inherit it."""
+    if os.environ.get(PROFILES_VARIABLE) or os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") \
+            != "rmw_fastrtps_cpp":
+        yield
+        return
+    path.write_text(PARTICIPANT_PROFILE)
+    os.environ[PROFILES_VARIABLE] = str(path)
+    try:
+        yield
+    finally:
+        del os.environ[PROFILES_VARIABLE]
 
 
 def spin_for(executor, seconds: float) -> None:
