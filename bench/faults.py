@@ -4,15 +4,16 @@
 
 Each run is what a user does: `bringup --scenario generic_orbit --duration 600 --mode realtime
 --out DIR/run_i --realtime-priority N` (the installed executable, as `ros2 run` finds it; plant,
-controller, reference and recorder each a process of its own), waited on until the plant logs
-"first command came", then `--kill-after` s of control, then SIGKILL to the plant (its pid from
-DIR/run_i/nodes.json), as a rig's driver dies. bringup must keep the others up its drain time,
-then exit with status 1, its last stderr line naming "node pendulum_sim exited". The runs
-alternate SCHED_FIFO `--realtime-priority` for plant and controller (odd runs) and normal
-scheduling (even runs, priority 0) when `--runs` >= 2. Every process runs with
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the environment (default: one of
-the benchmarks' ids 230..232, picked from the pid; Fast DDS's default ports take no id above
-232); the runs share it, one after the other, each stopped whole before the next starts.
+controller, reference and recorder each a process of its own), waited on until the plant says
+(its `started` status event) that the first command came, then `--kill-after` s of control, then
+SIGKILL to the plant (its pid from DIR/run_i/nodes.json), as a rig's driver dies. bringup must
+keep the others up its drain time, then exit with status 1, its last stderr line naming "node
+pendulum_sim exited". The runs alternate SCHED_FIFO `--realtime-priority` for plant and
+controller (odd runs) and normal scheduling (even runs, priority 0) when `--runs` >= 2. Every
+process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the environment
+(default: one of the benchmarks' ids 230..232, picked from the pid; Fast DDS's default ports take
+no id above 232); the runs share it, one after the other, each stopped whole before the next
+starts.
 
 From each bag DIR/run_i/run.mcap (mcap's make_reader; publish_time is the sender's source time):
   - delay: publish_time of the first delta_l = 0 on /pendulum/command sent after the last
@@ -22,7 +23,7 @@ From each bag DIR/run_i/run.mcap (mcap's make_reader; publish_time is the sender
   - whether the bag ends on delta_l = 0, whether every command from the first zero on is zero,
     and the rate of the zeros, 1 / their median interval (the control rate, 1 kHz, is what the
     watchdog promises); pendulum_experiment.watchdog computes these;
-  - the controller's own figure: "no measurement answered for X ms" in its log;
+  - the controller's own figure: the silence of its last `watchdog_trip` status event;
   - every message decoded by an independent reader (rosbags AnyReader).
 Printed: a table of the runs, then per scheduling class the median and max delay and the
 count of runs with delay <= watchdog_timeout; beside them, measured in the same invocation,
@@ -39,7 +40,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import signal
 import statistics
@@ -55,20 +55,21 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import jitter  # noqa: E402
 import yaml  # noqa: E402
+from recording import fifo_applied  # noqa: E402
 
 from afsmc_common.processes import stop_group  # noqa: E402
-from pendulum_experiment.bringup import child_environment, find_executable  # noqa: E402
+from afsmc_common.status import last_event  # noqa: E402
+from pendulum_experiment.installed import child_environment, find_executable  # noqa: E402
 from pendulum_experiment.watchdog import watchdog_reaction  # noqa: E402
 
 SAMPLES, COMMANDS = "/pendulum/joint_states", "/pendulum/command"
-#: wall time [s] a run may take to reach the plant's "first command came"
+#: wall time [s] a run may take to reach the plant's first command (its `started` event)
 START_TIMEOUT = 120.0
 #: wall time [s] bringup may take to exit after the kill (its drain time is 3 s)
 EXIT_TIMEOUT = 60.0
 #: the controller's default watchdog_timeout [s], if its parameter table cannot be read
 WATCHDOG_TIMEOUT = 0.05
 
-_SILENCE = re.compile(r"no measurement answered for ([\d.]+) ms")
 
 
 def ros_environment() -> dict[str, str]:
@@ -130,8 +131,6 @@ def stop(process: subprocess.Popen, out: Path, timeout: float = 15.0) -> None:
                 pass
 
 
-def _log_has(path: Path, text: str) -> bool:
-    return path.is_file() and text in path.read_text(errors="replace")
 
 
 def fault_run(out: Path, priority: int, kill_after: float, env: dict[str, str]) -> dict:
@@ -145,11 +144,11 @@ def fault_run(out: Path, priority: int, kill_after: float, env: dict[str, str]) 
     with stderr_path.open("w") as stderr, stdout_path.open("w") as stdout:
         process = subprocess.Popen(command, env=env, stdout=stdout, stderr=stderr, start_new_session=True)
         try:
-            plant_log = out / "logs" / "pendulum_sim.log"
+            plant_status = out / "status" / "pendulum_sim.jsonl"
             deadline = time.monotonic() + START_TIMEOUT
-            while process.poll() is None and not _log_has(plant_log, "first command came"):
+            while process.poll() is None and last_event(plant_status, "started") is None:
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"no 'first command came' in {plant_log} within {START_TIMEOUT:g} s")
+                    raise RuntimeError(f"no 'started' event in {plant_status} within {START_TIMEOUT:g} s")
                 time.sleep(0.05)
             if process.poll() is not None:
                 raise RuntimeError(f"bringup ended before the kill, status {process.returncode}")
@@ -171,13 +170,10 @@ def fault_run(out: Path, priority: int, kill_after: float, env: dict[str, str]) 
     printed = [ln for ln in stdout_path.read_text(errors="replace").splitlines() if ln.strip()]
     result["last_stdout_line"] = printed[-1] if printed else ""
     result.setdefault("exit", process.returncode)
-    logs = out / "logs"
-    result["fifo"] = priority > 0 and all(_log_has(logs / f"{n}.log", "running with SCHED_FIFO")
-                                          for n in ("pendulum_sim", "afsmc_controller"))
-    silences = _SILENCE.findall((logs / "afsmc_controller.log").read_text(errors="replace")) \
-        if (logs / "afsmc_controller.log").is_file() else []
+    result["fifo"] = priority > 0 and fifo_applied(out / "status")
+    trip = last_event(out / "status" / "afsmc_controller.jsonl", "watchdog_trip")
     # the last trip is the kill's (a loaded host may have tripped the watchdog briefly before)
-    result["controller_silence"] = float(silences[-1]) * 1e-3 if silences else None
+    result["controller_silence"] = trip["silence"] if trip is not None else None
     if (out / "run.mcap").is_file():
         result.update(read_bag(out / "run.mcap"))
     return result

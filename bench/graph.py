@@ -57,6 +57,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 import jitter  # noqa: E402
 
 from afsmc_common.processes import stop_group  # noqa: E402
+from afsmc_common.status import ENVIRONMENT, last_event  # noqa: E402
 from pendulum_experiment.bringup import (  # noqa: E402
     BringupError,
     RunOptions,
@@ -282,19 +283,21 @@ def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], c
     """Run pong and the timed ping (realtime_ping) as two processes (both pinned to `cpu` when
     >= 0); return ping's figures."""
     script = [sys.executable, str(Path(__file__).resolve())]
-    with tempfile.TemporaryFile("w+") as pong_log:
+    with tempfile.TemporaryDirectory() as tmp:
+        pong_status = Path(tmp) / "pong.jsonl"
         answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events",
                                               "--realtime-priority", str(priority),
                                               "--loop-cpu", str(cpu)],
-                                    env=env, start_new_session=True, stderr=pong_log)
+                                    env={**env, ENVIRONMENT: str(pong_status)}, start_new_session=True,
+                                    stderr=subprocess.DEVNULL)
         try:
             out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration),
                                            "--realtime-priority", str(priority), "--loop-cpu", str(cpu)],
                                  env=env, capture_output=True, text=True, timeout=duration + 90)
         finally:
             stop_group(answerer, 10.0)
-        pong_log.seek(0)
-        pong_fifo = "running with SCHED_FIFO" in pong_log.read()
+        scheduling = last_event(pong_status, "scheduling")  # afsmc_common.runtime says how it went
+        pong_fifo = bool(scheduling and scheduling.get("fifo"))
     lines = out.stdout.strip().splitlines()
     figures = json.loads(lines[-1]) if lines else {"error": out.stderr.strip()[-500:]}
     if "error" in figures:

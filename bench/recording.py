@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -47,7 +46,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from afsmc_common.processes import stop_group  # noqa: E402
-from pendulum_experiment.bringup import child_environment, find_executable  # noqa: E402
+from afsmc_common.status import ENVIRONMENT, find_events, last_event  # noqa: E402
+from pendulum_experiment.installed import child_environment, find_executable  # noqa: E402
+from pendulum_experiment.run_rows import format_latency  # noqa: E402
 
 NAMESPACE = "/pendulum"
 DOMAIN_REALTIME, DOMAIN_KILL, DOMAIN_NORMAL = 230, 231, 232
@@ -55,9 +56,6 @@ TOPICS = ("/pendulum/joint_states", "/clock", "/pendulum/command", "/pendulum/co
           "/pendulum/reference")
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
-_PLANT = re.compile(r"published (\d+) joint_states and (\d+) /clock, received (\d+) commands")
-_CONTROLLER = re.compile(r"published (\d+) commands and (\d+) controller_state")
-_REFERENCE = re.compile(r"(\d+) windows published")
 
 
 def ros_environment(domain: int) -> dict[str, str]:
@@ -65,6 +63,12 @@ def ros_environment(domain: int) -> dict[str, str]:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(domain)
     return env
+
+
+def fifo_applied(status_dir: Path, nodes: tuple[str, ...] = ("pendulum_sim", "afsmc_controller")) -> bool:
+    """True when every one of `nodes` said (its `scheduling` status event) it runs under SCHED_FIFO."""
+    events = [last_event(status_dir / f"{n}.jsonl", "scheduling") for n in nodes]
+    return all(e is not None and e.get("fifo") for e in events)
 
 
 # --- CPU of a process ----------------------------------------------------------------------------
@@ -179,27 +183,20 @@ def stream_read(path: Path) -> dict:
 
 # --- the runs ------------------------------------------------------------------------------------
 
-def published_by_nodes(logs: Path) -> dict:
-    """What the nodes' exit lines say they published (the last matching line of each log)."""
-    def last(pattern: re.Pattern, name: str):
-        try:
-            matches = pattern.findall((logs / f"{name}.log").read_text(errors="replace"))
-        except OSError:
-            return None
-        return matches[-1] if matches else None
+def published_by_nodes(status_dir: Path) -> dict:
+    """What the nodes' `exit` status events say they published, by topic."""
+    def counters(name: str) -> dict:
+        return last_event(status_dir / f"{name}.jsonl", "exit") or {}
 
-    plant = last(_PLANT, "pendulum_sim")
-    controller = last(_CONTROLLER, "afsmc_controller")
-    reference = last(_REFERENCE, "orbit_reference")
-    published = {}
-    if plant:
-        published["/pendulum/joint_states"], published["/clock"] = int(plant[0]), int(plant[1])
-        published["commands received by the plant"] = int(plant[2])
-    if controller:
-        published["/pendulum/command"], published["/pendulum/controller_state"] = map(int, controller)
-    if reference:
-        published["/pendulum/reference"] = int(reference)
-    return published
+    plant, controller = counters("pendulum_sim"), counters("afsmc_controller")
+    reference = counters("orbit_reference")
+    wanted = {"/pendulum/joint_states": plant.get("published_joint_states"),
+              "/clock": plant.get("published_clock"),
+              "commands received by the plant": plant.get("commands_received"),
+              "/pendulum/command": controller.get("commands"),
+              "/pendulum/controller_state": controller.get("controller_states"),
+              "/pendulum/reference": reference.get("windows_published")}
+    return {key: int(value) for key, value in wanted.items() if value is not None}
 
 
 def realtime_run(duration: float, out: Path, domain: int, priority: int) -> dict:
@@ -234,16 +231,20 @@ def realtime_run(duration: float, out: Path, domain: int, priority: int) -> dict
               "out": out, "priority": priority}
     if process.returncode != 0:
         return result
-    logs = out / "logs"
-    result["fifo"] = all("running with SCHED_FIFO" in (logs / f"{n}.log").read_text(errors="replace")
-                         for n in ("pendulum_sim", "afsmc_controller")) if priority > 0 else False
-    result["published"] = published_by_nodes(logs)
+    status_dir = out / "status"
+    result["fifo"] = fifo_applied(status_dir) if priority > 0 else False
+    result["published"] = published_by_nodes(status_dir)
     bag = out / "run.mcap"
     result["bag"] = read_with_rosbags(bag)
     result["size"] = bag.stat().st_size
-    recorder_line = [ln for ln in (logs / "recorder.log").read_text(errors="replace").splitlines()
-                     if ln.startswith("recorder: wrote")]
-    result["recorder_line"] = recorder_line[-1] if recorder_line else ""
+    wrote = last_event(status_dir / "recorder.jsonl", "wrote")
+    result["recorder_line"] = ("recorder: no 'wrote' event" if wrote is None else
+                               f"recorder wrote {wrote['path']}: " + ", ".join(
+                                   f"{topic} {count}" for topic, count in sorted(wrote["messages"].items()))
+                               + f"; {wrote['dropped']} dropped")
+    result["graph"] = json.loads((out / "graph.json").read_text())
+    latency = out / "latency.json"
+    result["latency"] = json.loads(latency.read_text()) if latency.is_file() else None
     start_ns = result["bag"]["first_after_t0"].get("/pendulum/joint_states")
     end_ns = result["bag"]["last"].get("/pendulum/joint_states")
     if watch is not None and watch.samples and start_ns and end_ns and end_ns > start_ns:
@@ -311,16 +312,18 @@ def kill_run(duration: float, kill_after: float, work: Path, domain: int) -> dic
     broken, fixed = work / "killed.mcap", work / "fixed.mcap"
     for path in (broken, fixed):
         path.unlink(missing_ok=True)
-    recorder_log = work / "killed_recorder.log"
+    recorder_log, recorder_status = work / "killed_recorder.log", work / "killed_recorder.jsonl"
+    recorder_status.unlink(missing_ok=True)
     with recorder_log.open("wb") as log:
         recorder = subprocess.Popen([str(find_executable("recorder")), "--out", str(broken),
-                                     "--namespace", NAMESPACE, "--contract"], env=env,
+                                     "--namespace", NAMESPACE, "--contract"],
+                                    env={**env, ENVIRONMENT: str(recorder_status)},
                                     stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     bringup = None
     result: dict = {}
     try:
         deadline = time.monotonic() + 60
-        while not all(f"recording {t}" in recorder_log.read_text(errors="replace") for t in TOPICS):
+        while not set(TOPICS) <= {e["topic"] for e in find_events(recorder_status, "subscribed")}:
             if time.monotonic() > deadline or recorder.poll() is not None:
                 raise RuntimeError(f"the recorder did not subscribe: {recorder_log.read_text()[-500:]}")
             time.sleep(0.05)
@@ -400,9 +403,11 @@ def print_realtime(result: dict, duration: float) -> None:
              if result["priority"] > 0 else "normal scheduling")
     print(f"\n== 1. realtime bringup, generic_orbit, 1 kHz, {label}: exit {result['exit']}, "
           f"{result['wall']:.1f} s wall (attempt {result['attempts']})", flush=True)
-    for line in result["output"].splitlines():
-        if "graph " in line and "steps/s" in line or "command latency" in line or "seen by" in line:
-            print("   " + line.strip())
+    graph = result["graph"]
+    print(f"   graph {graph['mode']}, {graph['steps_per_second']:.0f} steps/s, up after "
+          f"{graph['graph_up']:.1f} s")
+    if result["latency"] is not None:
+        print("\n".join("   " + line.strip() for line in format_latency(result["latency"]).splitlines()))
     bag, published = result["bag"], result["published"]
     print(f"   {'topic':28s} | {'published':>9s} | {'recorded':>8s} | {'lost':>5s} | "
           f"{'undecodable':>11s} | {'at t0':>5s} | distinct stamps | samples missing")

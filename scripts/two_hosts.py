@@ -37,7 +37,6 @@ import argparse
 import json
 import math
 import os
-import re
 import sys
 import time
 from collections.abc import Sequence
@@ -50,8 +49,12 @@ if str(ROOT) not in sys.path:
 import yaml  # noqa: E402
 
 from afsmc_common.codec import header_stamp_ns  # noqa: E402
-from pendulum_experiment.bringup import (  # noqa: E402
-    BAG_DRAIN_TIME,
+from afsmc_common.processes import ChildProcess as NodeProcess  # noqa: E402
+from afsmc_common.processes import StopRequest, stop_processes  # noqa: E402
+from pendulum_experiment.bringup import BAG_DRAIN_TIME, check_stop  # noqa: E402
+from pendulum_experiment.closed_loop import compute_metrics, write_metrics, write_trajectory  # noqa: E402
+from pendulum_experiment.installed import child_environment, find_executable  # noqa: E402
+from pendulum_experiment.launch_plan import (  # noqa: E402
     BAG_RECORDER,
     CONTROLLER,
     EXECUTABLES,
@@ -59,20 +62,11 @@ from pendulum_experiment.bringup import (  # noqa: E402
     REFERENCE,
     BringupError,
     Interrupted,
-    NodeProcess,
-    Recording,
     RunOptions,
-    SignalGuard,
-    assemble_rows,
-    child_environment,
-    find_executable,
     node_parameters,
-    parse_plant_summary,
-    plant_latency,
-    stop_processes,
     write_params_file,
 )
-from pendulum_experiment.closed_loop import compute_metrics, write_metrics, write_trajectory  # noqa: E402
+from pendulum_experiment.run_rows import Recording, assemble_rows, plant_counters, plant_latency  # noqa: E402
 from pendulum_experiment.scenario import ScenarioError, load_scenario  # noqa: E402
 
 EXIT_ERROR, EXIT_USAGE = 1, 2
@@ -122,7 +116,7 @@ def network_namespace(pid: int | None) -> str | None:
 class Side:
     """The nodes of one host: started, watched, stopped; nodes.json lists them."""
 
-    def __init__(self, out: Path, env: dict[str, str], guard: SignalGuard) -> None:
+    def __init__(self, out: Path, env: dict[str, str], guard: StopRequest) -> None:
         self.out, self.env, self.guard = out, env, guard
         self.processes: dict[str, NodeProcess] = {}
         self.network_namespaces: dict[str, str | None] = {}  # of each node, read when it started
@@ -133,7 +127,8 @@ class Side:
         self.limit = (time.monotonic() + seconds, message)
 
     def start(self, name: str, command: list[str]) -> NodeProcess:
-        process = NodeProcess(name, command, self.out / "logs" / f"{name}.log")
+        process = NodeProcess(name, command, self.out / "logs" / f"{name}.log",
+                              self.out / "status" / f"{name}.jsonl")
         process.start(self.env)
         self.processes[name] = process
         self.network_namespaces[name] = network_namespace(process.pid)
@@ -150,7 +145,7 @@ class Side:
 
     def check(self, what: str) -> None:
         """Raise if a signal came, a node exited, or the time is up."""
-        self.guard.check(what)
+        check_stop(self.guard, what)
         for p in self.processes.values():
             code = p.returncode()
             if code is not None:
@@ -160,11 +155,13 @@ class Side:
         if self.limit is not None and time.monotonic() > self.limit[0]:
             raise BringupError(self.limit[1])
 
-    def wait_for_log(self, process: NodeProcess, lines: Sequence[str], what: str) -> None:
+    def wait_for_events(self, process: NodeProcess, event: str, what: str,
+                        topics: Sequence[str] = ()) -> None:
+        """Wait for `process`'s status event `event` (one per topic of `topics`, if given)."""
         while True:
             self.check(what)
-            text = process.log_path.read_text(errors="replace")
-            if all(re.search(re.escape(line), text) for line in lines):
+            found = process.events(event)
+            if found and set(topics) <= {e.get("topic") for e in found}:
                 return
             time.sleep(POLL)
 
@@ -196,7 +193,7 @@ def run_plant_side(args: argparse.Namespace, log) -> dict:
     delay_periods = int(params[PLANT].get("sensor.delay_periods", 0))
     env = link_environment(args.peer, args.discovery_range)
     prefix = "/" + args.namespace.strip("/")
-    with SignalGuard() as guard:
+    with StopRequest(hangup=True, restore=True) as guard:
         side = Side(out, env, guard)
         try:
             side.allow(args.graph_timeout, f"no answer from the controller's host within "
@@ -206,17 +203,17 @@ def run_plant_side(args: argparse.Namespace, log) -> dict:
                 str(find_executable(EXECUTABLES[BAG_RECORDER])), "--out", str(out / "run.mcap"),
                 "--namespace", args.namespace, "--contract", "--metadata", str(run_info)])
             log(f"started {BAG_RECORDER} (pid {recorder.pid}) writing {out / 'run.mcap'}")
-            side.wait_for_log(recorder, [f"recording {prefix}/{topic} " for topic in
-                                         ("joint_states", "command", "controller_state", "reference")],
-                              "while waiting for the recorder")
+            side.wait_for_events(recorder, "subscribed", "while waiting for the recorder",
+                                 [f"{prefix}/{topic}" for topic in
+                                  ("joint_states", "command", "controller_state", "reference")])
             plant = side.start(PLANT, node_command(PLANT, args.namespace, plant_params))
             log(f"started {PLANT} (pid {plant.pid}); waiting for the controller's host "
                 f"({', '.join(args.peer)})")
-            side.wait_for_log(plant, ["first command came"], "while waiting for the controller")
+            side.wait_for_events(plant, "started", "while waiting for the controller")
             side.allow(args.run_timeout, f"the run took more than {args.run_timeout:g} s")
             started = time.monotonic()
             log(f"the loop runs ({args.mode}, {duration:g} s of plant time)")
-            side.wait_for_log(plant, ["reached the duration"], "during the run")
+            side.wait_for_events(plant, "finished", "during the run")
             wall = time.monotonic() - started
             drain_end = time.monotonic() + BAG_DRAIN_TIME  # the last answers reach the bag
             while time.monotonic() < drain_end:
@@ -238,7 +235,7 @@ def run_plant_side(args: argparse.Namespace, log) -> dict:
         log(f"the bag lacks {lacks}; trajectory.csv has the {rows.data.shape[0]} complete rows")
     if rows.data.shape[0] == 0:
         raise BringupError("no complete sample was recorded")
-    report = parse_plant_summary(side.processes[PLANT].log_path) or {}
+    report = plant_counters(side.processes[PLANT]) or {}
     if args.mode == "lockstep" and report.get("lockstep_timeouts"):
         log(f"warning: the plant held its last command {report['lockstep_timeouts']} times "
             "(lockstep timeouts): this run is not the deterministic one")
@@ -305,7 +302,7 @@ def run_controller_side(args: argparse.Namespace, log) -> dict:
     def plant_in_graph() -> bool:
         return (PLANT, prefix) in {(n, ns) for n, ns in probe.get_node_names_and_namespaces()}
 
-    with SignalGuard() as guard:
+    with StopRequest(hangup=True, restore=True) as guard:
         side = Side(out, env, guard)
         try:
             controller = side.start(CONTROLLER, node_command(CONTROLLER, args.namespace, files[CONTROLLER]))
