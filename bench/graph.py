@@ -12,8 +12,9 @@ Measured in one run, interleaved, medians over `repeats`:
     and with the SingleThreadedExecutor.
   - lockstep graph: `bringup`'s graph (plant, controller and reference nodes, each its own
     process) on generic_orbit, as fast as possible: alone (the plant's own steps/s, nobody else
-    listening), the same with SingleThreadedExecutor nodes, and with bringup recording every
-    sample (steps per wall second between the second and the last sample).
+    listening), the same with SingleThreadedExecutor nodes, and with the bag's recorder taking
+    every sample (bringup's run with its bag; steps per wall second between the second and the
+    last sample, by the recorder's receive times).
   - the core step without ROS (reference + AFSMC + one plant period in one process) and the
     ceiling it leaves the graph: one round trip plus one core step per control step.
   - the ratio lockstep / ping-pong with the nodes' executor (target >= 0.8).
@@ -340,7 +341,8 @@ def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> fl
 
 def run_lockstep(duration: float, work: Path, record: bool, executor: str = "events") -> float:
     """Steps/s of one lockstep run of generic_orbit: the plant's own figure with record=False (the
-    graph alone), the recorder's with record=True (what bringup achieves while it records).
+    graph alone), with record=True what bringup achieves with its bag (the recorder's receive
+    times; bringup reads the rows from the bag).
     `executor` is the nodes' executor (AFSMC_PENDULUM_EXECUTOR)."""
     scenario = load_scenario("generic_orbit")
     previous = os.environ.get("AFSMC_PENDULUM_EXECUTOR")
@@ -384,7 +386,7 @@ def report_lockstep(pingpong: dict[str, list[float]], alone: list[float], alone_
         print(f"  {EXECUTOR_NAMES[kind]:34s} {show(pingpong[kind])}")
     print("lockstep graph, generic_orbit, EventsExecutor nodes (control steps):")
     print(f"  {'plant + controller + reference':34s} {show(alone)}")
-    print(f"  {'  + bringup recording every sample':34s} {show(recorded)}")
+    print(f"  {'  + the bag recording every sample':34s} {show(recorded)}")
     print(f"  {'same, SingleThreadedExecutor nodes':34s} {show(alone_single)}")
     print(f"  {'core step without ROS (1 process)':34s} {show(core)}")
     events = median(pingpong["events"])

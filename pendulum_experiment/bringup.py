@@ -335,10 +335,10 @@ class GraphRun:
         """Wait once for the whole graph, take its publishers as the run's, open the run."""
         self.wait_for(self.not_ready, "waiting for the graph to come up")
         self.watch.adopt()
-        self.node.open_gate()
         self.graph_up = time.monotonic() - self.started
         self.loop_running = True
-        self.status.emit("running", graph_up=self.graph_up)
+        self.status.emit("running", graph_up=self.graph_up)  # before the run can begin
+        self.node.open_gate()
         self.log(f"graph up after {self.graph_up:.1f} s; running {self.duration:g} s in "
                  f"{self.options.mode} mode")
 

@@ -203,7 +203,35 @@ def test_lockstep_graph_equals_simulate_and_tracks_the_orbit(ros_env, tmp_path):
     graph = json.loads((run.out / "graph.json").read_text())
     assert graph["plant"]["lockstep_timeouts"] == 0
     assert "rms tracking error" in run.stdout and "steps/s" in run.stdout
+    check_the_status_events(run.out, duration, graph)
     check_the_run_bag(run.out, duration, metrics)
+
+
+def check_the_status_events(out: Path, duration: float, graph: dict) -> None:
+    """What the processes said through their status files: the recorder met every stream before
+    the run was let begin, the plant's first command came after that and its counters are the
+    run's, bringup's result is 0 after its running event."""
+    from afsmc_common.status import find_events, last_event
+
+    status = out / "status"
+    running = last_event(status / "bringup.jsonl", "running")
+    result = last_event(status / "bringup.jsonl", "result")
+    assert running is not None and result is not None and result["status"] == 0
+    assert running["wall"] < result["wall"] and running["graph_up"] == pytest.approx(graph["graph_up"])
+    matched = {e["topic"]: e["wall"] for e in find_events(status / "recorder.jsonl", "matched")}
+    streams = ("/pendulum/joint_states", "/clock", "/pendulum/command", "/pendulum/controller_state")
+    assert all(matched.get(topic, math.inf) <= running["wall"] for topic in streams), matched
+    started = last_event(status / "pendulum_sim.jsonl", "started")
+    assert started is not None and started["t"] == 0.0 and started["wall"] >= running["wall"]
+    assert graph["first_command"] == pytest.approx(running["graph_up"] + started["wall"] - running["wall"],
+                                                   abs=0.05)
+    finished = last_event(status / "pendulum_sim.jsonl", "finished")
+    assert finished["steps"] == round(duration / 1e-3) and finished["lockstep_timeouts"] == 0
+    exit_ = last_event(status / "afsmc_controller.jsonl", "exit")
+    assert exit_["commands"] >= finished["steps"] and graph["commands"]["published"] == exit_["commands"]
+    wrote = last_event(status / "recorder.jsonl", "wrote")
+    assert wrote["path"] == str(out / "run.mcap") and wrote["dropped"] == 0
+    assert wrote["messages"]["/pendulum/joint_states"] >= finished["steps"] + 1
 
 
 def check_the_run_bag(out: Path, duration: float, metrics: dict) -> None:
