@@ -207,6 +207,26 @@ def test_lockstep_graph_equals_simulate_and_tracks_the_orbit(ros_env, tmp_path):
     check_the_run_bag(run.out, duration, metrics)
 
 
+@pytest.mark.parametrize("scenario, args", [("free", ()), ("generic_orbit", ("--no-bag",))])
+def test_an_uncontrolled_plant_and_a_run_without_a_bag_equal_simulate(ros_env, tmp_path, scenario, args):
+    """The plant without a controller (bringup answers each sample with delta_l = 0) and a run
+    without a bag (bringup's own node then records the streams and takes the rows from them)
+    equal `simulate` bit for bit too."""
+    duration = 2.0
+    package_prefix(ros_env)
+    with Bringup(ros_env, tmp_path / "run", "--scenario", scenario, "--duration", str(duration),
+                 "--mode", "lockstep", *args) as run:
+        code = run.wait()
+        assert_no_process_left(run)
+    assert code == 0, f"bringup failed ({code}): {run.stderr[-2000:]}"
+    offline = simulate(load_scenario(scenario), duration)
+    ros = read_trajectory(run.out / "trajectory.csv")
+    assert ros["t"].shape == (int(round(duration / 1e-3)) + 1,)
+    for i, name in enumerate(COLUMNS):
+        np.testing.assert_array_equal(ros[name], offline.data[:, i], err_msg=name)
+    assert (run.out / "run.mcap").is_file() == (not args)
+
+
 def check_the_status_events(out: Path, duration: float, graph: dict) -> None:
     """What the processes said through their status files: the recorder met every stream before
     the run was let begin, the plant's first command came after that and its counters are the
