@@ -276,6 +276,7 @@ class GraphRun:
         self.loop_running = False  # from the opened gate on
         self.started, self.started_wall = time.monotonic(), time.time()
         self.graph_up = math.nan
+        self.matched_wall: float | None = None  # time.time() when the recorders met their streams
         self.status = StatusFile(out / "status" / "bringup.jsonl")
 
     @property
@@ -334,6 +335,7 @@ class GraphRun:
     def bring_up(self) -> None:
         """Wait once for the whole graph, take its publishers as the run's, open the run."""
         self.wait_for(self.not_ready, "waiting for the graph to come up")
+        self.wait_for(self.not_resent, "waiting for the plant's first sample to reach the recorders")
         self.watch.adopt()
         self.graph_up = time.monotonic() - self.started
         self.loop_running = True
@@ -358,6 +360,20 @@ class GraphRun:
             matched = {event.get("topic") for event in self.bag_process.events("matched")}
             missing += [f"the recorder has not matched {topic}" for topic in streams if topic not in matched]
         return missing
+
+    def not_resent(self) -> list[str]:
+        """Until the plant re-sent its first sample twice since the recorders' subscriptions met
+        it ([] after): it re-sends it every WAIT_PERIOD s until the first command, and a
+        subscription matched after a sample was sent may never get that sample."""
+        from pendulum_sim.node import WAIT_PERIOD
+
+        if self.matched_wall is None:
+            bag = self.bag_process
+            matched = [e["wall"] for e in bag.events("matched")] if bag is not None else []
+            # bringup's own subscriptions (no bag) met their publishers by now
+            self.matched_wall = time.time() if self.options.record or not matched else max(matched)
+        wait = self.matched_wall + 2 * WAIT_PERIOD - time.time()
+        return [f"{wait:.2f} s until the plant re-sent its first sample twice"] if wait > 0 else []
 
     def said_active(self, name: str) -> bool:
         """True once node `name`'s last `state` status event says it is active."""
