@@ -27,18 +27,19 @@ and bringup takes the rows from it (pendulum_experiment.run_rows). With --no-bag
 node records joint_states, controller_state (and true_state, the windows) itself instead.
 With `--foxglove PORT` the recorder also serves the run live to Foxglove (docs/live_view.md).
 
-Start: every process at once (the recorder, plant, controller and reference), then one wait
-for discovery: every node active, the recorder's subscriptions matched to their publishers (its
-`matched` events; true_state, found by the recorder's discovery, too), the graph's publishers
-adopted as the run's. Then bringup opens the run: the reference sends its first window only once
-bringup's own subscription to it is there too (graph_watch.GraphRecorder.open_gate). The
-controller sends nothing until it has a reference and the plant does not step before the first
-command (a delayed sensor's first d periods excepted, whose true states it re-sends with the
-first measurement until the run starts), so no sample of the run goes unrecorded. A scenario
-without a controller starts no controller node: bringup then answers each sample with
-delta_l = 0 (the uncontrolled plant of `simulate`). The modules: launch_plan (scenario ->
-processes and parameters), graph_watch (bringup's node, the census), run_rows (rows and figures),
-this one (the run's steps and the command line).
+Start: the recorder at once, then, once bringup's node has watched the domain for CENSUS_WINDOW s
+(a node of the run's names seen by then is another graph's), the plant, controller and reference
+together, then one wait for discovery: every node active, the recorder's subscriptions matched to
+their publishers (its `matched` events; true_state, found by the recorder's discovery, too), the
+graph's publishers adopted as the run's. Then bringup opens the run: the reference sends its
+first window only once bringup's own subscription to it is there too
+(graph_watch.GraphRecorder.open_gate). The controller sends nothing until it has a reference and
+the plant does not step before the first command (a delayed sensor's first d periods excepted,
+whose true states it re-sends with the first measurement until the run starts), so no sample of
+the run goes unrecorded. A scenario without a controller starts no controller node: bringup then
+answers each sample with delta_l = 0 (the uncontrolled plant of `simulate`). The modules:
+launch_plan (scenario -> processes and parameters), graph_watch (bringup's node, the census),
+run_rows (rows and figures), this one (the run's steps and the command line).
 
 Modes (docs/architecture.md): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
 the plant on its wall-clock timer (delta_l in a row is the controller's answer to that sample,
@@ -88,7 +89,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -157,6 +158,11 @@ LOG = logging.getLogger(__name__)
 BAG_DRAIN_TIME = 3.0
 #: the same without a bag (bringup's own node holds every sample once the run is complete)
 DRAIN_TIME = 0.2
+#: wall time [s] bringup's node watches the domain before it starts a node of the run's names
+#: (the recorder starts meanwhile): a node of such a name seen then is another graph's. A graph
+#: already on the domain shows itself to a new participant within Fast DDS's announcement period
+#: (3 s; with 1 s, nodes started by hand were missed in 3 of 5 tries, seen once the run ran)
+CENSUS_WINDOW = 3.0
 
 
 def check_stop(stop: StopRequest, what: str) -> None:
@@ -260,9 +266,10 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
 
 
 class GraphRun:
-    """One run of the graph, step by step: start every process, wait for the graph once, open
-    the run, follow the plant to its duration, let the recorders catch up, stop every process
-    (the controller first, the recorder last); then the rows and figures."""
+    """One run of the graph, step by step: start the recorder, then the nodes together, wait for
+    the graph once, open the run, follow the plant to its duration, let the recorders catch
+    up, stop every process (the controller first, the recorder last); then the rows and
+    figures."""
 
     def __init__(self, scenario: Scenario, duration: float, out: Path, options: RunOptions,
                  plan: LaunchPlan, domain_id: int, env: dict[str, str], log: Callable[[str], None]) -> None:
@@ -313,8 +320,8 @@ class GraphRun:
     # --- start and bring up ---------------------------------------------------------------
 
     def start(self) -> None:
-        """bringup's node first (it watches the graph from before anything can interact), then
-        every process at once."""
+        """bringup's node first (it watches the graph from before anything can interact) and the
+        recorder; the nodes together once bringup watched the domain for CENSUS_WINDOW s."""
         from rclpy.experimental import EventsExecutor
 
         plan, options = self.plan, self.options
@@ -322,14 +329,25 @@ class GraphRun:
                                   record=options.record, drive_commands=CONTROLLER not in self.processes,
                                   probe_commands=options.mode == "realtime", true_state=plan.true_state)
         self.watch = GraphWatch(self.node, options.namespace, self.domain_id, plan.nodes, self.log)
+        self.watching_since = time.monotonic()
         self.executor = EventsExecutor()
         self.executor.add_node(self.node.node)
-        self.watch.review(running=False, force=True)
-        for name, process in self.processes.items():
-            self.watch.census.mark_started(fully_qualified(options.namespace, name))
+        self.launch([name for name in self.processes if name == BAG_RECORDER])
+        self.watch.review(running=False, force=True)  # before anything can interact
+        self.wait_for(self.census_window, "watching the domain for another graph")
+        self.launch(plan.nodes)
+
+    def census_window(self) -> list[str]:
+        window = CENSUS_WINDOW - (time.monotonic() - self.watching_since)
+        return [f"bringup watches the domain {window:.1f} s more for another graph"] if window > 0 else []
+
+    def launch(self, names: Sequence[str]) -> None:
+        for name in names:
+            self.watch.census.mark_started(fully_qualified(self.options.namespace, name))
+            process = self.processes[name]
             process.start(self.env)
             self.log(f"started {name} (pid {process.pid})"
-                     + (f" writing {plan.bag}" if name == BAG_RECORDER else ""))
+                     + (f" writing {self.plan.bag}" if name == BAG_RECORDER else ""))
         write_manifest(self.out / "nodes.json", list(self.processes.values()), self.env)
 
     def bring_up(self) -> None:
@@ -359,6 +377,9 @@ class GraphRun:
                 streams += [topics["command"], topics["controller_state"]]
             matched = {event.get("topic") for event in self.bag_process.events("matched")}
             missing += [f"the recorder has not matched {topic}" for topic in streams if topic not in matched]
+        # every publisher of the loop's topics named (the census judges, and adopts, by name)
+        unnamed = sorted({e.topic for e in self.node.snapshot()[1] if not e.node})
+        missing += [f"a publisher of {topic} is not named on the graph yet" for topic in unnamed]
         return missing
 
     def not_resent(self) -> list[str]:
