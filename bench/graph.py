@@ -12,8 +12,9 @@ Measured in one run, interleaved, medians over `repeats`:
     and with the SingleThreadedExecutor.
   - lockstep graph: `bringup`'s graph (plant, controller and reference nodes, each its own
     process) on generic_orbit, as fast as possible: alone (the plant's own steps/s, nobody else
-    listening), the same with SingleThreadedExecutor nodes, and with bringup recording every
-    sample (steps per wall second between the second and the last sample).
+    listening), the same with SingleThreadedExecutor nodes, and with the bag's recorder taking
+    every sample (bringup's run with its bag; steps per wall second between the second and the
+    last sample, by the recorder's receive times).
   - the core step without ROS (reference + AFSMC + one plant period in one process) and the
     ceiling it leaves the graph: one round trip plus one core step per control step.
   - the ratio lockstep / ping-pong with the nodes' executor (target >= 0.8).
@@ -43,7 +44,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -57,6 +57,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import jitter  # noqa: E402
 
+from afsmc_common.processes import stop_group  # noqa: E402
+from afsmc_common.status import ENVIRONMENT, last_event  # noqa: E402
 from pendulum_experiment.bringup import (  # noqa: E402
     BringupError,
     RunOptions,
@@ -282,35 +284,27 @@ def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], c
     """Run pong and the timed ping (realtime_ping) as two processes (both pinned to `cpu` when
     >= 0); return ping's figures."""
     script = [sys.executable, str(Path(__file__).resolve())]
-    with tempfile.TemporaryFile("w+") as pong_log:
+    with tempfile.TemporaryDirectory() as tmp:
+        pong_status = Path(tmp) / "pong.jsonl"
         answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events",
                                               "--realtime-priority", str(priority),
                                               "--loop-cpu", str(cpu)],
-                                    env=env, start_new_session=True, stderr=pong_log)
+                                    env={**env, ENVIRONMENT: str(pong_status)}, start_new_session=True,
+                                    stderr=subprocess.DEVNULL)
         try:
             out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration),
                                            "--realtime-priority", str(priority), "--loop-cpu", str(cpu)],
                                  env=env, capture_output=True, text=True, timeout=duration + 90)
         finally:
-            _stop(answerer)
-        pong_log.seek(0)
-        pong_fifo = "running with SCHED_FIFO" in pong_log.read()
+            stop_group(answerer, 10.0)
+        scheduling = last_event(pong_status, "scheduling")  # afsmc_common.runtime says how it went
+        pong_fifo = bool(scheduling and scheduling.get("fifo"))
     lines = out.stdout.strip().splitlines()
     figures = json.loads(lines[-1]) if lines else {"error": out.stderr.strip()[-500:]}
     if "error" in figures:
         raise RuntimeError(f"realtime ping-pong failed: {figures['error']}")
     figures["pong_sched_fifo"] = pong_fifo
     return figures
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """SIGINT, then SIGKILL, to the process group of a process this script started."""
-    os.killpg(process.pid, signal.SIGINT)
-    try:
-        process.wait(10)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
 
 
 def format_pingpong(figures: dict) -> str:
@@ -342,12 +336,13 @@ def run_pingpong(executor_kind: str, duration: float, env: dict[str, str]) -> fl
             raise RuntimeError(f"ping-pong failed: {out.stdout} {out.stderr}")
         return float(value)
     finally:
-        _stop(answerer)
+        stop_group(answerer, 10.0)
 
 
 def run_lockstep(duration: float, work: Path, record: bool, executor: str = "events") -> float:
     """Steps/s of one lockstep run of generic_orbit: the plant's own figure with record=False (the
-    graph alone), the recorder's with record=True (what bringup achieves while it records).
+    graph alone), with record=True what bringup achieves with its bag (the recorder's receive
+    times; bringup reads the rows from the bag).
     `executor` is the nodes' executor (AFSMC_PENDULUM_EXECUTOR)."""
     scenario = load_scenario("generic_orbit")
     previous = os.environ.get("AFSMC_PENDULUM_EXECUTOR")
@@ -391,7 +386,7 @@ def report_lockstep(pingpong: dict[str, list[float]], alone: list[float], alone_
         print(f"  {EXECUTOR_NAMES[kind]:34s} {show(pingpong[kind])}")
     print("lockstep graph, generic_orbit, EventsExecutor nodes (control steps):")
     print(f"  {'plant + controller + reference':34s} {show(alone)}")
-    print(f"  {'  + bringup recording every sample':34s} {show(recorded)}")
+    print(f"  {'  + the bag recording every sample':34s} {show(recorded)}")
     print(f"  {'same, SingleThreadedExecutor nodes':34s} {show(alone_single)}")
     print(f"  {'core step without ROS (1 process)':34s} {show(core)}")
     events = median(pingpong["events"])

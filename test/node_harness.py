@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from afsmc_common import status
+from afsmc_common.processes import stop_group
 
 ROOT = Path(__file__).resolve().parent.parent
 MODULES = {"pendulum_sim": "pendulum_sim.node", "afsmc_controller": "afsmc_controller.node",
@@ -48,10 +49,11 @@ class NodeProcess:
         if ros_args:
             command += ["--ros-args", *ros_args]
         self.name = name
-        self.stdout_path = log_dir / f"{name}.{id(self)}.out"
-        self.stderr_path = log_dir / f"{name}.{id(self)}.err"
+        #: the node's status events (afsmc_common.status)
         self.status_path = log_dir / f"{name}.{id(self)}.jsonl"
         env[status.ENVIRONMENT] = str(self.status_path)
+        self.stdout_path = log_dir / f"{name}.{id(self)}.out"
+        self.stderr_path = log_dir / f"{name}.{id(self)}.err"
         self._stdout = open(self.stdout_path, "w")
         self._stderr = open(self.stderr_path, "w")
         self.process = subprocess.Popen(command, env=env, stdout=self._stdout, stderr=self._stderr,
@@ -74,13 +76,7 @@ class NodeProcess:
             raise AssertionError(f"{self.name} did not exit within {timeout} s of signal {signum}") from None
 
     def kill(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout=5.0)
+        stop_group(self.process, timeout=5.0, name=self.name)
         for handle in (self._stdout, self._stderr):
             if not handle.closed:
                 handle.close()
