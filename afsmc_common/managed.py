@@ -92,6 +92,13 @@ class ManagedNode(LifecycleNode):
     def health(self) -> Health:
         return Health(Level.OK, self.lifecycle_state)
 
+    def unconfigured_health(self, what: str, counts: dict | None = None) -> Health:
+        """The health of a node whose core is not built: ERROR naming why the last configure
+        failed, else OK "unconfigured: no <what> built" (with `counts`, e.g. missed deadlines)."""
+        if self.configure_error:
+            return Health(Level.ERROR, f"configure failed: {self.configure_error}")
+        return Health(Level.OK, f"unconfigured: no {what} built", dict(counts or {}))
+
     # the transitions ----------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:

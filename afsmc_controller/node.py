@@ -87,7 +87,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from afsmc_common import contract, status
-from afsmc_common.health import Health, Level
+from afsmc_common.health import Health
 from afsmc_common.managed import DIAGNOSTICS_PERIOD, DeadlineCounter, ManagedNode, with_deadline
 from afsmc_common.runtime import (
     MEASUREMENT_QOS,
@@ -210,9 +210,7 @@ class AfsmcControllerNode(ManagedNode):
     def health(self) -> Health:
         """The supervisor's figures (ControllerSupervisor.health)."""
         if self.supervisor is None:
-            if self.configure_error:
-                return Health(Level.ERROR, f"configure failed: {self.configure_error}")
-            return Health(Level.OK, "unconfigured: no law built", dict(self.deadlines.counts))
+            return self.unconfigured_health("law", self.deadlines.counts)
         return self.supervisor.health(self.answering, DIAGNOSTICS_PERIOD, self.deadlines.counts)
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:

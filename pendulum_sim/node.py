@@ -87,7 +87,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from afsmc_common import contract, status
-from afsmc_common.health import Health, Level
+from afsmc_common.health import Health
 from afsmc_common.managed import DeadlineCounter, ManagedNode, with_deadline
 from afsmc_common.parameters import check_finite, group
 from afsmc_common.runtime import (
@@ -207,9 +207,7 @@ class PendulumSimNode(ManagedNode):
     def health(self) -> Health:
         """The stepper's figures of the last period (see PlantStepper.health)."""
         if self.stepper is None:
-            if self.configure_error:
-                return Health(Level.ERROR, f"configure failed: {self.configure_error}")
-            return Health(Level.OK, "unconfigured: no plant built", dict(self.deadlines.counts))
+            return self.unconfigured_health("plant", self.deadlines.counts)
         return self.stepper.health(self.stepping, self.deadlines.counts)
 
     # parameters ---------------------------------------------------------------------------

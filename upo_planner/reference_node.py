@@ -70,7 +70,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from afsmc_common import contract, status
 from afsmc_common.codec import ClockLayout, header_stamp_ns
-from afsmc_common.health import Health, Level
+from afsmc_common.health import Health
 from afsmc_common.managed import ManagedNode
 from afsmc_common.parameters import check_finite
 from afsmc_common.runtime import (
@@ -169,9 +169,7 @@ class OrbitReferenceNode(ManagedNode):
     def health(self) -> Health:
         """The stream's figures (WindowStream.health)."""
         if self.stream is None:
-            if self.configure_error:
-                return Health(Level.ERROR, f"configure failed: {self.configure_error}")
-            return Health(Level.OK, "unconfigured: no reference built")
+            return self.unconfigured_health("reference")
         return self.stream.health(self.streaming)
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
