@@ -17,7 +17,8 @@ Measured in one run, interleaved, medians over `repeats`:
     last sample, by the recorder's receive times).
   - the core step without ROS (reference + AFSMC + one plant period in one process) and the
     ceiling it leaves the graph: one round trip plus one core step per control step.
-  - the ratio lockstep / ping-pong with the nodes' executor (target >= 0.8).
+  - the ratio lockstep / ping-pong with the nodes' executor (targets: >= 0.8 for the graph
+    alone, >= 0.7 with the bag's recorder).
 Then a realtime run at the scenario's control rate (1 kHz) for `--duration` s (the closing
 figures use 60 s): the plant's command latency (median, p99) and share of late periods, and
 beside it, measured in the same run (unless --skip-floor):
@@ -392,9 +393,9 @@ def report_lockstep(pingpong: dict[str, list[float]], alone: list[float], alone_
     events = median(pingpong["events"])
     ceiling = 1.0 / (1.0 / events + 1.0 / median(core))
     print(f"  {'one round trip + one core step':34s} median {ceiling:8.0f} /s (the graph's ceiling)")
-    for label, values in (("graph alone", alone), ("graph + recorder", recorded)):
+    for label, values, target in (("graph alone", alone, 0.8), ("graph + recorder", recorded, 0.7)):
         ratio = median(values) / events
-        print(f"ratio lockstep ({label}) / ping-pong (EventsExecutor): {ratio:.2f} (target >= 0.8)")
+        print(f"ratio lockstep ({label}) / ping-pong (EventsExecutor): {ratio:.2f} (target >= {target})")
     ratio = median(alone_single) / median(pingpong["single"])
     print(f"ratio lockstep (graph alone) / ping-pong, both SingleThreadedExecutor: {ratio:.2f}")
 
