@@ -25,7 +25,6 @@ import argparse
 import json
 import math
 import os
-import re
 import signal
 import statistics
 import subprocess
@@ -40,6 +39,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "test"))
 
 from foxglove_client import FoxgloveClient  # noqa: E402
+
+from afsmc_common.status import last_event  # noqa: E402
 
 TOPICS = ["/pendulum/joint_states", "/pendulum/command", "/pendulum/controller_state", "/clock",
           "/pendulum/reference"]
@@ -93,9 +94,8 @@ def client_role(url: str | None, log: Path | None, topics: list[str], read: bool
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     while url is None and not stop.is_set():
-        text = log.read_text(errors="replace") if log.is_file() else ""
-        found = re.search(r"serving the live view on (ws://\S+)", text)
-        url = found.group(1) if found else None
+        event = last_event(log, "serving") if log is not None else None
+        url = event["url"] if event is not None else None
         time.sleep(0.05)
     if url is None:
         return 1
@@ -177,7 +177,7 @@ def realtime_runs(repeats: int, duration: float, priority: int, work: Path) -> d
             live = variant.startswith("with ")
             options = RunOptions(mode="realtime", realtime_priority=priority,
                                  recorder_args=("--foxglove", "0") if live else ())
-            watcher = ClientProcess(TOPICS, log=out / "logs" / "recorder.log") if live else None
+            watcher = ClientProcess(TOPICS, log=out / "status" / "recorder.jsonl") if live else None
             try:
                 record = run_graph(scenario, duration, out, options, progress=False, write=False)
             except BringupError as error:

@@ -393,6 +393,7 @@ def _open_bag(options: argparse.Namespace) -> tuple[Ros2McapWriter | live_view.S
     if live is not None:  # the bag's topics and messages also go to the live view
         writer = live_view.ServedBag(writer, live)
         print(f"recorder: serving the live view on {live.url}", file=sys.stderr, flush=True)
+        status.emit("serving", url=live.url)
     return writer, records
 
 

@@ -195,6 +195,7 @@ def test_a_client_watching_a_bringup_decodes_what_the_bag_holds(ros_env, tmp_pat
     """bringup --foxglove 0: the client reads the recorder's address from its log, subscribes to
     joint_states and controller_state, and decodes (rosbags) at least 100 of each; every one
     equals, bytes and log time, a message the bag holds with its stamp."""
+    from afsmc_common import status
     from afsmc_common.codec import header_stamp_ns
 
     package_prefix(ros_env)
@@ -212,6 +213,8 @@ def test_a_client_watching_a_bringup_decodes_what_the_bag_holds(ros_env, tmp_pat
             time.sleep(0.1)
         assert url is not None and url.startswith("ws://127.0.0.1:"), \
             f"no live view address (bringup status {run.process.poll()})"
+        serving = status.last_event(out / "status" / "recorder.jsonl", "serving")
+        assert serving is not None and serving["url"] == url, serving  # what the benches read
         with FoxgloveClient(url, STREAMS) as client:
             client.wait_subscribed(60.0)
             code = run.wait()
