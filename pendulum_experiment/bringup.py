@@ -27,19 +27,23 @@ and bringup takes the rows from it (pendulum_experiment.run_rows). With --no-bag
 node records joint_states, controller_state (and true_state, the windows) itself instead.
 With `--foxglove PORT` the recorder also serves the run live to Foxglove (docs/live_view.md).
 
-Start: the recorder at once, then, once bringup's node has watched the domain for CENSUS_WINDOW s
-(a node of the run's names seen by then is another graph's), the plant, controller and reference
-together, then one wait for discovery: every node active, the recorder's subscriptions matched to
-their publishers (its `matched` events; true_state, found by the recorder's discovery, too), the
-graph's publishers adopted as the run's. Then bringup opens the run: the reference sends its
-first window only once bringup's own subscription to it is there too
-(graph_watch.GraphRecorder.open_gate). The controller sends nothing until it has a reference and
-the plant does not step before the first command (a delayed sensor's first d periods excepted,
-whose true states it re-sends with the first measurement until the run starts), so no sample of
-the run goes unrecorded. A scenario without a controller starts no controller node: bringup then
-answers each sample with delta_l = 0 (the uncontrolled plant of `simulate`). The modules:
-launch_plan (scenario -> processes and parameters), graph_watch (bringup's node, the census),
-run_rows (rows and figures), this one (the run's steps and the command line).
+Start: the recorder at once, then, once bringup's node has watched the domain for CENSUS_WINDOW
+s (a node of the run's names seen by then is another graph's), the plant, controller and
+reference together, then one wait for discovery: every node active, the recorder's subscriptions
+matched to their publishers (its `matched` events; true_state, found by the recorder's
+discovery, too), the graph's publishers adopted as the run's. Every process starts in the run's
+own enclave (`--ros-args --enclave /afsmc_pendulum/run_<token>`, bringup's node too;
+graph_identity.run_enclave): with ROS security off the enclave is only a name in each
+participant's discovery data, and it tells the run's nodes from nodes of the same names started
+by hand (enclave "/") even when both are listed, or the stray one only. Then bringup opens the
+run: the reference sends its first window only once bringup's own subscription to it is there
+too (graph_watch.GraphRecorder.open_gate). The controller sends nothing until it has a reference
+and the plant does not step before the first command (a delayed sensor's first d periods
+excepted, whose true states it re-sends with the first measurement until the run starts), so no
+sample of the run goes unrecorded. A scenario without a controller starts no controller node:
+bringup then answers each sample with delta_l = 0 (the uncontrolled plant of `simulate`). The
+modules: launch_plan (scenario -> processes and parameters), graph_watch (bringup's node, the
+census), run_rows (rows and figures), this one (the run's steps and the command line).
 
 Modes (docs/architecture.md): `lockstep` reproduces `simulate` sample for sample; `realtime` runs
 the plant on its wall-clock timer (delta_l in a row is the controller's answer to that sample,
@@ -63,7 +67,8 @@ One graph per domain (pendulum_experiment.graph_identity): bringup holds this ma
 ROS domain for the whole run, so a second bringup on the same domain refuses at once (status 3)
 and names the first; `--domain-id auto` takes a free one of 1..100 instead. From before its
 first node starts, bringup's own node also watches the domain: a node in its namespace that it
-did not start, seen before the loop runs, makes it refuse (status 3, no results, no bag); a
+did not start (a node of one of its nodes' names in another enclave than the run's, or of
+another name), seen before the loop runs, makes it refuse (status 3, no results, no bag); a
 node of one of its nodes' names, or a foreign publisher of `command`, that appears while the
 loop runs marks the run corrupted (status 3, no trajectory.csv or metrics.json; graph.json and
 the bag say what happened). A publisher of the other loop topics from a node of another name
@@ -86,6 +91,7 @@ import json
 import logging
 import math
 import os
+import secrets
 import signal
 import sys
 import time
@@ -108,6 +114,7 @@ from .graph_identity import (
     lock_domain,
     owner_text,
     parse_domain_id,
+    run_enclave,
 )
 from .graph_watch import GraphRecorder, GraphWatch, announcing_participant, spin_for
 from .installed import child_environment, find_executable
@@ -161,7 +168,12 @@ DRAIN_TIME = 0.2
 #: wall time [s] bringup's node watches the domain before it starts a node of the run's names
 #: (the recorder starts meanwhile): a node of such a name seen then is another graph's. A graph
 #: already on the domain shows itself to a new participant within Fast DDS's announcement period
-#: (3 s; with 1 s, nodes started by hand were missed in 3 of 5 tries, seen once the run ran)
+#: (3 s; with 1 s, nodes started by hand were missed in 3 of 5 tries, seen once the run ran).
+#: The nodes are not started during the window although the enclave would tell them apart:
+#: started with it, a plant and a reference started by hand were seen only after it in 4 of 18
+#: tries (both together, 3 s after the run's nodes appeared on the graph: a participant that
+#: was there first missed bringup's start, then announced itself only with its periodic
+#: announcement), and the run was taken for corrupted instead of refused
 CENSUS_WINDOW = 3.0
 
 
@@ -248,12 +260,15 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    plan = plan_launch(scenario, duration, out, options, params, find_executable, bag=options.bag)
+    enclave = run_enclave(secrets.token_hex(6))  # this run's name on the graph (ROS security stays off)
+    plan = plan_launch(scenario, duration, out, options, params, find_executable, bag=options.bag,
+                       enclave=enclave)
     env = child_environment()
     env["ROS_DOMAIN_ID"] = str(domain_id)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
     run = GraphRun(scenario, duration, out, options, plan, domain_id, env, log)
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
+    rclpy.init(args=["bringup", "--ros-args", "--enclave", enclave],
+               signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
     try:
         with StopRequest(hangup=True, restore=True) as stop, \
                 announcing_participant(out / "bringup_participant.xml"):
@@ -328,7 +343,8 @@ class GraphRun:
         self.node = GraphRecorder(options.namespace, list(self.processes), stamps=plan.stamps,
                                   record=options.record, drive_commands=CONTROLLER not in self.processes,
                                   probe_commands=options.mode == "realtime", true_state=plan.true_state)
-        self.watch = GraphWatch(self.node, options.namespace, self.domain_id, plan.nodes, self.log)
+        self.watch = GraphWatch(self.node, options.namespace, self.domain_id, plan.nodes, self.log,
+                                enclave=plan.enclave)
         self.watching_since = time.monotonic()
         self.executor = EventsExecutor()
         self.executor.add_node(self.node.node)

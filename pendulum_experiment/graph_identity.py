@@ -22,6 +22,14 @@ pieces that its node feeds with what the ROS graph shows:
   on the other loop topics (joint_states, reference, /clock, ...), e.g. from a node in another
   namespace, are reported, not fatal: the controller rejects what it must not take, and the
   run's rows hold only the run's own samples (`SampleStream`).
+* `run_enclave`: the run's own enclave. bringup starts every process of a run (and its own
+  node) with `--ros-args --enclave /afsmc_pendulum/run_<token>`, a token of that run alone. With
+  ROS security off (bringup never turns it on) an enclave grants nothing: it is only a name that
+  each participant carries in its discovery data, and a node in an enclave talks to every other
+  node as before (the recorder, the bag player, a `ros2 run` or `ros2 topic echo` of a user).
+  The graph lists each node with its enclave, so a node of one of the run's names in another
+  enclave (a plant started by hand has "/") is not the run's, even when it is seen only after
+  the run started its own node of that name, or in its place while the run's is not listed yet.
 * `SampleStream`: which messages of a topic are the one publisher's stream. The plant (and the
   controller answering it) publishes exactly one sample per sample time t_k = t0 + k T, in
   order, and re-sends only identical bytes. While the topic has no other publisher every
@@ -50,6 +58,9 @@ from typing import IO
 
 #: where bringup's per-domain locks live
 LOCK_DIR = Path(tempfile.gettempdir()) / "afsmc_pendulum_bringup"
+#: the enclaves bringup's runs start their processes in (`run_enclave`); never a security
+#: enclave: ROS security stays off, the enclave only names the run on the graph
+ENCLAVE_ROOT = "/afsmc_pendulum"
 #: ROS domain ids a Fast DDS participant can use on Linux (its port arithmetic ends at 232)
 DOMAIN_IDS = range(0, 233)
 #: what `bringup --domain-id auto` picks from: the ids left to people (1..100); 0 is the
@@ -128,6 +139,14 @@ def parse_domain_id(text: str) -> int:
     return value
 
 
+def run_enclave(token: str) -> str:
+    """Return the enclave of one run, ENCLAVE_ROOT/run_<token> (`token`: letters, digits and
+    underscores, e.g. secrets.token_hex(6)); ValueError if the token cannot be part of one."""
+    if not token or not all(c.isalnum() or c == "_" for c in token) or not token.isascii():
+        raise ValueError(f"a run's enclave token is letters, digits and underscores, got {token!r}")
+    return f"{ENCLAVE_ROOT}/run_{token}"
+
+
 # --- the census -----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -164,11 +183,17 @@ class GraphCensus:
     one of these names seen before the run started it is not the run's); `adopt` takes the
     publishers of the started nodes as the run's own by GID, once each of these names is on the
     graph once. `review` then compares a snapshot with that.
+
+    `enclave`: the run's own enclave (`run_enclave`), which every node the run starts has. A
+    node of one of the run's names listed with another enclave is then another graph's even
+    when the run has started a node of that name (by names alone, the first seen of the two
+    would be taken for the run's); None: names alone tell.
     """
 
     def __init__(self, namespace: str, own: Iterable[str], topics: Iterable[str],
-                 exclusive: Iterable[str] = ()) -> None:
+                 exclusive: Iterable[str] = (), enclave: str | None = None) -> None:
         self.namespace = namespace.rstrip("/") or ""
+        self.enclave = enclave
         self.own = set(own)
         self.topics = set(topics)
         self.exclusive = set(exclusive)
@@ -194,13 +219,24 @@ class GraphCensus:
                 self.own_gids.add(endpoint.gid)
                 self.adopted.add(endpoint.node)
 
-    def review(self, nodes: Sequence[str], endpoints: Iterable[Endpoint], running: bool) -> Findings:
+    def foreign_names(self, nodes: Sequence[str], enclaves: Sequence[str] | None) -> set[str]:
+        """The run's names that a node of another enclave has (`enclaves[i]`: the enclave of
+        `nodes[i]`, "" while the graph does not know it yet: judged once it does)."""
+        if self.enclave is None or enclaves is None:
+            return set()
+        return {node for node, enclave in zip(nodes, enclaves, strict=True)
+                if node in self.own and enclave and enclave != self.enclave}
+
+    def review(self, nodes: Sequence[str], endpoints: Iterable[Endpoint], running: bool,
+               enclaves: Sequence[str] | None = None) -> Findings:
         """Compare a snapshot of the graph (every node's fully qualified name, one entry per node,
-        and the publishers of the loop's topics) with the run; `running`: the loop runs (then a
-        node of another name in the namespace is only a visitor unless it publishes on the
-        loop's topics). Intruders are listed once per node, in words."""
+        with its enclave in `enclaves` if given, and the publishers of the loop's topics) with
+        the run; `running`: the loop runs (then a node of another name in the namespace is only
+        a visitor unless it publishes on the loop's topics). Intruders are listed once per
+        node, in words."""
         found = Findings()
         counts = Counter(nodes)
+        foreign_names = self.foreign_names(nodes, enclaves)
         publishing: set[str] = set()
         intruders: dict[str, str] = {}  # node -> why
         for endpoint in endpoints:
@@ -218,7 +254,10 @@ class GraphCensus:
                 found.new_foreign.append(endpoint)
         for node, count in sorted(counts.items()):
             if node in self.own:
-                if node not in self.started:
+                if node in foreign_names:  # the run's name in another enclave
+                    intruders[node] = (f"a second node named {node}" if running
+                                       else f"{node} (not started by this run)")
+                elif node not in self.started:
                     intruders.setdefault(node, f"{node} (not started by this run)")
                 elif count > 1:
                     intruders[node] = f"a second node named {node}"

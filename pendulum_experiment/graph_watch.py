@@ -173,10 +173,13 @@ class GraphRecorder:
             self.send_zero_command(self.streams.streams["joint_states"].newest)
 
     # graph checks
-    def snapshot(self) -> tuple[list[str], list[Endpoint]]:
+    def snapshot(self) -> tuple[list[str], list[Endpoint], list[str]]:
         """Return the graph as the census reads it: every node's fully qualified name (one entry
-        per node, so a name used twice is listed twice) and the publishers of the loop topics."""
-        nodes = [fully_qualified(ns, name) for name, ns in self.node.get_node_names_and_namespaces()]
+        per node, so a name used twice is listed twice), the publishers of the loop topics, and
+        each listed node's enclave ("" while its participant is not known yet)."""
+        listed = self.node.get_node_names_and_namespaces_with_enclaves()
+        nodes = [fully_qualified(ns, name) for name, ns, _ in listed]
+        enclaves = [enclave for _, _, enclave in listed]
         endpoints = []
         for topic in self.topic.values():
             for info in self.node.get_publishers_info_by_topic(topic):
@@ -184,7 +187,7 @@ class GraphRecorder:
                 named = info.node_name and info.node_name != UNKNOWN_NODE_NAME
                 endpoints.append(Endpoint(topic, fully_qualified(info.node_namespace, info.node_name)
                                           if named else "", bytes(info.endpoint_gid).hex()))
-        return nodes, endpoints
+        return nodes, endpoints, enclaves
 
     def _topics_of(self, node_name: str) -> tuple[set[str], set[str]] | None:
         ns = self.namespace or "/"
@@ -271,11 +274,12 @@ class GraphWatch:
     """
 
     def __init__(self, recorder: GraphRecorder, namespace: str, domain_id: int,
-                 nodes: Sequence[str], log: Callable[[str], None]) -> None:
+                 nodes: Sequence[str], log: Callable[[str], None], enclave: str | None = None) -> None:
         self.recorder, self.domain_id, self.log = recorder, domain_id, log
         ns = recorder.namespace or "/"
         own = [fully_qualified(ns, name) for name in nodes] + [fully_qualified(ns, GraphRecorder.NODE_NAME)]
-        self.census = GraphCensus(ns, own, recorder.topic.values(), exclusive=[recorder.topic["command"]])
+        self.census = GraphCensus(ns, own, recorder.topic.values(), exclusive=[recorder.topic["command"]],
+                                  enclave=enclave)
         self.census.mark_started(fully_qualified(ns, GraphRecorder.NODE_NAME))
         self.visitors: list[str] = []
         self.intruders: list[str] = []  # what ended the run, if anything did
@@ -283,7 +287,8 @@ class GraphWatch:
 
     def adopt(self) -> None:
         """Take the publishers of the nodes started so far as the run's own, then review."""
-        self.census.adopt(*self.recorder.snapshot())
+        nodes, endpoints, _ = self.recorder.snapshot()
+        self.census.adopt(nodes, endpoints)
         self.review(running=False, force=True)
 
     def review(self, running: bool, force: bool = False) -> None:
@@ -291,8 +296,8 @@ class GraphWatch:
         if not force and now - self._last < CENSUS_PERIOD:
             return
         self._last = now
-        nodes, endpoints = self.recorder.snapshot()
-        found = self.census.review(nodes, endpoints, running)
+        nodes, endpoints, enclaves = self.recorder.snapshot()
+        found = self.census.review(nodes, endpoints, running, enclaves)
         for endpoint in found.new_foreign:
             self.log(f"a publisher that is not of this run is on {endpoint.topic}: node {endpoint.node}; "
                      "its messages are kept out of the run's rows")

@@ -260,6 +260,8 @@ class LaunchPlan:
     true_state: bool
     #: the sensor's delay [control periods]: a row's command answers the sample d periods back
     delay_periods: int
+    #: the enclave every process starts in (graph_identity.run_enclave; None: none given)
+    enclave: str | None = None
 
     @property
     def nodes(self) -> list[str]:
@@ -268,9 +270,12 @@ class LaunchPlan:
 
 
 def plan_launch(scenario: Scenario, duration: float, out: Path, options: RunOptions, params: dict,
-                executable: Callable[[str], Path], bag: bool) -> LaunchPlan:
+                executable: Callable[[str], Path], bag: bool, enclave: str | None = None) -> LaunchPlan:
     """Write DIR/scenario.yaml, the params files and (with `bag`) the bag's run_info.yaml, and
-    return the run's processes; `executable(name)` finds an installed console script."""
+    return the run's processes; `executable(name)` finds an installed console script. With
+    `enclave` each process starts with `--ros-args --enclave ENCLAVE` (the run's name on the
+    graph: graph_identity.run_enclave; ROS security stays off)."""
+    in_enclave = ["--enclave", enclave] if enclave is not None else []
     timing = scenario.timing
     stamps = [timing.stamp_ns(k) for k in range(timing.steps_for(duration) + 1)]
     for sub in ("logs", "status"):
@@ -278,21 +283,23 @@ def plan_launch(scenario: Scenario, duration: float, out: Path, options: RunOpti
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.spec, sort_keys=False))
     processes: dict[str, ChildProcess] = {}
     if bag:
-        processes[BAG_RECORDER] = _recorder_process(scenario, duration, out, options, executable)
+        processes[BAG_RECORDER] = _recorder_process(scenario, duration, out, options, executable,
+                                                    ["--ros-args", *in_enclave] if in_enclave else [])
     for name, values in params.items():
         params_file = write_params_file(out / f"{name}.params.yaml", name, options.namespace, values)
         command = [str(executable(EXECUTABLES[name])), "--ros-args", "-r", f"__ns:={options.namespace}",
-                   "-r", f"__node:={name}", "--params-file", str(params_file)]
+                   "-r", f"__node:={name}", "--params-file", str(params_file), *in_enclave]
         processes[name] = ChildProcess(name, command, out / "logs" / f"{name}.log",
                                        out / "status" / f"{name}.jsonl")
     return LaunchPlan(stamps, params, processes, out / "run.mcap" if bag else None,
                       bool(params[PLANT].get("publish_true_state", False)),
-                      int(params[PLANT].get("sensor.delay_periods", 0)))
+                      int(params[PLANT].get("sensor.delay_periods", 0)), enclave)
 
 
 def _recorder_process(scenario: Scenario, duration: float, out: Path, options: RunOptions,
-                      executable: Callable[[str], Path]) -> ChildProcess:
-    """The `recorder --contract` process of the run's bag, its metadata in run_info.yaml."""
+                      executable: Callable[[str], Path], ros_arguments: Sequence[str]) -> ChildProcess:
+    """The `recorder --contract` process of the run's bag, its metadata in run_info.yaml
+    (`ros_arguments`: a --ros-args section for its nodes, or none)."""
     run_info = out / "run_info.yaml"
     run_info.write_text(yaml.safe_dump({
         "scenario": {"name": scenario.name, "yaml": yaml.safe_dump(scenario.spec, sort_keys=False)},
@@ -301,7 +308,8 @@ def _recorder_process(scenario: Scenario, duration: float, out: Path, options: R
     return ChildProcess(BAG_RECORDER, [
         str(executable(EXECUTABLES[BAG_RECORDER])), "--out", str(out / "run.mcap"),
         "--namespace", options.namespace, "--contract", "--metadata", str(run_info),
-        *options.recorder_args], out / "logs" / "recorder.log", out / "status" / f"{BAG_RECORDER}.jsonl")
+        *options.recorder_args, *ros_arguments],
+        out / "logs" / "recorder.log", out / "status" / f"{BAG_RECORDER}.jsonl")
 
 
 def write_manifest(path: Path, processes: Sequence[ChildProcess], env: dict[str, str]) -> None:

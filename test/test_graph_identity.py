@@ -147,6 +147,41 @@ def test_adoption_waits_for_a_name_that_is_on_the_graph_once():
     assert found.intruders == [f"a second node named {plant}"]
 
 
+def test_the_enclave_tells_a_node_started_by_hand_from_the_runs_own():
+    """Once the run started its nodes, a node of one of the run's names is the run's only in the
+    run's enclave (a node started by hand has "/"), whether it is listed beside the run's own
+    or in its place; an enclave the graph does not know yet ("") is judged once it does."""
+    from pendulum_experiment.graph_identity import GraphCensus, run_enclave
+
+    plant, reference = "/pendulum/pendulum_sim", "/pendulum/orbit_reference"
+    ours = run_enclave("1f2e3d")
+    assert ours == "/afsmc_pendulum/run_1f2e3d"
+    for token in ("", "a/b", "run-1", "ä"):
+        with pytest.raises(ValueError):
+            run_enclave(token)
+    census = GraphCensus("/pendulum", [plant, reference, "/pendulum/bringup_recorder"],
+                         ["/pendulum/joint_states"], enclave=ours)
+    for node in (plant, reference, "/pendulum/bringup_recorder"):
+        census.mark_started(node)
+    nodes = ["/pendulum/bringup_recorder", plant, reference]
+    assert census.review(nodes, [], running=False, enclaves=[ours, ours, ours]).intruders == []
+    assert census.review(nodes, [], running=False, enclaves=[ours, ours, ""]).intruders == []
+    # a plant started by hand before bringup, seen only once the run started its own plant (not listed yet)
+    found = census.review(nodes, [], running=False, enclaves=[ours, "/", ours])
+    assert found.intruders == [f"{plant} (not started by this run)"]
+    # both listed, the run's and the stray one: the stray one is named, not the run's
+    found = census.review([*nodes, plant], [], running=False, enclaves=[ours, ours, ours, "/"])
+    assert found.intruders == [f"{plant} (not started by this run)"]
+    # another bringup's run (another token) is another graph too; while the loop runs, a second node
+    other = run_enclave("aaaa")
+    found = census.review([*nodes, reference], [], running=True, enclaves=[ours, ours, ours, other])
+    assert found.intruders == [f"a second node named {reference}"]
+    # without enclaves the census judges by names and start order alone: the stray plant listed
+    # in the place of the run's own would be taken for it
+    assert census.review(nodes, [], running=False).intruders == []
+    assert census.review([*nodes, plant], [], running=False).intruders == [f"a second node named {plant}"]
+
+
 def test_a_shared_stream_keeps_only_the_runs_samples():
     from pendulum_experiment.graph_identity import SampleStream
 
