@@ -328,8 +328,6 @@ class ClockLayout:
 # `encode_window` packs in one `struct` call and the controller unpacks them the same way.
 
 _WINDOW_DIMS = (1, 1, 1, 0)
-#: values per window point in the packed layout: 1, phi, 1, phi_dot, 1, phi_ddot, 0, sec, nanosec
-_WINDOW_STRIDE = 9
 
 
 def _points(layout: _Layout, count: int, dims: tuple[int, ...]) -> None:

@@ -45,15 +45,16 @@ class ChildProcess:
 
     def start(self, env: dict[str, str]) -> None:
         setpriv = shutil.which("setpriv")
+        command = list(self.command)
         if setpriv is not None:  # it sets the parent-death signal, then execs the child (same pid)
-            self.command = [setpriv, "--pdeathsig", "TERM", "--", *self.command]
+            command = [setpriv, "--pdeathsig", "TERM", "--", *command]
         env = dict(env)
         if self.status_path is not None:
             self.status_path.parent.mkdir(parents=True, exist_ok=True)
             self.status_path.unlink(missing_ok=True)  # this run's events only
             env[status.ENVIRONMENT] = str(self.status_path)
         with open(self.log_path, "wb") as log:
-            self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=log,
+            self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=log,
                                             stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
     @property
@@ -70,10 +71,6 @@ class ChildProcess:
     def last_event(self, event: str) -> status.Event | None:
         found = self.events(event)
         return found[-1] if found else None
-
-    def signal_group(self, signum: int) -> None:
-        if self.process is not None and self.process.poll() is None:
-            _signal_group(self.process.pid, signum)
 
     def reason(self) -> str:
         """The one line that says why the process ended, from its log (shown to a person): the

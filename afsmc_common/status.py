@@ -51,25 +51,25 @@ def plain(value: Any) -> Any:
 
 
 class StatusFile:
-    """An append-only JSON-lines file of one process's events (thread-safe)."""
+    """An append-only JSON-lines file of one process's events (thread-safe). Each event is one
+    append of a whole line: no handle stays open between events, so nothing leaks however many
+    runs one process makes."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
-        self._handle = open(self.path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115
 
     def emit(self, event: str, **fields: Any) -> None:
+        """Append `event`; raises OSError when the file cannot be written (see `emit` below for
+        the form that never raises)."""
         record = {"event": event, "wall": time.time(), "pid": os.getpid(), **plain(fields)}
         line = json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n"
-        with self._lock:
-            if not self._handle.closed:
-                self._handle.write(line)
-                self._handle.flush()
+        with self._lock, open(self.path, "a", encoding="utf-8") as handle:
+            handle.write(line)
 
     def close(self) -> None:
-        with self._lock:
-            self._handle.close()
+        """Nothing to release (kept so that a writer can be used like a file)."""
 
 
 _process_file: StatusFile | None = None

@@ -277,6 +277,8 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
         raise run.died(error, write) from None
     except GraphConflict as error:
         raise run.conflict(error, write) from None
+    finally:
+        rclpy.try_shutdown()  # also when the run failed before its stop (stop_all shuts it down)
     return run.results(write) if record else run.graph_alone()
 
 
@@ -836,7 +838,10 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     code, reason, record = _run(args, scenario, duration, options, out, log)
     if (out / "status").is_dir():  # the run's own directory: bringup's last word in it
-        StatusFile(out / "status" / "bringup.jsonl").emit("result", status=code, reason=reason)
+        try:
+            StatusFile(out / "status" / "bringup.jsonl").emit("result", status=code, reason=reason)
+        except OSError as error:  # a full disk: the exit status and the message still say it
+            print(f"bringup: cannot write {out / 'status' / 'bringup.jsonl'}: {error}", file=sys.stderr)
     if record is None:
         print(f"bringup: {reason}", file=sys.stderr)
         return code

@@ -53,9 +53,6 @@ PARTICIPANT_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 </profiles>
 """
 PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
-#: the recorded topics and the node that publishes each
-_PUBLISHED_BY = {"joint_states": PLANT, "true_state": PLANT, "controller_state": CONTROLLER,
-                 "command": CONTROLLER}
 
 
 class GraphRecorder:

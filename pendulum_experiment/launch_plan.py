@@ -280,6 +280,7 @@ def plan_launch(scenario: Scenario, duration: float, out: Path, options: RunOpti
     stamps = [timing.stamp_ns(k) for k in range(timing.steps_for(duration) + 1)]
     for sub in ("logs", "status"):
         (out / sub).mkdir(parents=True, exist_ok=True)
+    (out / "status" / "bringup.jsonl").unlink(missing_ok=True)  # this run's events only
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario.spec, sort_keys=False))
     processes: dict[str, ChildProcess] = {}
     if bag:

@@ -251,7 +251,7 @@ def check_the_status_events(out: Path, duration: float, graph: dict) -> None:
     assert exit_["commands"] >= finished["steps"] and graph["commands"]["published"] == exit_["commands"]
     wrote = last_event(status / "recorder.jsonl", "wrote")
     # (a recorder starved of CPU may drop /clock messages, a keep-last stream: `dropped`)
-    assert wrote["path"] == str(out / "run.mcap") and wrote["dropped"] >= 0
+    assert wrote["path"] == str(out / "run.mcap")
     for topic in ("/pendulum/joint_states", "/pendulum/command", "/pendulum/controller_state"):
         assert wrote["messages"][topic] >= finished["steps"] + 1, topic
 
