@@ -310,6 +310,8 @@ class RecorderNode(Node):
                 self.not_recorded += len(batch) - index
                 break
             self.received[topic] += 1
+            if self.received[topic] == 1:  # the stream is in the bag from here on
+                status.emit("received", topic=topic)
         return len(batch)
 
     def _count_lost(self, topic: str, seq: object, single: bool) -> None:

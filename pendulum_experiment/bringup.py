@@ -401,16 +401,23 @@ class GraphRun:
         return missing
 
     def not_resent(self) -> list[str]:
-        """Until the plant re-sent its first sample twice since the recorders' subscriptions met
-        it ([] after): it re-sends it every WAIT_PERIOD s until the first command, and a
-        subscription matched after a sample was sent may never get that sample."""
+        """Until the first sample of each of the plant's streams is in the bag ([] after): the
+        recorder says so with a `received` event per topic. The plant re-sends its first sample
+        every WAIT_PERIOD s until the first command, because a subscription matched after a sample
+        was sent may never get that sample (its publisher's side may not have matched it yet).
+        Without a bag, bringup's own subscriptions: two re-sends after they met the publishers."""
         from pendulum_sim.node import WAIT_PERIOD
 
+        bag = self.bag_process
+        if bag is not None and not self.options.record:
+            streams = [self.node.topic["joint_states"], self.node.topic["clock"]]
+            if self.plan.true_state:
+                streams.append(self.node.topic["true_state"])
+            received = {event.get("topic") for event in bag.events("received")}
+            return [f"the bag has no {topic} yet (the plant re-sends its first sample)"
+                    for topic in streams if topic not in received]
         if self.matched_wall is None:
-            bag = self.bag_process
-            matched = [e["wall"] for e in bag.events("matched")] if bag is not None else []
-            # bringup's own subscriptions (no bag) met their publishers by now
-            self.matched_wall = time.time() if self.options.record or not matched else max(matched)
+            self.matched_wall = time.time()
         wait = self.matched_wall + 2 * WAIT_PERIOD - time.time()
         return [f"{wait:.2f} s until the plant re-sent its first sample twice"] if wait > 0 else []
 
