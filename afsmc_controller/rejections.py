@@ -7,9 +7,10 @@ names them in its exit summary.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
+
+from afsmc_common.throttle import Throttle
 
 #: at most one warning per kind in this many seconds [s]
 WARN_PERIOD = 2.0
@@ -33,9 +34,7 @@ class Rejections:
         self.counts = dict.fromkeys(self.kinds, 0)
         self.total = 0
         self._warn = warn
-        self._period = period
-        self._clock = clock
-        self._warned: dict[str, float] = {}  # kind -> clock time of its last warning
+        self._throttle = Throttle(period, clock)
 
     def reject(self, kind: str, why: Why) -> None:
         """Count one rejected input of `kind` (one of `kinds`); warn why unless throttled."""
@@ -43,9 +42,7 @@ class Rejections:
         self.total += 1
         if self._warn is None:
             return
-        now = self._clock()
-        if now - self._warned.get(kind, -math.inf) >= self._period:
-            self._warned[kind] = now
+        if self._throttle.ready(kind):
             text = why() if callable(why) else why
             self._warn(f"rejecting a {self.what}: {text} ({self.total} rejected, "
                        f"{self.counts[kind]} of them {kind})")

@@ -36,6 +36,7 @@ from afsmc_common.parameters import check_finite, group
 from afsmc_common.reference_window import ReferenceWindow
 from afsmc_common.signals import MEASUREMENT_KINDS, REJECTION_KINDS, SIGNALS, WINDOW_KINDS
 from afsmc_common.stamps import time_from_nanoseconds
+from afsmc_common.throttle import Throttle
 from pendulum_sim.model import PendulumParameters
 
 from .law import AfsmcConfig, AfsmcController
@@ -78,8 +79,7 @@ class ControllerSupervisor:
         self.window_rejections = Rejections(WINDOW_KINDS, "reference window", warn=warn)
         self.timebase = TimeBase(watchdog_timeout, self.measurement_rejections)
         self.reference = ReferenceSupervisor(joint_name, bounds, self.window_rejections, inform=info)
-        self._warn_uncovered = _Throttled(warn, 2.0, clock)
-        self._warn_stale = _Throttled(warn, 2.0, clock)
+        self._warn, self._throttle = warn, Throttle(2.0, clock)
         self.output_enabled = True
         self.uncovered_measurements = 0
         self.commands_published = 0  # command messages sent (re-sent, stale and last ones too)
@@ -164,8 +164,8 @@ class ControllerSupervisor:
         if window is None:
             self.uncovered_measurements += 1
             self._waiting = (stamp_ns, phi, phi_dot)
-            self._warn_uncovered(lambda: f"{self.reference.why_uncovered(stamp_ns)}; delta_l = 0 "
-                                         "once the watchdog trips")
+            if self._throttle.ready("uncovered"):
+                self._warn(f"{self.reference.why_uncovered(stamp_ns)}; delta_l = 0 once the watchdog trips")
             return []
         self._waiting = None
         return self._answer(stamp_ns, phi, phi_dot, window)
@@ -223,10 +223,10 @@ class ControllerSupervisor:
             return []
         silence = timebase.silence(now)
         self._emit("watchdog_trip", silence=silence, trips=timebase.trips)
-        self._warn_stale(lambda: (
-            f"no measurement answered for {silence * 1e3:.1f} ms (watchdog_timeout "
-            f"{self.watchdog_timeout * 1e3:.1f} ms): commanding delta_l = 0 until measurements "
-            f"return ({timebase.trips} trips)"))
+        if self._throttle.ready("stale"):
+            self._warn(f"no measurement answered for {silence * 1e3:.1f} ms (watchdog_timeout "
+                       f"{self.watchdog_timeout * 1e3:.1f} ms): commanding delta_l = 0 until "
+                       f"measurements return ({timebase.trips} trips)")
         return self.stale_tick()
 
     def stale_tick(self) -> Outgoing:
@@ -343,17 +343,3 @@ def output_text(enabled: bool) -> str:
     """What ~/enable_output answers."""
     return ("output enabled: the law's command is sent" if enabled else
             "output disabled: delta_l = 0 is sent, the adaptation is frozen")
-
-
-class _Throttled:
-    """A warning at most once every `period` s of `clock` (its text built only then)."""
-
-    def __init__(self, warn: Callable[[str], None], period: float, clock: Callable[[], float]) -> None:
-        self._warn, self._period, self._clock = warn, period, clock
-        self._last = -math.inf
-
-    def __call__(self, why: Callable[[], str]) -> None:
-        now = self._clock()
-        if now - self._last >= self._period:
-            self._last = now
-            self._warn(why())

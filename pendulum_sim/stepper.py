@@ -36,6 +36,7 @@ from typing import Any
 from afsmc_common import status
 from afsmc_common.codec import ClockLayout, JointStateLayout
 from afsmc_common.health import Health, LatencyFigures, Level, late_share
+from afsmc_common.throttle import Throttle
 
 from .model import Disturbance
 from .plant import PendulumPlant
@@ -93,7 +94,7 @@ class PlantStepper:
         self._published_wall = self._start_wall = self._finish_wall = 0.0
         self._state_bytes = b""  # the measurement published last (re-sent before the start)
         self._true_before_start: list[bytes] = []  # re-sent with the first measurement
-        self._warned: dict[str, float] = {}  # kind -> clock time of its last warning
+        self._throttle = Throttle(0.0, clock)  # each kind's period given where it warns
         self._reported = (0, 0, 0)  # steps, late periods, latencies up to the last health()
         self.set_live(values)
 
@@ -302,9 +303,7 @@ class PlantStepper:
 
     def _throttled(self, kind: str, period: float, why: str | Callable[[], str]) -> None:
         """Warn of `kind` at most once every `period` s (the text is built only then)."""
-        now = self._clock()
-        if now - self._warned.get(kind, -math.inf) >= period:
-            self._warned[kind] = now
+        if self._throttle.ready(kind, period):
             self._warn(why() if callable(why) else why)
 
     # figures ------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ from afsmc_common.codec import encode_window
 from afsmc_common.health import Health, Level
 from afsmc_common.parameters import check_finite
 from afsmc_common.stamps import LATEST_STAMP_NS, time_from_nanoseconds, whole_nanoseconds
+from afsmc_common.throttle import Throttle
 
 from .clock_supervisor import ClockSupervisor, ClockVerdict
 from .node_parameters import BOUNDS, LIVE_PARAMETERS, MAX_WINDOW_POINTS, reference_options
@@ -143,7 +144,8 @@ class WindowStream:
         self.windows_refused = 0    # windows not published: the reference left its bounds
         self.callback_errors = 0    # errors a callback met (counted, warned; the node goes on)
         self.malformed_clock = 0    # time messages that do not decode
-        self._warned: dict[str, tuple[float, int]] = {}  # kind -> (wall time, count) of its warning
+        self._throttle = Throttle(WARN_PERIOD, wall)
+        self._warn_counts: dict[str, int] = {}  # kind -> how many so far (warned or not)
 
     # checks -------------------------------------------------------------------------------
     def _check(self, streamed: OrbitReference, new: OrbitReference, at_ns: int,
@@ -323,14 +325,9 @@ class WindowStream:
 
     def warn(self, kind: str, text: str) -> None:
         """Warn of `kind` at once, then at most every WARN_PERIOD s, with the count so far."""
-        now = self._wall()
-        last, count = self._warned.get(kind, (-math.inf, 0))
-        count += 1
-        if now - last >= WARN_PERIOD:
+        count = self._warn_counts[kind] = self._warn_counts.get(kind, 0) + 1
+        if self._throttle.ready(kind):
             self._warn_line(f"{text} ({count} so far)" if count > 1 else text)
-            self._warned[kind] = (now, count)
-        else:
-            self._warned[kind] = (last, count)
 
     def counters(self) -> dict[str, Any]:
         """What the `exit` status event carries: windows_published, windows_refused,

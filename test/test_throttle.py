@@ -1,0 +1,22 @@
+"""The rate limit every core object's warnings share (afsmc_common.throttle)."""
+
+from __future__ import annotations
+
+from afsmc_common.throttle import Throttle
+
+
+def test_each_kind_warns_at_once_then_at_most_once_per_period():
+    now = [0.0]
+    throttle = Throttle(2.0, lambda: now[0])
+    assert throttle.ready("stale") and throttle.ready("uncovered")
+    assert not throttle.ready("stale")
+    now[0] = 1.999
+    assert not throttle.ready("stale")
+    now[0] = 2.0
+    assert throttle.ready("stale") and not throttle.ready("stale")
+    assert throttle.ready("uncovered")  # its own period, from its own last warning
+    assert throttle.ready("timeout", period=5.0)  # the first of a kind goes out at once
+    now[0] = 4.0
+    assert not throttle.ready("timeout", period=5.0)
+    now[0] = 7.0
+    assert throttle.ready("timeout", period=5.0)
