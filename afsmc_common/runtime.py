@@ -32,6 +32,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from . import contract, status
+from .discovery import use_participant_profile
 from .parameters import (
     ParameterSpec,
     ParameterTable,
@@ -333,8 +334,11 @@ def init_rclpy(args: list[str] | None, **options: Any) -> CommandLine:
     """rclpy.init(args) (sys.argv if None) after reading its --ros-args in plain Python; return
     what they hold. A command line no node can use (a params file that is missing, not YAML or
     mixes integers and doubles in an array; a -p rule rcl cannot parse) raises ArgumentError
-    with a one-line reason, before rcl would print its own error and raise RCLError."""
+    with a one-line reason, before rcl would print its own error and raise RCLError. The
+    process's participant takes this package's discovery profile (discovery.py) unless the
+    user chose one."""
     command_line = CommandLine.parse(sys.argv if args is None else args)
+    use_participant_profile()
     try:
         rclpy.init(args=args, **options)
     except RuntimeError as error:  # rclpy's RCLError

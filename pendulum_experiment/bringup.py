@@ -27,9 +27,9 @@ and bringup takes the rows from it (pendulum_experiment.run_rows). With --no-bag
 node records joint_states, controller_state (and true_state, the windows) itself instead.
 With `--foxglove PORT` the recorder also serves the run live to Foxglove (docs/live_view.md).
 
-Start: the recorder at once, then, once bringup's node has watched the domain for CENSUS_WINDOW
-s (a node of the run's names seen by then is another graph's), the plant, controller and
-reference together, then one wait for discovery: every node active, the recorder's subscriptions
+Start: the recorder, plant, controller and reference together, then one wait for discovery:
+every node active, bringup's node watching the domain for at least CENSUS_WINDOW s (a node of the
+run's names seen by then that bringup did not start is another graph's), the recorder's subscriptions
 matched to their publishers (its `matched` events; true_state, found by the recorder's
 discovery, too), the graph's publishers adopted as the run's. Every process starts in the run's
 own enclave (`--ros-args --enclave /afsmc_pendulum/run_<token>`, bringup's node too;
@@ -99,6 +99,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from afsmc_common.discovery import ANNOUNCEMENT_PERIOD, bringup_participant_profile, use_participant_profile
 from afsmc_common.processes import ChildProcess, StopRequest, stop_processes
 from afsmc_common.progress import ProgressBar
 from afsmc_common.stamps import time_from_nanoseconds
@@ -116,7 +117,7 @@ from .graph_identity import (
     parse_domain_id,
     run_enclave,
 )
-from .graph_watch import GraphRecorder, GraphWatch, announcing_participant, spin_for
+from .graph_watch import GraphRecorder, GraphWatch, spin_for
 from .installed import child_environment, find_executable
 from .launch_plan import (
     BAG_RECORDER,
@@ -165,16 +166,14 @@ LOG = logging.getLogger(__name__)
 BAG_DRAIN_TIME = 3.0
 #: the same without a bag (bringup's own node holds every sample once the run is complete)
 DRAIN_TIME = 0.2
-#: wall time [s] bringup's node watches the domain before it starts a node of the run's names
-#: (the recorder starts meanwhile): a node of such a name seen then is another graph's. A graph
-#: already on the domain shows itself to a new participant within Fast DDS's announcement period
-#: (3 s; with 1 s, nodes started by hand were missed in 3 of 5 tries, seen once the run ran).
-#: The nodes are not started during the window although the enclave would tell them apart:
-#: started with it, a plant and a reference started by hand were seen only after it in 4 of 18
-#: tries (both together, 3 s after the run's nodes appeared on the graph: a participant that
-#: was there first missed bringup's start, then announced itself only with its periodic
-#: announcement), and the run was taken for corrupted instead of refused
-CENSUS_WINDOW = 3.0
+#: wall time [s] bringup's node watches the domain before it opens the run: a node of the run's
+#: names seen by then that bringup did not start is another graph's, and the run is refused. The
+#: run's own processes start at once (their enclave tells them from nodes of the same names); a
+#: participant of this package announces itself every ANNOUNCEMENT_PERIOD s
+#: (afsmc_common.discovery), so one that was there first is seen within that period. With Fast
+#: DDS's 3 s period a plant and a reference started by hand were seen only after a 3 s window
+#: in 4 of 18 tries once the run's nodes started with it.
+CENSUS_WINDOW = 3 * ANNOUNCEMENT_PERIOD
 
 
 def check_stop(stop: StopRequest, what: str) -> None:
@@ -201,6 +200,8 @@ class RunRecord:
     out: Path
     graph_up: float
     plant_report: dict | None = None
+    #: wall s from bringup's start to the plant's first command (None: it took none)
+    first_command: float | None = None
 
 
 def current_domain_id() -> int:
@@ -266,19 +267,20 @@ def _run_graph(scenario: Scenario, duration: float, out: Path, options: RunOptio
     env = child_environment()
     env["ROS_DOMAIN_ID"] = str(domain_id)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
+    use_participant_profile(env)  # the nodes' discovery profile, unless the user chose one
     run = GraphRun(scenario, duration, out, options, plan, domain_id, env, log)
-    rclpy.init(args=["bringup", "--ros-args", "--enclave", enclave],
-               signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
-    try:
-        with StopRequest(hangup=True, restore=True) as stop, \
-                announcing_participant(out / "bringup_participant.xml"):
-            run.go(stop, progress)
-    except NodeDiedInRun as error:
-        raise run.died(error, write) from None
-    except GraphConflict as error:
-        raise run.conflict(error, write) from None
-    finally:
-        rclpy.try_shutdown()  # also when the run failed before its stop (stop_all shuts it down)
+    with bringup_participant_profile():  # bringup's node is made in run.go
+        rclpy.init(args=["bringup", "--ros-args", "--enclave", enclave],
+                   signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
+        try:
+            with StopRequest(hangup=True, restore=True) as stop:
+                run.go(stop, progress)
+        except NodeDiedInRun as error:
+            raise run.died(error, write) from None
+        except GraphConflict as error:
+            raise run.conflict(error, write) from None
+        finally:
+            rclpy.try_shutdown()  # also when the run failed before its stop (stop_all shuts it down)
     return run.results(write) if record else run.graph_alone()
 
 
@@ -337,8 +339,8 @@ class GraphRun:
     # --- start and bring up ---------------------------------------------------------------
 
     def start(self) -> None:
-        """bringup's node first (it watches the graph from before anything can interact) and the
-        recorder; the nodes together once bringup watched the domain for CENSUS_WINDOW s."""
+        """bringup's node first (it watches the graph from before anything can interact), then
+        the recorder and the nodes together."""
         from rclpy.experimental import EventsExecutor
 
         plan, options = self.plan, self.options
@@ -350,10 +352,8 @@ class GraphRun:
         self.watching_since = time.monotonic()
         self.executor = EventsExecutor()
         self.executor.add_node(self.node.node)
-        self.launch([name for name in self.processes if name == BAG_RECORDER])
         self.watch.review(running=False, force=True)  # before anything can interact
-        self.wait_for(self.census_window, "watching the domain for another graph")
-        self.launch(plan.nodes)
+        self.launch([name for name in self.processes if name == BAG_RECORDER] + plan.nodes)
 
     def census_window(self) -> list[str]:
         window = CENSUS_WINDOW - (time.monotonic() - self.watching_since)
@@ -371,6 +371,7 @@ class GraphRun:
     def bring_up(self) -> None:
         """Wait once for the whole graph, take its publishers as the run's, open the run."""
         self.wait_for(self.not_ready, "waiting for the graph to come up")
+        self.wait_for(self.census_window, "watching the domain for another graph")
         self.wait_for(self.not_resent, "waiting for the plant's first sample to reach the recorders")
         self.watch.adopt()
         self.graph_up = time.monotonic() - self.started
@@ -603,7 +604,8 @@ class GraphRun:
         report = plant_counters(self.processes[PLANT]) or {}
         rate = report.get("steps_per_second")
         return RunRecord(self.scenario, self.duration, None, None, math.nan,
-                         math.nan if rate is None else rate, None, self.out, self.graph_up, report)
+                         math.nan if rate is None else rate, None, self.out, self.graph_up, report,
+                         self.first_command())
 
     def results(self, write: bool) -> RunRecord:
         """Rows, metrics and figures of a complete run; written to DIR unless write=False."""
@@ -643,7 +645,7 @@ class GraphRun:
             if latency is not None:
                 (self.out / "latency.json").write_text(json.dumps(latency, indent=2) + "\n")
         return RunRecord(self.scenario, self.duration, rows, metrics, wall, steps_per_second, latency,
-                         self.out, self.graph_up, plant_report)
+                         self.out, self.graph_up, plant_report, graph["first_command"])
 
     def first_command(self) -> float | None:
         """Wall s from bringup's start to the plant's first command (its `started` event)."""
@@ -822,8 +824,9 @@ def _print_summary(record: RunRecord, options: RunOptions, out: Path) -> None:
     written = ["trajectory.csv", "metrics.json", "graph.json"] + (
         ["latency.json"] if record.latency is not None else []) + (["run.mcap"] if options.bag else [])
     print("\n".join(summary[:-1]))  # simulate's lines, but for what bringup writes
+    first = "" if record.first_command is None else f", first command after {record.first_command:.1f} s"
     print(f"  graph                {options.mode}, {record.steps_per_second:.0f} steps/s, "
-          f"up after {record.graph_up:.1f} s")
+          f"up after {record.graph_up:.1f} s{first}")
     if record.latency is not None:
         print(format_latency(record.latency))
     print(f"  wrote {', '.join(str(out / name) for name in written)}")

@@ -13,11 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from pathlib import Path
+from collections.abc import Callable, Sequence
 
 from afsmc_common import contract
 from afsmc_common.codec import joint_state
@@ -39,20 +36,6 @@ from .run_rows import Recording, RunStreams
 UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
 #: wall time [s] between two reviews of the graph (GraphWatch) while bringup waits or runs
 CENSUS_PERIOD = 0.25
-#: bringup's own DDS participant (Fast DDS, the default rmw) announces itself every 0.1 s for
-#: its first 4 s instead of Fast DDS's 5 times, then every 3 s: created before every process of
-#: the run, it otherwise heard of their nodes only at its next periodic announcement (the graph
-#: was up 3.8 s after the start instead of 1 s). The nodes keep Fast DDS's defaults.
-PARTICIPANT_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <participant profile_name="bringup" is_default_profile="true">
-    <rtps><builtin><discovery_config>
-      <initialAnnouncements><count>40</count><period><nanosec>100000000</nanosec></period></initialAnnouncements>
-    </discovery_config></builtin></rtps>
-  </participant>
-</profiles>
-"""
-PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
 
 class GraphRecorder:
@@ -357,23 +340,6 @@ class GraphWatch:
                                for k, n in sorted(recording.malformed.items()))
             lines.append(f"ignored {sum(recording.malformed.values())} malformed messages ({counts})")
         return lines
-
-
-@contextmanager
-def announcing_participant(path: Path) -> Iterator[None]:
-    """While inside, a participant this process creates (its first node) takes PARTICIPANT_PROFILE,
-    written to `path`; not when the user chose a profiles file or another rmw. Processes
-    started later do not inherit it."""
-    if os.environ.get(PROFILES_VARIABLE) or os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") \
-            != "rmw_fastrtps_cpp":
-        yield
-        return
-    path.write_text(PARTICIPANT_PROFILE)
-    os.environ[PROFILES_VARIABLE] = str(path)
-    try:
-        yield
-    finally:
-        del os.environ[PROFILES_VARIABLE]
 
 
 def spin_for(executor, seconds: float) -> None:
