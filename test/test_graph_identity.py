@@ -371,13 +371,16 @@ def test_foreign_samples_stay_out_of_the_rows_of_a_lockstep_run(ros_env, tmp_pat
                 if 0 <= stamp <= duration * 1e9:
                     states.publish(layout.encode(stamp, (9.0, 9.0, 9.0, 0.5, 9.0, 9.0), ()))
                     sent += 1
-            if not short_sent:
+            # once every subscriber on the graph (the recorder's too) matched the harness: a
+            # participant that was there before the run's may be discovered up to 3 s later
+            matched = measurements.get_subscription_count()
+            if not short_sent and matched >= max(3, probe.node.count_subscribers("/pendulum/joint_states")):
                 measurements.publish(b"\x00\x01\x00\x00")
                 short_sent = True
         code = run.wait()
         assert_no_process_left(run)
     assert code == 0, run.stderr[-3000:]
-    assert sent >= 4, "the harness published during the run"
+    assert sent >= 4 and short_sent, "the harness published during the run"
     _equals_simulate(run.out, duration)
     graph = json.loads((run.out / "graph.json").read_text())
     publishers = {(p["node"], p["topic"]) for p in graph["foreign"]["publishers"]}
