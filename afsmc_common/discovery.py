@@ -30,7 +30,7 @@ from pathlib import Path
 #: the environment variable Fast DDS reads its default profiles file from
 PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: period [s] of a participant's announcements after its first ones (Fast DDS's default: 3 s)
-ANNOUNCEMENT_PERIOD = 0.5
+ANNOUNCEMENT_PERIOD = 0.25
 #: the rmw this profile is for (RMW_IMPLEMENTATION unset means it too)
 FAST_DDS = "rmw_fastrtps_cpp"
 

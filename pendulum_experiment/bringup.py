@@ -173,7 +173,7 @@ DRAIN_TIME = 0.2
 #: (afsmc_common.discovery), so one that was there first is seen within that period. With Fast
 #: DDS's 3 s period a plant and a reference started by hand were seen only after a 3 s window
 #: in 4 of 18 tries once the run's nodes started with it.
-CENSUS_WINDOW = 3 * ANNOUNCEMENT_PERIOD
+CENSUS_WINDOW = 4 * ANNOUNCEMENT_PERIOD
 
 
 def check_stop(stop: StopRequest, what: str) -> None:
