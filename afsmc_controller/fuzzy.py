@@ -41,15 +41,19 @@ class FuzzyPartition:
     def __init__(self, centres: Sequence[float]) -> None:
         self.centres = validate_centres(centres)
         self.size = len(self.centres)
+        self._last_pair = self.size - 2
         self._centres_array = np.array(self.centres)
         self._widths_array = np.diff(self._centres_array)
 
     def bracket(self, s: float) -> tuple[int, float]:
         """Return (r, w): rules r and r + 1 fire with strengths 1 - w and w at s (0 <= w <= 1)."""
         c = self.centres
-        r = min(max(bisect_right(c, s) - 1, 0), self.size - 2)
-        w = (s - c[r]) / (c[r + 1] - c[r])
-        return r, min(max(w, 0.0), 1.0)
+        r = bisect_right(c, s) - 1  # then clipped to 0 <= r <= N - 2, as min(max(r, 0), N - 2)
+        if r < 0:
+            r = 0
+        elif r > self._last_pair:
+            r = self._last_pair
+        return r, clip_scalar((s - c[r]) / (c[r + 1] - c[r]), 0.0, 1.0)
 
     def memberships(self, s: float) -> list[float]:
         """Return Psi(s), the N normalised firing strengths at s [rad/s]; they sum to 1."""
@@ -94,5 +98,9 @@ def adaptation_step(left: Any, right: Any, w: Any, increment: Any, bound: float,
 
 
 def clip_scalar(x: float, low: float, high: float) -> float:
-    """min(max(x, low), high): the projection of the scalar path."""
-    return min(max(x, low), high)
+    """min(max(x, low), high): the projection of the scalar path, written as the two
+    comparisons the builtins make (the same result for every float, NaN and signed zeros
+    included, without their generic argument handling: the law calls it several times a step)."""
+    if low > x:  # max(x, low)
+        x = low
+    return high if high < x else x  # min(x, high)

@@ -49,11 +49,11 @@ import numpy as np
 from afsmc_common.parameters import check_bounds, parameter
 from pendulum_sim.model import (
     ARRAY_MATH,
-    SCALAR_MATH,
     MathBackend,
     ModelCoefficients,
     PendulumParameters,
     drift,
+    drift_function,
 )
 
 from .estimation import VelocityObserver
@@ -212,6 +212,8 @@ class AfsmcController:
         self.nominal = nominal or PendulumParameters()
         self._coefficients = self.nominal.coefficients()
         self.h_hat = self._coefficients.input_gain
+        #: f_hat(phi, phi_dot, t) of the nominal model (model.drift_function, made once)
+        self._nominal_drift = drift_function(self._coefficients)
         self.configure(config or AfsmcConfig())
         self.reset()
 
@@ -278,7 +280,7 @@ class AfsmcController:
             p_hat = tsk_output(P_hat[r], P_hat[r + 1], w)
         else:
             p_hat = 0.0
-        f_hat = drift(phi, phi_dot, t, self._coefficients, SCALAR_MATH)
+        f_hat = self._nominal_drift(phi, phi_dot, t)
         u_hat = equivalent_control(f_hat, p_hat, phi_ddot_d, error_rate, config.surface_slope, self.h_hat)
         gain = switching_gain(p_hat, u_hat, config, self.h_hat)
         u = u_hat - gain * saturation(s / config.boundary_layer)
@@ -307,8 +309,8 @@ def limit_output(delta_l: float, previous: float, config: AfsmcConfig) -> float:
     """Return delta_l [m] clipped to the rate limit around `previous` and to the range limit."""
     if config.output_rate_limit > 0.0:
         step = config.output_rate_limit * config.control_period
-        delta_l = min(max(delta_l, previous - step), previous + step)
-    return min(max(delta_l, -config.output_limit), config.output_limit)
+        delta_l = clip_scalar(delta_l, previous - step, previous + step)
+    return clip_scalar(delta_l, -config.output_limit, config.output_limit)
 
 
 class BatchAfsmcController:

@@ -7,8 +7,8 @@ time, so long runs do not drift.
 
 One body serves both paths: `integrate_scalar` (plain floats, one trajectory) and
 `integrate_batch` (numpy arrays of shape (N,), N trajectories with their own parameters), which
-is what makes them agree to rounding: `rk4_step` with the acceleration of
-`model.drift_function` as its stages.
+is what makes them agree to rounding: `rk4_steps`, the stages of `rk4_step`, with the
+acceleration of `model.drift_function`.
 """
 
 from __future__ import annotations
@@ -46,13 +46,36 @@ def rk4_step(phi: Any, phi_dot: Any, t: Any, dt: float,
             phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v), x2, x3, x4)
 
 
+def rk4_steps(phi: Any, phi_dot: Any, t0: Any, dt: float, substeps: int,
+              acceleration: Callable[[Any, Any, Any], Any]) -> tuple[Any, Any]:
+    """Advance (phi, phi_dot) from t0 by `substeps` RK4 steps of dt [s] of phi_ddot =
+    acceleration(phi, phi_dot, t); step i starts at t0 + i dt.
+
+    The stages of `rk4_step`, operation for operation (so the same floats), in one loop: the
+    acceleration is called four times per step and nothing else is (no call and no tuple of
+    stage positions per step: the tangent map needs those, the plant does not)."""
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    for i in range(substeps):
+        t = t0 + i * dt
+        tm = t + half
+        k1v = acceleration(phi, phi_dot, t)
+        k2x = phi_dot + half * k1v
+        k2v = acceleration(phi + half * phi_dot, k2x, tm)
+        k3x = phi_dot + half * k2v
+        k3v = acceleration(phi + half * k2x, k3x, tm)
+        k4x = phi_dot + dt * k3v
+        k4v = acceleration(phi + dt * k3x, k4x, t + dt)
+        phi, phi_dot = (phi + sixth * (phi_dot + 2.0 * k2x + 2.0 * k3x + k4x),
+                        phi_dot + sixth * (k1v + 2.0 * k2v + 2.0 * k3v + k4v))
+    return phi, phi_dot
+
+
 def _make_rk4(xp: MathBackend) -> Integrator:
     def integrate(phi, phi_dot, t0, dt, substeps, u, c, p_terms):
         """Advance (phi, phi_dot) from t0 by `substeps` RK4 steps of dt [s] with u [m] held."""
-        acceleration = drift_function(c, xp, c.input_gain * u, p_terms)
-        for i in range(substeps):
-            phi, phi_dot, _, _, _ = rk4_step(phi, phi_dot, t0 + i * dt, dt, acceleration)
-        return phi, phi_dot
+        return rk4_steps(phi, phi_dot, t0, dt, substeps,
+                         drift_function(c, xp, c.input_gain * u, p_terms))
 
     return integrate
 

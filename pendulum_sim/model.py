@@ -164,22 +164,40 @@ def drift_function(c: ModelCoefficients, xp: MathBackend = SCALAR_MATH, input_te
     f = h (sqrt(a^2 + b^2 - 2ab cos wt) - (a - b)) - (zeta/I) phi_dot - (kd^2/2I) phi
         - (mu/I) sgn(phi_dot) - (mgD/2I) sin(phi)
 
-    The one place Eq. (1) is written: the integrator's RK4 stages, the UPO section's tangent
-    integration, the controller's nominal model and `drift` call it. A closure over the
-    unpacked coefficients, since the RK4 loops call it four times per step (as the
-    acceleration of `integrator.rk4_step`, whose argument order it has).
+    The integrator's RK4 stages, the UPO section's tangent integration, the controller's
+    nominal model and `drift` call it; it is `drift_with_held_input(c, xp, disturbance)` for
+    this input term, where Eq. (1) is written.
+    """
+    return drift_with_held_input(c, xp, disturbance)(input_term)
+
+
+def drift_with_held_input(c: ModelCoefficients, xp: MathBackend = SCALAR_MATH,
+                          disturbance: tuple[Any, Any, Any, Any] = NO_DISTURBANCE
+                          ) -> Callable[[Any], Callable[[Any, Any, Any], Any]]:
+    """Return `with_input(input_term)`, which returns `drift_function(c, xp, input_term,
+    disturbance)`: the coefficients, the math backend and p(t) are bound once, the held input
+    term h u [rad/s^2] at each call (a plant makes one acceleration per control period, for the
+    input held over it).
+
+    The one place Eq. (1) is written. A closure over the unpacked coefficients, since the RK4
+    loops call it four times per step (as the acceleration of `integrator.rk4_step`, whose
+    argument order it has).
     """
     h, damping, stiffness, friction, gravity, a2_plus_b2, two_ab, a_minus_b, omega = c
     sin, cos, sqrt, sign = xp
     bias, amplitude, frequency, phase = disturbance
-    held = input_term + bias
 
-    def f(phi: Any, phi_dot: Any, t: Any) -> Any:
-        return (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
-                - damping * phi_dot - stiffness * phi - friction * sign(phi_dot) - gravity * sin(phi)
-                + held + amplitude * sin(frequency * t + phase))
+    def with_input(input_term: Any) -> Callable[[Any, Any, Any], Any]:
+        held = input_term + bias
 
-    return f
+        def f(phi: Any, phi_dot: Any, t: Any) -> Any:
+            return (h * (sqrt(a2_plus_b2 - two_ab * cos(omega * t)) - a_minus_b)
+                    - damping * phi_dot - stiffness * phi - friction * sign(phi_dot) - gravity * sin(phi)
+                    + held + amplitude * sin(frequency * t + phase))
+
+        return f
+
+    return with_input
 
 
 def drift(phi: Any, phi_dot: Any, t: Any, c: ModelCoefficients,

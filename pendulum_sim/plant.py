@@ -17,8 +17,8 @@ from afsmc_common.parameters import parameter
 from afsmc_common.stamps import LATEST_STAMP_NS, time_from_nanoseconds, whole_nanoseconds
 
 from .instruments import Actuator, ActuatorConfig, BatchActuator, Measurement, Sensor, SensorConfig
-from .integrator import integrate_batch, integrate_scalar
-from .model import Disturbance, ModelCoefficients, PendulumParameters
+from .integrator import integrate_batch, rk4_steps
+from .model import SCALAR_MATH, Disturbance, ModelCoefficients, PendulumParameters, drift_with_held_input
 
 
 def _check_finite(name: str, value: float) -> float:
@@ -123,7 +123,13 @@ class PendulumPlant:
         self.config = config or PlantConfig()
         self._coefficients = self.config.parameters.coefficients()
         self._disturbance = self.config.disturbance.terms()
+        #: input term h u [rad/s^2] -> the acceleration of Eq. (1) over one control period
+        self._drift_with_input = drift_with_held_input(self._coefficients, SCALAR_MATH,
+                                                       self._disturbance)
+        self._input_gain = self._coefficients.input_gain
         self._integration_step = self.config.timing.integration_step
+        self._substeps = self.config.timing.substeps
+        self._time_of = self.config.timing.time
         self.sensor = Sensor(self.config.sensor)
         self.actuator = Actuator(self.config.actuator, self.config.timing.control_period)
         self.reset()
@@ -157,13 +163,13 @@ class PendulumPlant:
     def update(self) -> tuple[float, float, float]:
         """Move the actuator towards the held command, integrate one control period with its
         position held, and return the new true state."""
-        timing = self.config.timing
         self.applied = self.actuator.advance(self.delta_l)
-        self.phi, self.phi_dot = integrate_scalar(
-            self.phi, self.phi_dot, timing.time(self.step_index), self._integration_step,
-            timing.substeps, -self.applied, self._coefficients, self._disturbance)
-        self.step_index += 1
-        return self.state
+        step = self.step_index
+        self.phi, self.phi_dot = rk4_steps(  # integrate_scalar with the constants bound once
+            self.phi, self.phi_dot, self._time_of(step), self._integration_step, self._substeps,
+            self._drift_with_input(self._input_gain * -self.applied))
+        self.step_index = step = step + 1
+        return self._time_of(step), self.phi, self.phi_dot
 
 
 class BatchPendulumPlant:

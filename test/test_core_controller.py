@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import math
+import struct
+from bisect import bisect_right
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from afsmc_controller.fuzzy import FuzzyPartition
+from afsmc_controller.fuzzy import FuzzyPartition, clip_scalar
 from afsmc_controller.law import AfsmcConfig, AfsmcController, BatchAfsmcController, sliding_surface
 from pendulum_sim.model import Disturbance, PendulumParameters
 from pendulum_sim.plant import BatchPendulumPlant, PendulumPlant, PlantConfig
@@ -26,6 +28,30 @@ def test_memberships_are_a_partition_of_unity_for_any_s(s):
     assert sum(psi) == pytest.approx(1.0, abs=1e-12)
     assert sum(value > 0.0 for value in psi) <= 2  # neighbouring sets only
 
+
+
+_SPECIAL = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1.0, -1.0, 2.5, -2.5, 1e-300, -1e300]
+
+
+@given(st.floats(allow_nan=True), st.sampled_from(_SPECIAL + [0.5]), st.sampled_from(_SPECIAL + [3.0]))
+def test_scalar_projection_is_min_of_max_bit_for_bit(x, low, high):
+    """clip_scalar gives min(max(x, low), high) for every float, NaN and signed zeros included,
+    so that the law's projections and limits give the values (and bags) they gave before."""
+    for value in (x, *_SPECIAL):
+        expected = min(max(value, low), high)
+        assert struct.pack("<d", clip_scalar(value, low, high)) == struct.pack("<d", expected)
+
+
+@given(st.floats(allow_nan=True))
+def test_bracket_is_the_clipped_bisection(s):
+    """FuzzyPartition.bracket is r = min(max(bisect_right(c, s) - 1, 0), N - 2) and the clipped
+    weight of s between c_r and c_r+1, bit for bit, inside the centres and beyond them."""
+    partition = FuzzyPartition(CENTRES)
+    for value in (s, *_SPECIAL, *CENTRES):
+        r = min(max(bisect_right(CENTRES, value) - 1, 0), len(CENTRES) - 2)
+        w = min(max((value - CENTRES[r]) / (CENTRES[r + 1] - CENTRES[r]), 0.0), 1.0)
+        got_r, got_w = partition.bracket(value)
+        assert got_r == r and struct.pack("<d", got_w) == struct.pack("<d", w)
 
 def test_memberships_shape_triangles_inside_trapezoids_at_the_shoulders():
     partition = FuzzyPartition(CENTRES)

@@ -7,13 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from pendulum_sim.integrator import integrate_batch, integrate_scalar
+from pendulum_sim.integrator import integrate_batch, integrate_scalar, rk4_step
 from pendulum_sim.model import (
     ARRAY_MATH,
+    SCALAR_MATH,
     Disturbance,
     ModelCoefficients,
     PendulumParameters,
     drift,
+    drift_function,
     sgn,
 )
 from pendulum_sim.plant import BatchPendulumPlant, PendulumPlant, PlantConfig, Timing
@@ -207,6 +209,45 @@ def test_scalar_integrator_gives_the_written_out_rk4_bit_for_bit():
         written_out = _written_out_rk4(phi, phi_dot, t0, 1e-4, 10, u, c, terms)
         assert np.array(shared).tobytes() == np.array(written_out).tobytes()
 
+
+
+def test_rk4_loop_and_plant_give_the_floats_of_rk4_step_bit_for_bit():
+    """integrate_scalar, integrate_batch (rk4_steps) and PendulumPlant.update (rk4_steps over
+    drift_with_held_input) give the floats of rk4_step iterated over drift_function, the stage
+    function the UPO section's tangent map uses: one arithmetic on every path."""
+    rng = np.random.default_rng(5)
+    parameters = PendulumParameters.from_mapping(scale={"zeta": 1.3, "mu": 1.3, "m": 1.02})
+    c = parameters.coefficients()
+    terms = (2.0, 0.5, 0.5, 0.1)
+    states = [(0.0, 0.0, 0.0, 0.0), (0.1, -0.0, 1.0, 0.01),
+              *rng.normal(scale=(3.0, 15.0, 50.0, 0.02), size=(100, 4)).tolist()]
+    dt, substeps = 1e-4, 10
+    for phi, phi_dot, t0, u in states:
+        t0 = abs(t0)
+        acceleration = drift_function(c, SCALAR_MATH, c.input_gain * u, terms)
+        x, v = phi, phi_dot
+        for i in range(substeps):
+            x, v, _, _, _ = rk4_step(x, v, t0 + i * dt, dt, acceleration)
+        assert np.array(integrate_scalar(phi, phi_dot, t0, dt, substeps, u, c, terms)).tobytes() \
+            == np.array((x, v)).tobytes()
+    phi, phi_dot, t0, u = (np.array(column) for column in zip(*states))
+    acceleration = drift_function(c, ARRAY_MATH, c.input_gain * u, terms)
+    x, v = phi, phi_dot
+    for i in range(substeps):
+        x, v, _, _, _ = rk4_step(x, v, 2.5 + i * dt, dt, acceleration)
+    batch = integrate_batch(phi, phi_dot, 2.5, dt, substeps, u, c, terms)
+    assert batch[0].tobytes() == x.tobytes() and batch[1].tobytes() == v.tobytes()
+
+    plant = PendulumPlant(PlantConfig(parameters, Disturbance(*terms), (0.3, -1.0)))
+    phi, phi_dot = 0.3, -1.0
+    for step, delta_l in enumerate(rng.normal(scale=0.02, size=50)):
+        plant.set_command(float(delta_l))
+        t, plant_phi, plant_phi_dot = plant.update()
+        phi, phi_dot = integrate_scalar(phi, phi_dot, plant.config.timing.time(step),
+                                        plant.config.timing.integration_step, substeps,
+                                        -float(delta_l), c, terms)
+        assert (t, plant_phi, plant_phi_dot) == plant.state
+        assert np.array((plant_phi, plant_phi_dot)).tobytes() == np.array((phi, phi_dot)).tobytes()
 
 # --- parameters declared once --------------------------------------------------------------------
 
