@@ -293,8 +293,10 @@ class AfsmcController:
             P_hat[r], P_hat[r + 1] = adaptation_step(P_hat[r], P_hat[r + 1], w, increment,
                                                      config.projection_bound, clip_scalar)
         self.last_command = delta_l
-        return ControlOutput(t, delta_l, u, u_hat, gain, s, error, error_rate, f_hat, p_hat,
-                             tuple(P_hat), -u, phi_dot, limited, True)
+        # the NamedTuple made by tuple.__new__ from all its fields in order, without its
+        # Python-level __new__ (a third of a microsecond per control period)
+        return tuple.__new__(ControlOutput, (t, delta_l, u, u_hat, gain, s, error, error_rate, f_hat,
+                                             p_hat, tuple(P_hat), -u, phi_dot, limited, True))
 
 
 def _all_finite(*values: Any) -> bool:

@@ -13,7 +13,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -85,7 +87,7 @@ class _Trace:
 
     def flush(self) -> None:
         if self.rows:
-            self._blocks.append((np.array(self.rows, dtype=float), _signals(self.outputs),
+            self._blocks.append((_float_rows(self.rows), _signals(self.outputs),
                                  np.array(self.given, dtype=float) if self.given else None))
             self.rows.clear()
             self.outputs.clear()
@@ -131,12 +133,13 @@ def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Tra
     rows, outputs = trace.rows, trace.outputs
     for k in range(steps + 1):
         t = time_of(k)  # plant.time: the plant is at step k
-        ref = sample(t)
+        phi_d, phi_dot_d, phi_ddot_d = sample(t)
         phi, phi_dot = plant.phi, plant.phi_dot
-        out = law(t, phi, phi_dot, *ref)
-        set_command(out.delta_l)
+        out = law(t, phi, phi_dot, phi_d, phi_dot_d, phi_ddot_d)
+        delta_l = out.delta_l
+        set_command(delta_l)
         outputs.append(out)
-        rows.append((t, phi, phi_dot, *ref, out.delta_l, out.s, out.p_hat))
+        rows.append((t, phi, phi_dot, phi_d, phi_dot_d, phi_ddot_d, delta_l, out.s, out.p_hat))
         update()
         if len(rows) == _TRACE_BLOCK:
             trace.flush()
@@ -179,13 +182,21 @@ def _instrumented_run(scenario: Scenario, plant: PendulumPlant, steps: int, trac
 _SIGNALS = ("error", "error_rate", "gain", "u_hat", "u", "f_hat", "delta_l_raw")
 
 
+def _float_rows(rows: Sequence[Sequence[float]]) -> np.ndarray:
+    """np.array(rows, dtype=float) of rows of equal length, read value by value (np.fromiter:
+    no search for the nested sequences' shape)."""
+    count = len(rows)
+    return np.fromiter(chain.from_iterable(rows), float, count * len(rows[0])).reshape(count, -1)
+
+
 def _signals(outputs: list) -> dict[str, np.ndarray] | None:
     if not outputs:
         return None
     fields = type(outputs[0])._fields
     columns = dict(zip(fields, zip(*outputs)))
-    signals = {name: np.array(columns[name], dtype=float) for name in _SIGNALS if name in columns}
-    signals["P_hat"] = np.array(columns["adaptive_vector"], dtype=float)
+    count = len(outputs)
+    signals = {name: np.fromiter(columns[name], float, count) for name in _SIGNALS if name in columns}
+    signals["P_hat"] = _float_rows(columns["adaptive_vector"])
     return signals
 
 

@@ -80,10 +80,12 @@ class GenericOrbit:
     def sample(self, t: float) -> ReferenceSample:
         """Return A sin(wt), A w cos(wt), -A w^2 sin(wt) with w = 2 pi f."""
         w = self._angular
+        amplitude = self.amplitude
         sin_wt = math.sin(w * t)
-        return ReferenceSample(self.amplitude * sin_wt,
-                               self.amplitude * w * math.cos(w * t),
-                               -self.amplitude * w * w * sin_wt)
+        # the NamedTuple made by tuple.__new__, without its Python-level __new__ (a loop samples
+        # the reference once per control period)
+        return tuple.__new__(ReferenceSample, (amplitude * sin_wt, amplitude * w * math.cos(w * t),
+                                               -amplitude * w * w * sin_wt))
 
     def __repr__(self) -> str:
         return f"GenericOrbit(amplitude={self.amplitude}, frequency={self.frequency})"
