@@ -131,8 +131,8 @@ def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Tra
     controller = AfsmcController(scenario.controller, scenario.nominal)
     law, set_command, update = controller.step, plant.set_command, plant.update
     rows, outputs = trace.rows, trace.outputs
-    for k in range(steps + 1):
-        t = time_of(k)  # plant.time: the plant is at step k
+    t = time_of(0)
+    for _ in range(steps + 1):  # the plant is at step k, at t = time_of(k)
         phi_d, phi_dot_d, phi_ddot_d = sample(t)
         phi, phi_dot = plant.phi, plant.phi_dot
         out = law(t, phi, phi_dot, phi_d, phi_dot_d, phi_ddot_d)
@@ -140,7 +140,7 @@ def _ideal_run(scenario: Scenario, plant: PendulumPlant, steps: int, trace: _Tra
         set_command(delta_l)
         outputs.append(out)
         rows.append((t, phi, phi_dot, phi_d, phi_dot_d, phi_ddot_d, delta_l, out.s, out.p_hat))
-        update()
+        t = update()[0]  # time_of(k + 1)
         if len(rows) == _TRACE_BLOCK:
             trace.flush()
 

@@ -71,8 +71,8 @@ class Timing:
         return self.t0_ns + step * self.period_ns
 
     def time(self, step: int) -> float:
-        """Return the time of sample `step` [s] (see `time_from_nanoseconds`)."""
-        return time_from_nanoseconds(self.stamp_ns(step))
+        """Return the time of sample `step` [s], time_from_nanoseconds(stamp_ns(step))."""
+        return time_from_nanoseconds(self.t0_ns + step * self.period_ns)
 
     def steps_for(self, duration: float) -> int:
         """Return the number of control periods in `duration` seconds (rounded to the nearest)."""
