@@ -5,8 +5,10 @@
 1. `simulate --scenario generic_orbit` (the command, with its trajectory.csv, metrics.json and
    run.mcap) in milliseconds of wall time per simulated second: the marginal cost, (long run -
    short run) / (long - short) seconds, so that start-up and imports cancel out; medians of
-   `repeats` runs of each, interleaved. Beside it the same split in one process: the closed loop
-   (`closed_loop.simulate`), trajectory.csv (`write_trajectory`) and the bag (`write_offline_run`).
+   `repeats` runs of each, interleaved, and the spread of each length's runs (a fresh process per
+   run is what a loaded machine disturbs most). Beside it the same split in one process: the
+   closed loop (`closed_loop.simulate`), trajectory.csv (`write_trajectory`) and the bag
+   (`write_offline_run`).
 2. The same closed loop as a plain C loop (Eq. (1) by RK4 with 10 substeps, the AFSMC law with
    its fuzzy term at 1 kHz, the generic orbit: the arithmetic of bench/core.py's bare loop),
    compiled here with gcc -O2, and the ratio C / simulate (1 would be the machine's floor).
@@ -215,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{args.short:g} s run), medians of {args.repeats} interleaved repeats")
         print(f"  simulate command (csv, json, bag) {command:9.2f} ms/s   (target <= 40)")
         print(f"    its CPU time (user + system)    {command_cpu:9.2f} ms/s")
+        for length, duration in (("short", args.short), ("long", args.long)):  # the spread: noise
+            walls = [1e3 * wall for wall in runs[f"simulate {length}"]]
+            print(f"    its {duration:g} s runs, wall min / max {min(walls):7.0f} / {max(walls):.0f} ms")
         print(f"    closed loop (in process)        {loop:9.2f} ms/s")
         print(f"    trajectory.csv                  {csv:9.2f} ms/s")
         print(f"    bag write_offline_run           {bag:9.2f} ms/s")
