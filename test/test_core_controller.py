@@ -12,8 +12,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from afsmc_controller.fuzzy import FuzzyPartition, clip_scalar
-from afsmc_controller.law import AfsmcConfig, AfsmcController, BatchAfsmcController, sliding_surface
-from pendulum_sim.model import Disturbance, PendulumParameters
+from afsmc_controller.law import (
+    AfsmcConfig,
+    AfsmcController,
+    BatchAfsmcController,
+    ControlOutput,
+    sliding_surface,
+)
+from pendulum_sim.model import Disturbance, PendulumParameters, drift
 from pendulum_sim.plant import BatchPendulumPlant, PendulumPlant, PlantConfig
 from upo_planner.reference import GenericOrbit
 
@@ -155,6 +161,10 @@ def test_law_matches_equations_3_and_4():
     # adaptation: dP/dt = gamma s Psi(s), one explicit step of one control period
     psi = controller.partition.memberships(s)
     assert out.adaptive_vector == pytest.approx([1.0 * s * 1e-3 * w for w in psi])
+    # every field filled (the output is built from all of them in order), the nominal drift is f
+    assert type(out) is ControlOutput and out == ControlOutput(*out)
+    assert out.f_hat == drift(phi, phi_dot, t, PendulumParameters().coefficients())
+    assert (out.phi_dot, out.limited, out.accepted) == (phi_dot, False, True)
 
 
 def test_projection_bounds_the_adaptive_vector():

@@ -130,3 +130,18 @@ def test_orbit_switching_scenario_goes_generic_p1_p2():
     assert kinds == ["GenericOrbit", "UpoReference", "UpoReference"]
     assert [r.orbit.id for r in scenario.reference.references[1:]] == ["P1a", "P2a"]
     assert math.isfinite(scenario.reference.sample(11.0).phi_ddot)
+
+
+def test_generic_orbit_is_the_closed_form_sample():
+    """GenericOrbit.sample(t) is the ReferenceSample (A sin wt, A w cos wt, -A w^2 sin wt) of the
+    paper's generic orbit, w = 2 pi f, and its second derivative is that of the first."""
+    from afsmc_common.reference_window import ReferenceSample
+    orbit = GenericOrbit(2.3, 1.0)
+    w = 2.0 * math.pi
+    for t in (0.0, 0.125, 0.3, 7.77):
+        sample = orbit.sample(t)
+        assert type(sample) is ReferenceSample and len(sample) == 3
+        assert sample == (2.3 * math.sin(w * t), 2.3 * w * math.cos(w * t), -2.3 * w * w * math.sin(w * t))
+        h = 1e-5
+        assert sample.phi_ddot == pytest.approx(
+            (orbit.sample(t + h).phi_dot - orbit.sample(t - h).phi_dot) / (2 * h), rel=1e-6, abs=1e-6)
