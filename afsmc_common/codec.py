@@ -44,7 +44,6 @@ stamps and values put in place column by column, each row the bytes of the one-m
 
 from __future__ import annotations
 
-import math
 import struct
 from collections.abc import Sequence
 from functools import lru_cache
@@ -530,40 +529,70 @@ def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> Re
         raise WindowError(f"truncated window: {error}") from None
     except UnicodeDecodeError as error:
         raise WindowError(f"a name is not UTF-8: {error}") from None
-    offsets, phi, phi_dot, phi_ddot = columns
-    times = tuple(start_ns + offset for offset in offsets)
-    if any(b <= a for a, b in zip(times, times[1:])):
+    offsets, values = columns
+    times = offsets + start_ns
+    if not (np.diff(times) > 0).all():
         raise WindowError("window times must increase strictly")
-    if not all(math.isfinite(v) for column in (phi, phi_dot, phi_ddot) for v in column):
+    if not np.isfinite(values).all():
         raise WindowError("window values must be finite", "nonfinite")
-    return ReferenceWindow(start_ns, names, times, tuple(phi), tuple(phi_dot), tuple(phi_ddot))
+    phi, phi_dot, phi_ddot = (tuple(column) for column in values.tolist())
+    return ReferenceWindow(start_ns, names, tuple(times.tolist()), phi, phi_dot, phi_ddot)
 
 
 @lru_cache(maxsize=16)
-def _window_points_layout(start: int, count: int) -> tuple[struct.Struct, int]:
-    """The format of `count` one-joint window points from body offset `start`, and the body
+def _window_point_fields(start: int, count: int) -> tuple[np.ndarray, int, int]:
+    """Message offsets of the 9 fields of `count` one-joint window points from body offset
+    `start` (count, 9): position count, phi, velocity count, phi_dot, acceleration count,
+    phi_ddot, effort count, time_from_start sec and nanosec; the stride [bytes] of the points
+    from the second on (their layout repeats: CDR aligns to at most 8 bytes), and the body
     offset after them."""
     layout = _Layout(start)
-    _points(layout, count, _WINDOW_DIMS)
-    return layout.body_struct(), layout.offset
+    fields = np.empty((count, 9), dtype=np.int64)
+    for j in range(count):
+        for k, size in enumerate(_WINDOW_DIMS):
+            layout.align(4)
+            fields[j, 2 * k] = layout.offset
+            value = layout.float64_sequence(size)
+            if size:
+                fields[j, 2 * k + 1] = value
+        layout.align(4)
+        fields[j, 7], fields[j, 8] = layout.offset, layout.offset + 4
+        layout.time()
+    stride = int(fields[2, 0] - fields[1, 0]) if count > 2 else 0
+    if count > 2 and not (np.diff(fields[1:], axis=0) == stride).all():
+        raise AssertionError("window points from the second on repeat their layout")
+    return fields + 4, stride, layout.offset
 
 
-def _fast_points(reader: _Reader, count: int) -> tuple | None:
-    """Unpack `count` one-joint points in one call when the bytes have that layout."""
-    unpacker, end = _window_points_layout(reader.offset - 4, count)
+#: the numpy type of each point field (see _window_point_fields)
+_POINT_FIELD_TYPES = ("<u4", "<f8", "<u4", "<f8", "<u4", "<f8", "<u4", "<i4", "<u4")
+
+
+def _fast_points(reader: _Reader, count: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Read `count` one-joint points at once (numpy views of the bytes) when they have that
+    layout: (time_from_start [ns] (count,), the values (3, count): phi, phi_dot, phi_ddot)."""
+    fields, stride, end = _window_point_fields(reader.offset - 4, count)
     if 4 + end > len(reader.data):
         return None
-    values = unpacker.unpack_from(reader.data, reader.offset)
-    lengths = values[0::9], values[2::9], values[4::9], values[6::9]
-    if any(n != 1 for n in lengths[0]) or any(n != 1 for n in lengths[1]) \
-            or any(n != 1 for n in lengths[2]) or any(n != 0 for n in lengths[3]):
+    data = reader.data
+    columns = []
+    for k, kind in enumerate(_POINT_FIELD_TYPES):
+        first = np.frombuffer(data, dtype=kind, count=1, offset=int(fields[0, k]))
+        rest = np.ndarray((count - 1,), dtype=kind, buffer=data, offset=int(fields[1, k]),
+                          strides=(stride,)) if count > 2 else np.frombuffer(
+                              data, dtype=kind, count=1, offset=int(fields[1, k]))
+        columns.append(np.concatenate((first, rest)))
+    lengths = columns[0:7:2]
+    if not ((lengths[0] == 1).all() and (lengths[1] == 1).all() and (lengths[2] == 1).all()
+            and (lengths[3] == 0).all()):
         return None
-    offsets = [s * NANOSECONDS_PER_SECOND + ns for s, ns in zip(values[7::9], values[8::9])]
-    return offsets, values[1::9], values[3::9], values[5::9]
+    offsets = columns[7].astype(np.int64) * NANOSECONDS_PER_SECOND + columns[8]
+    return offsets, np.array([columns[1], columns[3], columns[5]])
 
 
-def _walk_points(reader: _Reader, count: int, index: int) -> tuple:
-    """Read `count` points of any layout; take column `index` of each array."""
+def _walk_points(reader: _Reader, count: int, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """Read `count` points of any layout; take column `index` of each array (as _fast_points
+    returns them)."""
     offsets, phi, phi_dot, phi_ddot = [], [], [], []
     for j in range(count):
         arrays = [reader.doubles() for _ in range(4)]
@@ -575,4 +604,4 @@ def _walk_points(reader: _Reader, count: int, index: int) -> tuple:
         phi.append(arrays[0][index])
         phi_dot.append(arrays[1][index])
         phi_ddot.append(arrays[2][index])
-    return offsets, phi, phi_dot, phi_ddot
+    return np.array(offsets, dtype=np.int64), np.array([phi, phi_dot, phi_ddot], dtype=np.float64)

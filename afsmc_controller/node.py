@@ -38,6 +38,12 @@ an accepted measurement's stamp the node publishes nothing for it and warns (thr
 line saying why); it answers the newest waiting measurement as soon as such a window arrives,
 and the watchdog commands delta_l = 0 meanwhile.
 
+Time: the node needs no clock for its answers (each command is stamped with the measurement it
+answers, the law runs at that stamp, the watchdog on steady time), so it runs on the system
+clock and subscribes no /clock (use_sim_time false unless given): a lockstep plant's 1 kHz
+/clock would wake it once more per step for nothing. Its ROS clock only stamps /diagnostics and
+a delta_l = 0 sent before any measurement was answered.
+
 Watchdog: delta_l = 0 is commanded before `watchdog_timeout` seconds of steady (wall) time have
 passed without an answered measurement (checked every watchdog_timeout / 10, stale from 0.7 of
 it; armed once two samples of a time base are answered). Stale, it warns, commands delta_l = 0
@@ -100,7 +106,6 @@ from afsmc_common.runtime import (
     declare_parameters,
     run_node,
     stamp_to_ns,
-    use_sim_time_by_default,
 )
 
 from .node_parameters import GAIN_NAMES, PARAMETERS, RELIABILITIES, check_watchdog, config_from
@@ -125,7 +130,6 @@ class AfsmcControllerNode(ManagedNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        use_sim_time_by_default(self)
         values = self._values = declare_parameters(self, PARAMETERS)
         if values["joint_states_reliability"] not in RELIABILITIES:
             raise ValueError(f"joint_states_reliability must be one of {list(RELIABILITIES)}, "

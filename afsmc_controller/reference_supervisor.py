@@ -87,7 +87,7 @@ class ReferenceBounds:
         for name, values, bound, unit in (("phi_d", window.phi, self.phi, "rad"),
                                           ("phi_dot_d", window.phi_dot, self.phi_dot, "rad/s"),
                                           ("phi_ddot_d", window.phi_ddot, self.phi_ddot, "rad/s^2")):
-            largest = max(map(abs, values))
+            largest = max(max(values), -min(values))  # max |value| (finite: checked on decoding)
             if largest > bound:
                 return f"|{name}| reaches {largest:.6g} {unit}, beyond its bound {bound:g} {unit}"
         return None

@@ -10,8 +10,9 @@ it. `plant:=sim` starts the simulated plant in `mode`; when it ends (its duratio
 it is stopped, or it dies) the whole launch shuts down. `plant:=none` starts no plant: a rig's
 driver publishes joint_states and takes command (docs/rig.md); the reference then takes its
 time from the measurements' stamps (time_source joint_states), so no /clock is needed.
-`use_sim_time` (controller and reference) is auto: true with the simulated plant (its /clock),
-false without. `autostart:=false` starts every node unconfigured (`ros2 lifecycle set`).
+`use_sim_time` is auto: the reference on the simulated plant's /clock (false without a plant),
+the controller on the system clock (it answers each measurement at its stamp, no /clock
+needed); true or false sets both. `autostart:=false` starts every node unconfigured (`ros2 lifecycle set`).
 """
 
 from pathlib import Path
@@ -71,7 +72,8 @@ def generate_launch_description() -> LaunchDescription:
                               description="namespace of the nodes and their topics"),
         DeclareLaunchArgument("use_sim_time", default_value="auto",
                               choices=["auto", "true", "false"],
-                              description="controller and reference on /clock (auto: with plant:=sim)"),
+                              description="reference (and with true the controller) on /clock "
+                                          "(auto: the reference, with plant:=sim)"),
         DeclareLaunchArgument("params_file", default_value="",
                               description="params file loaded after the default configs (optional)"),
         OpaqueFunction(function=_nodes),

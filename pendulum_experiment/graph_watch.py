@@ -202,8 +202,7 @@ class GraphRecorder:
         t = self.topic
         needs = {
             PLANT: ({t["joint_states"], t["clock"]}, {t["command"]}),
-            CONTROLLER: ({t["command"], t["controller_state"]}, {t["joint_states"], t["reference"],
-                                                                  t["clock"]}),
+            CONTROLLER: ({t["command"], t["controller_state"]}, {t["joint_states"], t["reference"]}),
             REFERENCE: ({t["reference"]}, {t["clock"]}),
         }
         missing = []

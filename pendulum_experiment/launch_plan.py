@@ -35,6 +35,10 @@ JOINT_NAME, ACTUATOR_NAME = contract.JOINT_NAME, contract.ACTUATOR_NAME
 #: at 3000 lockstep steps/s) before the controller runs out of reference, for 8000 points per
 #: second of plant time (its default 1 s / 0.1 s: 0.9 s for 10000)
 REFERENCE_WINDOW, REFERENCE_PUBLISH_PERIOD = 2.0, 0.25
+#: the publish period in realtime [s]: plant time runs at wall speed there, so a window a
+#: second keeps the controller 1 s of reference ahead, and the controller checks a 2001-point
+#: window once a second instead of four times (each check is work in the 1 kHz loop's thread)
+REALTIME_REFERENCE_PUBLISH_PERIOD = 1.0
 
 EXIT_ERROR, EXIT_USAGE, EXIT_CONFLICT = 1, 2, 3
 #: what to do when another graph shares the domain (the end of bringup's conflict messages)
@@ -176,9 +180,11 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         # the windows without a controller, or with a delayed sensor)
         waiting = (int(scenario.controller_enabled) + int(options.bag)
                    + int(not scenario.controller_enabled or plant.sensor.delay_periods > 0))
+        publish_period = (REALTIME_REFERENCE_PUBLISH_PERIOD if options.mode == "realtime"
+                          else REFERENCE_PUBLISH_PERIOD)
         wanted[REFERENCE] = {**{name: (value, REQUIRED) for name, value in reference.items()},
                              "window": (REFERENCE_WINDOW, REQUIRED),
-                             "publish_period": (REFERENCE_PUBLISH_PERIOD, REQUIRED),
+                             "publish_period": (publish_period, REQUIRED),
                              "sample_period": (scenario.timing.control_period, REQUIRED),
                              "joint_name": (JOINT_NAME, REQUIRED), "wait_for_subscribers": (waiting, 0)}
     return wanted
@@ -193,7 +199,8 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
     A disabled controller starts no controller node; no reference starts no reference node.
     Values are typed after each node's parameter table; a scenario setting that a node does not
     declare (e.g. a sensor model the plant node lacks) raises BringupError naming it, rather than
-    running a graph that differs from `simulate`. Controller and reference run on sim time, and
+    running a graph that differs from `simulate`. The reference runs on sim time (the plant's
+    /clock; the controller needs no clock, it answers each sample at its stamp), and
     the controller subscribes joint_states reliably (its default, best effort, is for drivers).
     """
     tables = _node_tables()
@@ -210,7 +217,7 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
                 unsupported.append(f"{node} declares no parameter {name}")
             elif _plain(value) != _plain(default):
                 unsupported.append(f"{node} has no parameter {name} (scenario: {_plain(value)!r})")
-        if node != PLANT:
+        if node == REFERENCE:  # the controller needs no clock: every sample carries its stamp
             values["use_sim_time"] = True
         if node == CONTROLLER:  # a sample lost to a best-effort reader would end determinism
             values["joint_states_reliability"] = "reliable"

@@ -79,10 +79,12 @@ instead answers nothing. Each node publishes its status on `/diagnostics`
 rejections by kind and P_hat; the plant's steps, late share and command latency; the
 reference's windows and clock verdicts; the recorder's counts and drops.
 
-The controller and the reference run on the plant's /clock (use_sim_time true unless given);
-the plant runs on system time. A callback that raises does not end a node: the error is logged
-in one line (then at most every 5 s, with the count) and the node goes on; rclpy's own /clock
-subscription raises on a /clock before t = 0, which would otherwise end every node on sim time.
+The reference runs on the plant's /clock (use_sim_time true unless given); the plant and the
+controller run on system time: the controller answers each measurement at its stamp and
+subscribes no /clock (with use_sim_time true it would, for its /diagnostics stamps only). A
+callback that raises does not end a node: the error is logged in one line (then at most every
+5 s, with the count) and the node goes on; rclpy's own /clock subscription raises on a /clock
+before t = 0, which would otherwise end every node on sim time.
 
 Exit status of every node: 0 after SIGINT or SIGTERM; 2 for a command line or start-up
 parameters it cannot run with, with one line on stderr that names the mistake, before the node

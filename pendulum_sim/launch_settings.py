@@ -6,8 +6,9 @@
 reliably (no sample of a lockstep run lost); none starts none (a rig's driver publishes
 joint_states): the controller subscribes best effort (it matches a sensor-data driver), and
 the reference takes its time from the measurements' stamps (time_source joint_states), so
-that no /clock is needed. `use_sim_time` auto is true with the
-simulated plant (its /clock) and false without.
+that no /clock is needed. `use_sim_time` auto puts the reference on the simulated plant's
+/clock (false without a plant) and leaves the controller on the system clock: it answers each
+measurement at its stamp and needs no /clock; true or false sets both.
 """
 
 from __future__ import annotations
@@ -33,12 +34,12 @@ def node_settings(plant: str, mode: str, autostart: str, use_sim_time: str) -> d
     plant = choice("plant", plant, PLANTS)
     mode = choice("mode", mode, MODES)
     start = {"autostart": choice("autostart", autostart, BOOLEANS) == "true"}
-    sim_time = {"auto": plant == "sim", "true": True,
-                "false": False}[choice("use_sim_time", use_sim_time, SIM_TIME)]
+    sim_time_choice = choice("use_sim_time", use_sim_time, SIM_TIME)
+    sim_time = {"auto": plant == "sim", "true": True, "false": False}[sim_time_choice]
     nodes: dict[str, dict] = {}
     if plant == "sim":
         nodes["pendulum_sim"] = {**start, "mode": mode}
-    nodes["afsmc_controller"] = {**start, "use_sim_time": sim_time,
+    nodes["afsmc_controller"] = {**start, "use_sim_time": sim_time_choice == "true",
                                  "joint_states_reliability": "reliable" if plant == "sim"
                                  else "best_effort"}
     nodes["orbit_reference"] = {**start, "use_sim_time": sim_time,

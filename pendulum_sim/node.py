@@ -232,6 +232,8 @@ class PendulumSimNode(ManagedNode):
     def _send(self, out: Outgoing) -> None:
         outlets = self.outlets
         for topic, data in out:
+            if topic == STATE:
+                self.stepper.state_sent()  # the command latency counts from this publish
             outlets[topic].publish(data)
 
     def _everyone_listens(self) -> bool:

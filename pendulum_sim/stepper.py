@@ -259,43 +259,53 @@ class PlantStepper:
             self._sleep(delay)
 
     def _publish_state(self, out: Outgoing) -> bool:
-        """joint_states with what the sensor hands out at the plant's current sample (stamped
-        with its own sample time), true_state, and /clock = the current sample time; False when
-        the sensor's delay line is still filling (then no joint_states goes out)."""
+        """/clock = the current sample time, true_state, then joint_states with what the sensor
+        hands out at the plant's current sample (stamped with its own sample time); False when
+        the sensor's delay line is still filling (then no joint_states goes out).
+
+        The measurement goes last: what the controller waits for is then the plant's last work
+        of the period, and its answer is never queued behind the other publishes (on one CPU a
+        subscriber wakes only once the publisher's thread waits)."""
         plant, timing = self.plant, self.timing
         now_ns = timing.t0_ns + plant.step_index * timing.period_ns
         measured = plant.measure()
-        if measured is not None:
-            self.stamp_ns = timing.t0_ns + measured.step * timing.period_ns
-            self._published_wall = self._clock()
-            velocity = () if measured.phi_dot is None else (measured.phi_dot,)
-            # the measurement first: it is what the controller waits for
-            self._state_bytes = self.state_layout.encode(self.stamp_ns, (measured.phi,), velocity)
-            out.append((STATE, self._state_bytes))
-            self.states_published += 1
-        if self._true_layout is not None:
-            true_bytes = self._true_layout.encode(now_ns, (plant.phi,), (plant.phi_dot,))
-            out.append((TRUE_STATE, true_bytes))
-            if not self.started:
-                self._true_before_start.append(true_bytes)
+        stamp_ns = timing.t0_ns + measured.step * timing.period_ns if measured is not None else None
         if not self.started:
-            if measured is not None:  # the run's time starts with its first sample
-                out.append((CLOCK, ClockLayout.encode(self.stamp_ns)))
+            if stamp_ns is not None:  # the run's time starts with its first sample
+                out.append((CLOCK, ClockLayout.encode(stamp_ns)))
                 self.clocks_published += 1
         elif now_ns >= self._next_clock_ns or self.finished:
             out.append((CLOCK, ClockLayout.encode(now_ns)))
             self.clocks_published += 1
             self._next_clock_ns = now_ns + self._clock_period_ns
+        if self._true_layout is not None:
+            true_bytes = self._true_layout.encode(now_ns, (plant.phi,), (plant.phi_dot,))
+            out.append((TRUE_STATE, true_bytes))
+            if not self.started:
+                self._true_before_start.append(true_bytes)
+        if measured is not None:
+            self.stamp_ns = stamp_ns
+            velocity = () if measured.phi_dot is None else (measured.phi_dot,)
+            self._state_bytes = self.state_layout.encode(stamp_ns, (measured.phi,), velocity)
+            out.append((STATE, self._state_bytes))
+            self.states_published += 1
+            self._published_wall = self._clock()  # (the node stamps it again as it publishes)
         return measured is not None
 
-    def _republish(self, out: Outgoing) -> None:
-        """The first measurement and /clock = its stamp again (before the first command)."""
+    def state_sent(self) -> None:
+        """The node is publishing the joint_states just returned: its command's latency (and
+        the lockstep timeout) counts from now, not from before the publishes ahead of it."""
         self._published_wall = self._clock()
-        out.append((STATE, self._state_bytes))
-        out.extend((TRUE_STATE, true_bytes) for true_bytes in self._true_before_start)
+
+    def _republish(self, out: Outgoing) -> None:
+        """/clock = the first measurement's stamp and the measurement again (before the first
+        command)."""
         out.append((CLOCK, ClockLayout.encode(self.stamp_ns)))
+        out.extend((TRUE_STATE, true_bytes) for true_bytes in self._true_before_start)
+        out.append((STATE, self._state_bytes))
         self.states_published += 1
         self.clocks_published += 1
+        self._published_wall = self._clock()
 
     def _reject(self, kind: str, why: str | Callable[[], str]) -> None:
         self.rejected_commands += 1

@@ -166,7 +166,8 @@ def test_scenario_reaches_the_nodes_unchanged(tmp_path):
     assert config_from(controller) == scenario.controller
     assert {k: controller[f"nominal.{k}"] for k in scenario.nominal.as_dict()} == scenario.nominal.as_dict()
     assert read["orbit_reference"]["sample_period"] == scenario.timing.control_period
-    assert read["afsmc_controller"]["use_sim_time"] and read["orbit_reference"]["use_sim_time"]
+    assert read["orbit_reference"]["use_sim_time"]
+    assert not read["afsmc_controller"].get("use_sim_time", False), "the controller needs no /clock"
     assert read["afsmc_controller"]["joint_states_reliability"] == "reliable"
     free = node_parameters(load_scenario("free"), 5.0, RunOptions())
     assert set(free) == {"pendulum_sim"}  # no controller, no reference: no such nodes

@@ -224,7 +224,9 @@ def test_launch_arguments_pick_the_nodes_and_their_overrides():
 
     sim = node_settings("sim", "realtime", "false", "auto")
     assert sim["pendulum_sim"] == {"autostart": False, "mode": "realtime"}
-    assert sim["afsmc_controller"]["use_sim_time"] is True
+    assert sim["afsmc_controller"]["use_sim_time"] is False, "the controller needs no /clock"
+    assert sim["orbit_reference"]["use_sim_time"] is True
+    assert node_settings("sim", "lockstep", "true", "true")["afsmc_controller"]["use_sim_time"] is True
     assert sim["orbit_reference"]["time_source"] == "clock"
     rig = node_settings("none", "lockstep", "true", "auto")
     assert "pendulum_sim" not in rig, "plant:=none starts no plant"

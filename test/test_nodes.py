@@ -304,6 +304,11 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
                          "the command publisher")
         ctl.wait_active()  # measurements before that are not looked at
         time.sleep(0.3)  # let the reverse (publisher -> probe) match settle
+        # it answers each measurement at its stamp: no /clock wakes it (use_sim_time false)
+        clock_readers = [e.node_name for e in probe.node.get_subscriptions_info_by_topic("/clock")]
+        assert "afsmc_controller" not in clock_readers, "the controller subscribes no /clock"
+        assert "afsmc_controller" in {e.node_name for e in
+                                      probe.node.get_subscriptions_info_by_topic("/pendulum/joint_states")}
 
         offline = AfsmcController()
         orbit = GenericOrbit()
@@ -670,8 +675,9 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
 
 def test_a_clock_before_zero_ends_no_node_on_sim_time(ros_env, tmp_path):
     """rclpy's own /clock subscription raises on a negative time; the nodes on sim time log it in
-    one line and go on (before, one such message on the domain ended controller and reference)."""
-    with NodeProcess("afsmc_controller", ros_env, tmp_path) as ctl, \
+    one line and go on (before, one such message on the domain ended controller and reference).
+    The controller runs on sim time only when told (it needs no /clock by default)."""
+    with NodeProcess("afsmc_controller", ros_env, tmp_path, ["-p", "use_sim_time:=true"]) as ctl, \
             NodeProcess("orbit_reference", ros_env, tmp_path) as ref, Probe(ros_env) as probe:
         clock = probe.node.create_publisher(Clock, "/clock", CLOCK_QOS)
         probe.spin_until(lambda: clock.get_subscription_count() >= 3, 30.0, "the /clock subscriptions")
