@@ -8,6 +8,7 @@ conversion to seconds goes through `afsmc_common.stamps.time_from_nanoseconds`.
 from __future__ import annotations
 
 import faulthandler
+import gc
 import inspect
 import math
 import os
@@ -342,6 +343,15 @@ def init_rclpy(args: list[str] | None, **options: Any) -> CommandLine:
     return command_line
 
 
+def freeze_start_up_objects() -> None:
+    """Collect once, then move every object alive (modules, the node, its core: they live as
+    long as the process) out of the cyclic collector's reach (gc.freeze). A full collection
+    over them took 8 to 13 ms, i.e. 8 to 13 late periods of a 1 kHz loop in a row whenever
+    Python ran one; after the freeze it scans only what the loop made since."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
     """Run one node in the Jazzy idiom; return the exit status.
@@ -353,7 +363,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     node's checks), each with a one-line reason on stderr and before the node publishes
     anything.
 
-    SIGINT and SIGTERM end the spin loop at the next event or within 0.1 s (the handlers only
+    Once started, the node's start-up objects are frozen out of the cyclic garbage collector
+    (`freeze_start_up_objects`). SIGINT and SIGTERM end the spin loop at the next event or
+    within 0.1 s (the handlers only
     set a flag, so no callback is cut off halfway and nothing publishes on a shut-down
     context); then the node is destroyed and rclpy shut down, within TEARDOWN_TIMEOUT s (else
     the process ends with every thread's traceback on stderr and status 1, rather than
@@ -387,6 +399,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
             return 2
         finally:
             _COMMAND_LINE = None
+        freeze_start_up_objects()
         kind = executor or os.environ.get("AFSMC_PENDULUM_EXECUTOR", "events")
         spinner = make_executor(kind)
         try:
