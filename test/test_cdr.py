@@ -245,6 +245,35 @@ def test_malformed_windows_raise_window_error(damage):
         decode_window(data, "pendulum")
 
 
+def test_window_reader_agrees_with_rclpy_at_every_alignment():
+    """The one-joint reader (numpy views at the points' offsets) reads what rclpy reads, for
+    headers of every length mod 8 (frame_id and joint name move the points' alignment) and
+    windows of 2, 3 and many points; a NaN or times that do not increase are refused."""
+    rng = np.random.default_rng(7)
+    for frame_id in ("", "a", "ab", "abc", "abcd", "frame_6", "frame_07"):
+        for joint in ("p", "pe", "pendulum"):
+            for count in (2, 3, 250):
+                offsets = np.sort(rng.choice(10**10, size=count, replace=False)).tolist()
+                values = rng.uniform(-5.0, 5.0, size=(3, count)).tolist()
+                stamp = int(rng.integers(0, 10**12))
+                data = encode_window(stamp, joint, offsets, *values, frame_id=frame_id)
+                window = decode_window(data, joint)
+                msg = deserialize_message(data, JointTrajectory)
+                points = msg.points
+                assert window.start_ns == stamp and window.joint_names == (joint,)
+                assert window.times_ns == tuple(stamp + p.time_from_start.sec * 10**9
+                                                + p.time_from_start.nanosec for p in points)
+                assert window.phi == tuple(p.positions[0] for p in points)
+                assert window.phi_dot == tuple(p.velocities[0] for p in points)
+                assert window.phi_ddot == tuple(p.accelerations[0] for p in points)
+    values = [[0.0, 1.0, math.nan], [0.0] * 3, [0.0] * 3]
+    with pytest.raises(WindowError) as error:
+        decode_window(encode_window(0, "p", [0, 1, 2], *values, frame_id="abc"))
+    assert error.value.kind == "nonfinite"
+    with pytest.raises(WindowError, match="increase"):
+        decode_window(encode_window(0, "p", [0, 2, 2], [0.0] * 3, [0.0] * 3, [0.0] * 3))
+
+
 def test_window_sample_is_exact_on_samples_and_hermite_between():
     offsets, phi, phi_dot, phi_ddot = _window(0, 201)
     window = decode_window(encode_window(0, "pendulum", offsets, phi, phi_dot, phi_ddot))

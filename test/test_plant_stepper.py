@@ -139,6 +139,22 @@ def test_realtime_latency_late_ticks_and_the_newest_command_held():
     assert "command latency median 0.400 ms" in summary_line(counters)
 
 
+def test_the_measurement_goes_out_last_and_its_latency_counts_from_its_publish():
+    """A tick publishes /clock first and joint_states last (what the controller waits for is the
+    plant's last work of the period); the node marks the joint_states publish (state_sent), and
+    the command's latency counts from there, not from the publishes ahead of it."""
+    stepper, wall = _stepper("realtime")
+    stepper.first_sample()
+    stepper.command(_command(stepper, 0, 0.01), _no_other_layout, _listening)
+    out = stepper.tick()
+    assert [topic for topic, _ in out] == [CLOCK, STATE] and _clocks(out) == [MS]
+    wall.now += 0.0002  # the /clock publish
+    stepper.state_sent()
+    wall.now += 0.0003
+    stepper.command(_command(stepper, MS, 0.02), _no_other_layout, _listening)
+    assert stepper.latencies[-1] == pytest.approx(0.0003)
+
+
 def test_bad_commands_are_rejected_and_other_layouts_read_by_actuator_name():
     warnings: list[str] = []
     stepper, wall = _stepper(warn=warnings.append)
