@@ -32,7 +32,8 @@ Modes:
 * ``realtime``: a wall-clock timer at control_period; each tick integrates one period with the
   latest command held (zero-order hold: the newest stamp applied so far wins, also when it
   answers an earlier sample) and publishes; a tick whose sample's command has not come is
-  counted late. The latency from publishing t_k to receiving its command is recorded and
+  counted late. The period after a sample answered on time is integrated as soon as that
+  command comes (no newer one can come before the tick), so that the tick only publishes. The latency from publishing t_k to receiving its command is recorded and
   summarised at exit.
 
 In both modes the plant starts integrating only once the controller has answered (but for the
@@ -190,7 +191,7 @@ class PendulumSimNode(ManagedNode):
             f"{self.mode} plant on {self.get_namespace()}: period {timing.period_ns} ns, "
             f"{timing.substeps} RK4 substeps, t0 = {timing.t0} s; "
             + ("waiting for the first command" if not stepper.started else
-               f"stepping on from t = {self.plant.time} s"))
+               f"stepping on from t = {stepper.published_time} s"))
 
     def deactivate_core(self) -> None:
         """Stop stepping and taking commands (the state is kept for a later activate)."""
@@ -198,7 +199,7 @@ class PendulumSimNode(ManagedNode):
         self._wait_timer.cancel()
         if self._tick_timer is not None:
             self._tick_timer.cancel()
-        self.get_logger().info(f"deactivated at t = {self.plant.time} s: not stepping")
+        self.get_logger().info(f"deactivated at t = {self.stepper.published_time} s: not stepping")
 
     def release_core(self) -> None:
         self.stepping = False

@@ -16,7 +16,10 @@ and each returns the messages to publish, in order, as (topic, bytes) pairs (`ST
   published last counts as on time, and its latency is recorded. Before the start a command
   counts only once `listening()` (every subscriber the run waits for is matched).
 * `tick()` (realtime, every control period): one period with the held command; a tick whose
-  sample's command has not come is counted late.
+  sample's command has not come is counted late. The period after a sample answered on time
+  is integrated as its command comes (no newer command can come before the next tick: only
+  the answer to the sample published last is on time), so that the tick only publishes; a
+  tick without its command integrates then, with the command held.
 * `wait()` (every WAIT_PERIOD of wall time): before the start the first sample again; lockstep,
   after `lockstep_timeout` s without the command, the last one is held and the plant steps on.
 
@@ -91,6 +94,7 @@ class PlantStepper:
         self.stamp_ns = self.timing.stamp_ns(0)  # the sample published last
         self.answered = False                    # its command has come
         self._applied_ns = -1                    # realtime: stamp of the command applied
+        self._ahead = False  # realtime: the plant holds the next sample already (not published)
         self._published_wall = self._start_wall = self._finish_wall = 0.0
         self._state_bytes = b""  # the measurement published last (re-sent before the start)
         self._true_before_start: list[bytes] = []  # re-sent with the first measurement
@@ -111,7 +115,8 @@ class PlantStepper:
 
     def set_disturbance(self, disturbance: Disturbance) -> None:
         """Swap the plant for one with the new p(t), carrying its state over (the delay line,
-        the noise and the actuator's lag go on)."""
+        the noise and the actuator's lag go on; in realtime a period integrated already keeps
+        the old p(t))."""
         old = self.plant
         plant = PendulumPlant(replace(old.config, disturbance=disturbance))
         plant.step_index, plant.phi, plant.phi_dot, plant.delta_l, plant.applied = (
@@ -221,6 +226,9 @@ class PlantStepper:
         self.answered = True
         if not self.started:
             self._start(out)
+        if not self.finished:  # the next period now, with this command: the tick only publishes
+            self.plant.update()
+            self._ahead = True
         return out
 
     def _start(self, out: Outgoing) -> None:
@@ -236,7 +244,10 @@ class PlantStepper:
         """Integrate one control period with the held command, then publish the new sample."""
         if self.finished:
             return
-        self.plant.update()
+        if self._ahead:  # integrated when its command came
+            self._ahead = False
+        else:
+            self.plant.update()
         self.answered = False
         if self._last_step is not None and self.plant.step_index >= self._last_step:
             self.finished = True
@@ -317,18 +328,28 @@ class PlantStepper:
             self._warn(why() if callable(why) else why)
 
     # figures ------------------------------------------------------------------------------
+    @property
+    def published_step(self) -> int:
+        """The step index of the sample published last (the plant may hold the next already)."""
+        return self.plant.step_index - self._ahead
+
+    @property
+    def published_time(self) -> float:
+        """Its sample time [s]."""
+        return self.timing.time(self.published_step)
+
     def counters(self) -> dict[str, Any]:
         """The run's counters, as the `finished` and `exit` status events carry them: steps,
         t [s], lockstep_timeouts, ignored/rejected/received commands, published joint_states
         and /clock, steps_per_second (None before the start), latency_median and latency_p99
         [s] (None without realtime latencies), late_periods."""
-        steps = self.plant.step_index
+        steps = self.published_step
         rate = None
         if self.started:
             wall = (self._finish_wall if self.finished else self._clock()) - self._start_wall
             rate = steps / max(wall, 1e-9)
         latency = LatencyFigures.of(self.latencies if self.mode == "realtime" else ())
-        return {"steps": steps, "t": self.plant.time, "lockstep_timeouts": self.lockstep_timeouts,
+        return {"steps": steps, "t": self.published_time, "lockstep_timeouts": self.lockstep_timeouts,
                 "ignored_commands": self.ignored_commands,
                 "rejected_commands": self.rejected_commands,
                 "commands_received": self.commands_received,
@@ -345,33 +366,33 @@ class PlantStepper:
     def health(self, stepping: bool, extra: Mapping[str, int] = {}) -> Health:  # noqa: B006
         """Steps, the late share and command latency since the last call, lockstep timeouts;
         WARN above LATE_SHARE_WARN % late periods since the last call. `extra`: more figures."""
-        plant = self.plant
+        step, now = self.published_step, self.published_time
         steps, late, heard = self._reported
-        self._reported = (plant.step_index, self.late_periods, len(self.latencies))
-        period_steps = plant.step_index - steps
+        self._reported = (step, self.late_periods, len(self.latencies))
+        period_steps = step - steps
         period_late = self.late_periods - late
         latency = LatencyFigures.of(self.latencies[heard:])
         values: dict[str, float | int | str] = {
-            "mode": self.mode, "t": plant.time, "steps": plant.step_index,
+            "mode": self.mode, "t": now, "steps": step,
             "steps_last_period": period_steps, "lockstep_timeouts": self.lockstep_timeouts,
             "ignored_commands": self.ignored_commands, "rejected_commands": self.rejected_commands,
             "late_periods": self.late_periods,
-            "late_share_percent": late_share(self.late_periods, plant.step_index),
+            "late_share_percent": late_share(self.late_periods, step),
             "late_share_last_period_percent": late_share(period_late, period_steps),
             "latency_median_ms": latency.median * 1e3, "latency_p99_ms": latency.p99 * 1e3,
             "joint_states_published": self.states_published,
             "commands_received": self.commands_received, **extra}
         if not stepping:
-            return Health(Level.OK, f"inactive at t = {plant.time} s: not stepping", values)
+            return Health(Level.OK, f"inactive at t = {now} s: not stepping", values)
         if not self.started:
             return Health(Level.OK, "waiting for the first command", values)
         if self.finished:
-            return Health(Level.OK, f"reached the duration at t = {plant.time} s: idling", values)
+            return Health(Level.OK, f"reached the duration at t = {now} s: idling", values)
         share = late_share(period_late, period_steps)
         if share > LATE_SHARE_WARN:
             return Health(Level.WARN, f"{share:.1f} % of the last {period_steps} periods had no "
                                       "command in time", values)
-        return Health(Level.OK, f"running at t = {plant.time} s", values)
+        return Health(Level.OK, f"running at t = {now} s", values)
 
 
 def summary_line(counters: Mapping[str, Any]) -> str:

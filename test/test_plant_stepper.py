@@ -155,6 +155,26 @@ def test_the_measurement_goes_out_last_and_its_latency_counts_from_its_publish()
     assert stepper.latencies[-1] == pytest.approx(0.0003)
 
 
+def test_realtime_integrates_the_next_period_when_its_command_comes():
+    """The on-time command integrates the next period at once (the tick then only publishes):
+    the same states as integrating at the tick, and the counters count published samples."""
+    ahead, wall = _stepper("realtime")
+    reference = PendulumPlant(_config())
+    ahead.first_sample()
+    for k, value in enumerate((0.01, -0.02, 0.03)):
+        ahead.command(_command(ahead, k * MS, value), _no_other_layout, _listening)
+        assert ahead.published_step == k and ahead.counters()["steps"] == k
+        reference.set_command(value)
+        reference.update()
+        assert ahead.plant.state == reference.state, "integrated with its command already"
+        out = ahead.tick()
+        assert _states(out) == [((k + 1) * MS, reference.phi, reference.phi_dot)]
+        assert ahead.published_step == k + 1
+    late = ahead.tick()  # no command for t_3: integrated now, with the one held
+    reference.update()
+    assert ahead.late_periods == 1 and _states(late) == [(4 * MS, reference.phi, reference.phi_dot)]
+
+
 def test_bad_commands_are_rejected_and_other_layouts_read_by_actuator_name():
     warnings: list[str] = []
     stepper, wall = _stepper(warn=warnings.append)
@@ -207,6 +227,7 @@ def test_health_gives_the_late_share_and_latency_of_the_last_period():
     stepper, _ = _stepper("realtime")
     stepper.first_sample()
     stepper.command(_command(stepper, 0, 0.0), _no_other_layout, _listening)
+    stepper.tick()  # t_1 out (integrated when the command for t_0 came)
     stepper.latencies[:] = [0.001] * 99 + [0.010]
     stepper.plant.step_index = 100
     first = stepper.health(True)
