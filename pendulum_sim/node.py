@@ -33,8 +33,8 @@ Modes:
   latest command held (zero-order hold: the newest stamp applied so far wins, also when it
   answers an earlier sample) and publishes; a tick whose sample's command has not come is
   counted late. The period after a sample answered on time is integrated as soon as that
-  command comes (no newer one can come before the tick), so that the tick only publishes. The latency from publishing t_k to receiving its command is recorded and
-  summarised at exit.
+  command comes (no newer one can come before the tick), so that the tick only publishes. The
+  latency from publishing t_k to receiving its command is recorded and summarised at exit.
 
 In both modes the plant starts integrating only once the controller has answered (but for the
 periods a delayed sensor needs to hand out its first sample, stepped at start-up): until the
