@@ -16,7 +16,10 @@ and each returns the messages to publish, in order, as (topic, bytes) pairs (`ST
   published last counts as on time, and its latency is recorded. Before the start a command
   counts only once `listening()` (every subscriber the run waits for is matched).
 * `tick()` (realtime, every control period): one period with the held command; a tick whose
-  sample's command has not come is counted late.
+  sample's command has not come is counted late. The period after a sample answered on time
+  is integrated as its command comes (no newer command can come before the next tick: only
+  the answer to the sample published last is on time), so that the tick only publishes; a
+  tick without its command integrates then, with the command held.
 * `wait()` (every WAIT_PERIOD of wall time): before the start the first sample again; lockstep,
   after `lockstep_timeout` s without the command, the last one is held and the plant steps on.
 
@@ -91,6 +94,7 @@ class PlantStepper:
         self.stamp_ns = self.timing.stamp_ns(0)  # the sample published last
         self.answered = False                    # its command has come
         self._applied_ns = -1                    # realtime: stamp of the command applied
+        self._ahead = False  # realtime: the plant holds the next sample already (not published)
         self._published_wall = self._start_wall = self._finish_wall = 0.0
         self._state_bytes = b""  # the measurement published last (re-sent before the start)
         self._true_before_start: list[bytes] = []  # re-sent with the first measurement
@@ -111,7 +115,8 @@ class PlantStepper:
 
     def set_disturbance(self, disturbance: Disturbance) -> None:
         """Swap the plant for one with the new p(t), carrying its state over (the delay line,
-        the noise and the actuator's lag go on)."""
+        the noise and the actuator's lag go on; in realtime a period integrated already keeps
+        the old p(t))."""
         old = self.plant
         plant = PendulumPlant(replace(old.config, disturbance=disturbance))
         plant.step_index, plant.phi, plant.phi_dot, plant.delta_l, plant.applied = (
@@ -221,6 +226,9 @@ class PlantStepper:
         self.answered = True
         if not self.started:
             self._start(out)
+        if not self.finished:  # the next period now, with this command: the tick only publishes
+            self.plant.update()
+            self._ahead = True
         return out
 
     def _start(self, out: Outgoing) -> None:
@@ -236,7 +244,10 @@ class PlantStepper:
         """Integrate one control period with the held command, then publish the new sample."""
         if self.finished:
             return
-        self.plant.update()
+        if self._ahead:  # integrated when its command came
+            self._ahead = False
+        else:
+            self.plant.update()
         self.answered = False
         if self._last_step is not None and self.plant.step_index >= self._last_step:
             self.finished = True
@@ -259,43 +270,53 @@ class PlantStepper:
             self._sleep(delay)
 
     def _publish_state(self, out: Outgoing) -> bool:
-        """joint_states with what the sensor hands out at the plant's current sample (stamped
-        with its own sample time), true_state, and /clock = the current sample time; False when
-        the sensor's delay line is still filling (then no joint_states goes out)."""
+        """/clock = the current sample time, true_state, then joint_states with what the sensor
+        hands out at the plant's current sample (stamped with its own sample time); False when
+        the sensor's delay line is still filling (then no joint_states goes out).
+
+        The measurement goes last: what the controller waits for is then the plant's last work
+        of the period, and its answer is never queued behind the other publishes (on one CPU a
+        subscriber wakes only once the publisher's thread waits)."""
         plant, timing = self.plant, self.timing
         now_ns = timing.t0_ns + plant.step_index * timing.period_ns
         measured = plant.measure()
-        if measured is not None:
-            self.stamp_ns = timing.t0_ns + measured.step * timing.period_ns
-            self._published_wall = self._clock()
-            velocity = () if measured.phi_dot is None else (measured.phi_dot,)
-            # the measurement first: it is what the controller waits for
-            self._state_bytes = self.state_layout.encode(self.stamp_ns, (measured.phi,), velocity)
-            out.append((STATE, self._state_bytes))
-            self.states_published += 1
-        if self._true_layout is not None:
-            true_bytes = self._true_layout.encode(now_ns, (plant.phi,), (plant.phi_dot,))
-            out.append((TRUE_STATE, true_bytes))
-            if not self.started:
-                self._true_before_start.append(true_bytes)
+        stamp_ns = timing.t0_ns + measured.step * timing.period_ns if measured is not None else None
         if not self.started:
-            if measured is not None:  # the run's time starts with its first sample
-                out.append((CLOCK, ClockLayout.encode(self.stamp_ns)))
+            if stamp_ns is not None:  # the run's time starts with its first sample
+                out.append((CLOCK, ClockLayout.encode(stamp_ns)))
                 self.clocks_published += 1
         elif now_ns >= self._next_clock_ns or self.finished:
             out.append((CLOCK, ClockLayout.encode(now_ns)))
             self.clocks_published += 1
             self._next_clock_ns = now_ns + self._clock_period_ns
+        if self._true_layout is not None:
+            true_bytes = self._true_layout.encode(now_ns, (plant.phi,), (plant.phi_dot,))
+            out.append((TRUE_STATE, true_bytes))
+            if not self.started:
+                self._true_before_start.append(true_bytes)
+        if measured is not None:
+            self.stamp_ns = stamp_ns
+            velocity = () if measured.phi_dot is None else (measured.phi_dot,)
+            self._state_bytes = self.state_layout.encode(stamp_ns, (measured.phi,), velocity)
+            out.append((STATE, self._state_bytes))
+            self.states_published += 1
+            self._published_wall = self._clock()  # (the node stamps it again as it publishes)
         return measured is not None
 
-    def _republish(self, out: Outgoing) -> None:
-        """The first measurement and /clock = its stamp again (before the first command)."""
+    def state_sent(self) -> None:
+        """The node is publishing the joint_states just returned: its command's latency (and
+        the lockstep timeout) counts from now, not from before the publishes ahead of it."""
         self._published_wall = self._clock()
-        out.append((STATE, self._state_bytes))
-        out.extend((TRUE_STATE, true_bytes) for true_bytes in self._true_before_start)
+
+    def _republish(self, out: Outgoing) -> None:
+        """/clock = the first measurement's stamp and the measurement again (before the first
+        command)."""
         out.append((CLOCK, ClockLayout.encode(self.stamp_ns)))
+        out.extend((TRUE_STATE, true_bytes) for true_bytes in self._true_before_start)
+        out.append((STATE, self._state_bytes))
         self.states_published += 1
         self.clocks_published += 1
+        self._published_wall = self._clock()
 
     def _reject(self, kind: str, why: str | Callable[[], str]) -> None:
         self.rejected_commands += 1
@@ -307,18 +328,28 @@ class PlantStepper:
             self._warn(why() if callable(why) else why)
 
     # figures ------------------------------------------------------------------------------
+    @property
+    def published_step(self) -> int:
+        """The step index of the sample published last (the plant may hold the next already)."""
+        return self.plant.step_index - self._ahead
+
+    @property
+    def published_time(self) -> float:
+        """Its sample time [s]."""
+        return self.timing.time(self.published_step)
+
     def counters(self) -> dict[str, Any]:
         """The run's counters, as the `finished` and `exit` status events carry them: steps,
         t [s], lockstep_timeouts, ignored/rejected/received commands, published joint_states
         and /clock, steps_per_second (None before the start), latency_median and latency_p99
         [s] (None without realtime latencies), late_periods."""
-        steps = self.plant.step_index
+        steps = self.published_step
         rate = None
         if self.started:
             wall = (self._finish_wall if self.finished else self._clock()) - self._start_wall
             rate = steps / max(wall, 1e-9)
         latency = LatencyFigures.of(self.latencies if self.mode == "realtime" else ())
-        return {"steps": steps, "t": self.plant.time, "lockstep_timeouts": self.lockstep_timeouts,
+        return {"steps": steps, "t": self.published_time, "lockstep_timeouts": self.lockstep_timeouts,
                 "ignored_commands": self.ignored_commands,
                 "rejected_commands": self.rejected_commands,
                 "commands_received": self.commands_received,
@@ -335,33 +366,33 @@ class PlantStepper:
     def health(self, stepping: bool, extra: Mapping[str, int] = {}) -> Health:  # noqa: B006
         """Steps, the late share and command latency since the last call, lockstep timeouts;
         WARN above LATE_SHARE_WARN % late periods since the last call. `extra`: more figures."""
-        plant = self.plant
+        step, now = self.published_step, self.published_time
         steps, late, heard = self._reported
-        self._reported = (plant.step_index, self.late_periods, len(self.latencies))
-        period_steps = plant.step_index - steps
+        self._reported = (step, self.late_periods, len(self.latencies))
+        period_steps = step - steps
         period_late = self.late_periods - late
         latency = LatencyFigures.of(self.latencies[heard:])
         values: dict[str, float | int | str] = {
-            "mode": self.mode, "t": plant.time, "steps": plant.step_index,
+            "mode": self.mode, "t": now, "steps": step,
             "steps_last_period": period_steps, "lockstep_timeouts": self.lockstep_timeouts,
             "ignored_commands": self.ignored_commands, "rejected_commands": self.rejected_commands,
             "late_periods": self.late_periods,
-            "late_share_percent": late_share(self.late_periods, plant.step_index),
+            "late_share_percent": late_share(self.late_periods, step),
             "late_share_last_period_percent": late_share(period_late, period_steps),
             "latency_median_ms": latency.median * 1e3, "latency_p99_ms": latency.p99 * 1e3,
             "joint_states_published": self.states_published,
             "commands_received": self.commands_received, **extra}
         if not stepping:
-            return Health(Level.OK, f"inactive at t = {plant.time} s: not stepping", values)
+            return Health(Level.OK, f"inactive at t = {now} s: not stepping", values)
         if not self.started:
             return Health(Level.OK, "waiting for the first command", values)
         if self.finished:
-            return Health(Level.OK, f"reached the duration at t = {plant.time} s: idling", values)
+            return Health(Level.OK, f"reached the duration at t = {now} s: idling", values)
         share = late_share(period_late, period_steps)
         if share > LATE_SHARE_WARN:
             return Health(Level.WARN, f"{share:.1f} % of the last {period_steps} periods had no "
                                       "command in time", values)
-        return Health(Level.OK, f"running at t = {plant.time} s", values)
+        return Health(Level.OK, f"running at t = {now} s", values)
 
 
 def summary_line(counters: Mapping[str, Any]) -> str:
