@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterator, MutableMapping
 from contextlib import contextmanager
@@ -36,7 +37,7 @@ FAST_DDS = "rmw_fastrtps_cpp"
 
 #: bringup's first announcements, 0.1 s apart (Fast DDS's default: 5)
 BRINGUP_ANNOUNCEMENTS = 40
-#: the start of every profile file's name (in the temporary directory)
+#: the start of the name of the profile files' directory (in the temporary directory)
 PROFILE_PREFIX = "afsmc_pendulum_participant_"
 
 
@@ -55,15 +56,34 @@ def participant_profile(initial_announcements: int = 5) -> str:
 """
 
 
+def profile_directory() -> Path:
+    """This user's directory of profile files: `afsmc_pendulum_<uid>` in the temporary
+    directory, private to the user (mode 0700)."""
+    return Path(tempfile.gettempdir()) / f"{PROFILE_PREFIX}{os.getuid()}"
+
+
 def profile_path(text: str) -> Path:
-    """Where profile `text` is kept: one file per user and text, in the temporary directory
-    (written once, never changed: its name holds the text's digest)."""
+    """Where profile `text` is kept: one file per text in `profile_directory()` (written once,
+    never changed: its name holds the text's digest)."""
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
-    return Path(tempfile.gettempdir()) / f"{PROFILE_PREFIX}{os.getuid()}_{digest}.xml"
+    return profile_directory() / f"{digest}.xml"
+
+
+def _private_directory(path: Path) -> None:
+    """Make `path` (mode 0700) unless it is there; raise OSError unless it is then a directory
+    of this user's that no one else may write (not a link another user left in /tmp)."""
+    try:
+        path.mkdir(mode=0o700)
+    except FileExistsError:
+        pass
+    info = os.lstat(path)
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or info.st_mode & 0o022:
+        raise PermissionError(f"{path} is not a private directory of this user")
 
 
 def _write_profile(path: Path, text: str) -> None:
     """Write `text` to `path` whole (a temporary file renamed over it), unless it is there."""
+    _private_directory(path.parent)
     try:
         if path.read_text() == text:
             return
@@ -81,7 +101,7 @@ def _write_profile(path: Path, text: str) -> None:
 
 def is_own_profile(path: str) -> bool:
     """True if `path` names a profile file of this package (not one the user chose)."""
-    return Path(path).parent == Path(tempfile.gettempdir()) and Path(path).name.startswith(PROFILE_PREFIX)
+    return Path(path).parent == profile_directory()
 
 
 def use_participant_profile(environ: MutableMapping[str, str] | None = None,

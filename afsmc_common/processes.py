@@ -189,3 +189,42 @@ class StopRequest:
     def ignore(self) -> None:
         for signum in self.handled:
             signal.signal(signum, signal.SIG_IGN)
+
+
+# --- the start gate ---------------------------------------------------------------------------
+
+#: the environment variable naming a supervisor's start gate: a file that does not exist until
+#: the supervisor lets its children join the domain (bringup, once it watched the domain)
+START_GATE = "AFSMC_START_GATE"
+#: wall time [s] a child waits at its start gate before it gives up (its supervisor is stuck)
+START_GATE_TIMEOUT = 120.0
+#: wall time [s] between two looks at the start gate
+START_GATE_POLL = 0.005
+
+
+def open_start_gate(path: Path) -> None:
+    """Let the children waiting at gate `path` go on (the file appears whole: it is empty)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.touch()
+
+
+def wait_at_start_gate(stop: StopRequest | None = None, timeout: float = START_GATE_TIMEOUT,
+                       environ: dict[str, str] | None = None) -> str | None:
+    """Wait until the file START_GATE names exists (at once without the variable); return None
+    then, or why this process should end instead: a stop signal came, the supervisor that
+    started it is gone (this process was handed to another parent), or `timeout` s passed.
+    Called before the process joins the ROS domain, after its imports (the slow part of a
+    start, which so overlaps the supervisor's own wait)."""
+    gate = (os.environ if environ is None else environ).get(START_GATE)
+    if not gate:
+        return None
+    parent, deadline = os.getppid(), time.monotonic() + timeout
+    while not os.path.exists(gate):
+        if stop is not None and stop.received is not None:
+            return f"stopped by {signal.Signals(stop.received).name} before its start"
+        if os.getppid() != parent:
+            return "the process that started it ended before it let it start"
+        if time.monotonic() > deadline:
+            return f"not let start within {timeout:g} s ({START_GATE}={gate} did not appear)"
+        time.sleep(START_GATE_POLL)
+    return None

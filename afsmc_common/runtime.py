@@ -42,6 +42,7 @@ from .parameters import (
     yaml_value,
 )
 from .processes import StopRequest as StopSignals
+from .processes import wait_at_start_gate
 from .ros_arguments import ArgumentError, CommandLine
 from .stamps import NANOSECONDS_PER_SECOND
 
@@ -361,7 +362,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     """Run one node in the Jazzy idiom; return the exit status.
 
     Exit status: 0 after SIGINT / SIGTERM (or a managed node's shutdown transition); 1 when
-    the teardown hangs; 2 for a command line or
+    the teardown hangs, or when a start gate (processes.START_GATE, set by bringup) was not
+    opened before its supervisor ended or within START_GATE_TIMEOUT s; 2 for a command line or
     start-up parameters the node cannot run with (a params file that is missing, not YAML or
     names no entry for this node; a value of the wrong type, out of range or refused by the
     node's checks), each with a one-line reason on stderr and before the node publishes
@@ -380,6 +382,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     global _COMMAND_LINE
     logger = rclpy.logging.get_logger("afsmc_pendulum")
     with StopSignals() as stop:
+        held = wait_at_start_gate(stop)  # a supervisor's (bringup's) go, when it set one
+        if held is not None:
+            logger.warning(f"not started: {held}")
+            return 0 if stop.received is not None else 1
         try:
             _COMMAND_LINE = init_rclpy(args, signal_handler_options=SignalHandlerOptions.NO)
         except ArgumentError as error:

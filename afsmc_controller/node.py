@@ -55,7 +55,7 @@ A new time base restarts the rate observer (and after a stale period the output,
 delta_l = 0 the watchdog commanded, under output_rate_limit); the adaptive vector P_hat is kept
 either way (it learnt the same rig; ~/reset_adaptation clears it).
 
-At shutdown (SIGINT / SIGTERM) the node sends one last delta_l = 0, stamped with its clock,
+At shutdown (SIGINT / SIGTERM) the node sends one last delta_l = 0, stamped as the watchdog's,
 emits the `exit` status event with its counters (docs/architecture.md; a watchdog trip emits
 `watchdog_trip`) and logs one summary line from them: the rejected measurements and windows by
 kind, the waiting ones, the watchdog trips and what it published.
@@ -291,7 +291,7 @@ class AfsmcControllerNode(ManagedNode):
             self.get_logger().info(f"{self.lifecycle_state}: no law built")
             return
         if self.answering and supervisor.timebase.armed:
-            self._send(supervisor.zero(self.get_clock().now().nanoseconds))
+            self._send(supervisor.zero())  # a sample time of the run, not the system clock's
         status.emit("exit", **supervisor.counters())
         self.get_logger().info(f"{supervisor.summary()}; sent delta_l = 0 last")
 

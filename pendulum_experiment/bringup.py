@@ -27,9 +27,10 @@ and bringup takes the rows from it (pendulum_experiment.run_rows). With --no-bag
 node records joint_states, controller_state (and true_state, the windows) itself instead.
 With `--foxglove PORT` the recorder also serves the run live to Foxglove (docs/live_view.md).
 
-Start: the recorder, plant, controller and reference together, then one wait for discovery:
-every node active, bringup's node watching the domain for at least CENSUS_WINDOW s (a node of the
-run's names seen by then that bringup did not start is another graph's), the recorder's subscriptions
+Start: the recorder, plant, controller and reference together; the nodes import and wait at a
+start gate until bringup's node watched the domain for CENSUS_WINDOW s (a node of the run's names
+seen by then is another graph's: the run is refused, and that graph met none of the run's nodes),
+then join it; then one wait for discovery: every node active, the recorder's subscriptions
 matched to their publishers (its `matched` events; true_state, found by the recorder's
 discovery, too), the graph's publishers adopted as the run's. Every process starts in the run's
 own enclave (`--ros-args --enclave /afsmc_pendulum/run_<token>`, bringup's node too;
@@ -99,8 +100,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from afsmc_common.discovery import ANNOUNCEMENT_PERIOD, bringup_participant_profile, use_participant_profile
-from afsmc_common.processes import ChildProcess, StopRequest, stop_processes
+from afsmc_common.discovery import (
+    ANNOUNCEMENT_PERIOD,
+    PROFILES_VARIABLE,
+    bringup_participant_profile,
+    is_own_profile,
+    use_participant_profile,
+)
+from afsmc_common.processes import START_GATE, ChildProcess, StopRequest, open_start_gate, stop_processes
 from afsmc_common.progress import ProgressBar
 from afsmc_common.stamps import time_from_nanoseconds
 from afsmc_common.status import StatusFile
@@ -166,14 +173,19 @@ LOG = logging.getLogger(__name__)
 BAG_DRAIN_TIME = 3.0
 #: the same without a bag (bringup's own node holds every sample once the run is complete)
 DRAIN_TIME = 0.2
-#: wall time [s] bringup's node watches the domain before it opens the run: a node of the run's
-#: names seen by then that bringup did not start is another graph's, and the run is refused. The
-#: run's own processes start at once (their enclave tells them from nodes of the same names); a
-#: participant of this package announces itself every ANNOUNCEMENT_PERIOD s
-#: (afsmc_common.discovery), so one that was there first is seen within that period. With Fast
-#: DDS's 3 s period a plant and a reference started by hand were seen only after a 3 s window
-#: in 4 of 18 tries once the run's nodes started with it.
-CENSUS_WINDOW = 4 * ANNOUNCEMENT_PERIOD
+#: wall time [s] bringup's node watches the domain before the run's nodes join it: a node of
+#: the run's names seen by then is another graph's, and the run is refused. The processes start
+#: at once and import meanwhile, then wait at the start gate (processes.START_GATE), so that a
+#: graph that was there first meets none of them (a plant waiting for its first command that
+#: saw a second plant of its name would end itself). A participant of this package announces
+#: itself every ANNOUNCEMENT_PERIOD s (afsmc_common.discovery), so one that was there first is
+#: seen within that period (0.51 s at most in 12 tries of a bare probe); with Fast DDS's 3 s
+#: period, nodes started by hand were missed by a 1 s watch in 3 of 5 tries. One seen later,
+#: until the run opens, still has the run refused (it may have met the run's nodes then).
+CENSUS_WINDOW = 3 * ANNOUNCEMENT_PERIOD
+#: the same when the processes keep Fast DDS's announcement period (the user chose a profiles
+#: file, or another rmw): 3 s, the period
+FAST_DDS_CENSUS_WINDOW = 3.0
 
 
 def check_stop(stop: StopRequest, what: str) -> None:
@@ -304,6 +316,12 @@ class GraphRun:
         self.graph_up = math.nan
         self.matched_wall: float | None = None  # time.time() when the recorders met their streams
         self.status = StatusFile(out / "status" / "bringup.jsonl")
+        #: the nodes' start gate (a file bringup makes once it watched the domain)
+        self.start_gate = out / "status" / "start_gate"
+        self.start_gate.unlink(missing_ok=True)  # a reused --out
+        profile = env.get(PROFILES_VARIABLE)
+        #: how long bringup watches the domain before the nodes join it [s]
+        self.census = CENSUS_WINDOW if profile and is_own_profile(profile) else FAST_DDS_CENSUS_WINDOW
 
     @property
     def bag_process(self) -> ChildProcess | None:
@@ -354,16 +372,21 @@ class GraphRun:
         self.executor.add_node(self.node.node)
         self.watch.review(running=False, force=True)  # before anything can interact
         self.launch([name for name in self.processes if name == BAG_RECORDER] + plan.nodes)
+        # the nodes import meanwhile and wait at the start gate: they join the domain only once
+        # bringup watched it, so that a graph that was there first meets none of them
+        self.wait_for(self.census_window, "watching the domain for another graph")
+        open_start_gate(self.start_gate)
 
     def census_window(self) -> list[str]:
-        window = CENSUS_WINDOW - (time.monotonic() - self.watching_since)
+        window = self.census - (time.monotonic() - self.watching_since)
         return [f"bringup watches the domain {window:.1f} s more for another graph"] if window > 0 else []
 
     def launch(self, names: Sequence[str]) -> None:
         for name in names:
             self.watch.census.mark_started(fully_qualified(self.options.namespace, name))
             process = self.processes[name]
-            process.start(self.env)
+            gated = {} if name == BAG_RECORDER else {START_GATE: str(self.start_gate)}
+            process.start({**self.env, **gated})
             self.log(f"started {name} (pid {process.pid})"
                      + (f" writing {self.plan.bag}" if name == BAG_RECORDER else ""))
         write_manifest(self.out / "nodes.json", list(self.processes.values()), self.env)
@@ -371,7 +394,6 @@ class GraphRun:
     def bring_up(self) -> None:
         """Wait once for the whole graph, take its publishers as the run's, open the run."""
         self.wait_for(self.not_ready, "waiting for the graph to come up")
-        self.wait_for(self.census_window, "watching the domain for another graph")
         self.wait_for(self.not_resent, "waiting for the plant's first sample to reach the recorders")
         self.watch.adopt()
         self.graph_up = time.monotonic() - self.started

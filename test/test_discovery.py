@@ -62,11 +62,25 @@ def test_the_file_is_replaced_whole_when_it_is_not_the_profile(tmp_path, monkeyp
     monkeypatch.setattr(discovery.tempfile, "tempdir", str(tmp_path))
     text = discovery.participant_profile()
     path = discovery.profile_path(text)
-    assert path.parent == tmp_path
+    assert path.parent.parent == tmp_path
+    assert discovery.use_participant_profile({}) == path
+    assert path.parent.stat().st_mode & 0o777 == 0o700
     path.write_text("<profiles")  # cut short (a writer killed halfway, by an older version)
     assert discovery.use_participant_profile({}) == path
     assert path.read_text() == text
-    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary file left
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]  # no temporary file left
+
+
+def test_a_directory_others_may_write_is_not_trusted(tmp_path, monkeypatch):
+    monkeypatch.setattr(discovery.tempfile, "tempdir", str(tmp_path))
+    directory = discovery.profile_directory()
+    directory.mkdir(mode=0o777)
+    directory.chmod(0o777)  # as another user's, or a careless one, would leave it
+    environ: dict[str, str] = {}
+    assert discovery.use_participant_profile(environ) is None and environ == {}
+    directory.rmdir()
+    directory.symlink_to(tmp_path)  # a link in its place
+    assert discovery.use_participant_profile(environ) is None and environ == {}
 
 
 def test_an_unwritable_temporary_directory_leaves_fast_dds_defaults(tmp_path, monkeypatch):

@@ -203,6 +203,9 @@ def test_lockstep_graph_equals_simulate_and_tracks_the_orbit(ros_env, tmp_path):
     assert math.sqrt(np.mean(error[second_half] ** 2)) < 0.05
     graph = json.loads((run.out / "graph.json").read_text())
     assert graph["plant"]["lockstep_timeouts"] == 0
+    # a clean run: nothing kept out of the rows (the controller's last zero too is a run stamp)
+    assert graph["foreign"]["publishers"] == [] and graph["foreign"]["messages"] == {}, graph["foreign"]
+    assert "kept" not in run.stderr
     assert "rms tracking error" in run.stdout and "steps/s" in run.stdout
     check_the_status_events(run.out, duration, graph)
     check_the_run_bag(run.out, duration, metrics)

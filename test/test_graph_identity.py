@@ -305,7 +305,8 @@ def test_two_bringups_on_one_domain_never_both_claim_a_mixed_run(ros_env, tmp_pa
 def test_a_stray_plant_and_reference_make_bringup_refuse(ros_env, tmp_path):
     """A plant and a reference started by hand (in bringup's namespace) before bringup: bringup
     refuses with status 3 and names them and the domain, writes no results and leaves no
-    process behind (the stray nodes are the user's: bringup stops none of them)."""
+    process behind (the stray nodes are the user's: bringup stops none of them, and its own
+    nodes never met them)."""
     from node_harness import NodeProcess
 
     prefix = package_prefix(ros_env)
@@ -322,9 +323,14 @@ def test_a_stray_plant_and_reference_make_bringup_refuse(ros_env, tmp_path):
         with Bringup(ros_env, tmp_path / "run", "--duration", "20") as run:
             code = run.wait()
             assert_no_process_left(run)
-        # the stray reference runs on; the stray plant too, unless it saw bringup's own plant
-        # while it waited for a first command (then it refused: pendulum_sim's status 3)
-        assert reference.process.poll() is None and plant.process.poll() in (None, 3)
+        # the stray nodes run on: the run's nodes waited at bringup's start gate and never
+        # joined the domain (a plant waiting for its first command that saw a second plant of
+        # its name would have ended itself)
+        assert reference.process.poll() is None and plant.process.poll() is None, plant.output()
+        joined = [name for name in ("pendulum_sim", "afsmc_controller", "orbit_reference")
+                  if (run.out / "status" / f"{name}.jsonl").exists()
+                  and (run.out / "status" / f"{name}.jsonl").read_text().strip()]
+        assert joined == [], f"{joined} joined the domain before bringup refused it"
     assert code == 3, run.stderr[-3000:]
     line = run.stderr.strip().splitlines()[-1]
     domain = ros_env["ROS_DOMAIN_ID"]

@@ -685,13 +685,15 @@ def test_a_clock_before_zero_ends_no_node_on_sim_time(ros_env, tmp_path):
         ref.wait_active()
         negative = Clock()
         negative.clock.sec = -1
-        for _ in range(3):
+        raised = "a callback raised ValueError: Seconds value must not be negative"
+        deadline = time.monotonic() + 20.0  # until each node took one (a reader matched late)
+        while time.monotonic() < deadline and not all(raised in n.stderr() for n in (ctl, ref)):
             clock.publish(negative)
             probe.spin_for(0.2)
         probe.spin_for(1.0)
         for node in (ctl, ref):
             assert node.process.poll() is None, node.stderr()
-            assert "a callback raised ValueError: Seconds value must not be negative" in node.stderr()
+            assert raised in node.stderr()
             assert node.stop(signal.SIGTERM) == 0
             assert "Traceback" not in node.stderr()
 
