@@ -12,7 +12,8 @@ is launched, so that Python's start-up and every import count):
     plant, the controller and the reference): a ping process sends a JointState every 10 ms
     until the first answer of a pong process comes; the other three only create a node each
     and spin. The figure is the launch to that first answer: start-up, discovery and one round
-    trip of two processes sharing the machine with three more.
+    trip of two processes sharing the machine with three more. They keep Fast DDS's discovery
+    defaults (the graph's processes announce themselves every 0.25 s: afsmc_common.discovery).
   - the ratio graph / floor.
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
 environment (default: one of 233..235 picked from the pid).
