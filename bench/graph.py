@@ -30,7 +30,8 @@ beside it, measured in the same run (unless --skip-floor):
     tick fires (the plant node's rule), both processes under SCHED_FIFO `--realtime-priority`
     (every thread, as the nodes do), for `--duration` s after 0.5 s of warm-up: round trip
     (median, p99) and share of late periods;
-  - the ratio of the graph's late share to the bare ping-pong's.
+  - the ratio of the graph's late share to the bare ping-pong's, both after their first 0.5 s
+    (the graph's from the plant's late steps; its whole-run share is printed beside it).
 With `--loop-cpu N` each realtime run is made twice, interleaved: unpinned, and with plant and
 controller (and ping and pong) pinned to CPU N; `--realtime-repeats` repeats the pair, and the
 late shares' medians per variant close the report.
@@ -437,7 +438,12 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
                 print(format_pingpong(pingpong_figures))
             if floor is not None:
                 print("  " + jitter.format_figures(floor))
-            graph_late = (record.latency.get("plant") or {}).get("late_share")
+            plant = record.latency.get("plant") or {}
+            # like for like: the ping-pong counts its periods after 0.5 s of warm-up
+            graph_late = plant.get("late_share_after_warmup", plant.get("late_share"))
+            if "late_share_after_warmup" in plant:
+                print(f"  graph late share after its first {plant['warmup']:g} s, as the ping-pong's: "
+                      f"{100 * graph_late:.3f} % (whole run {100 * plant['late_share']:.3f} %)")
             if graph_late is not None:
                 late[cpu]["graph"].append(graph_late)
             if pingpong_figures is not None:

@@ -289,6 +289,11 @@ def loop_rate(recording: Recording, stamps: Sequence[int]) -> tuple[float, float
     return ((len(received) - 1) / wall if wall > 0 else math.nan), wall
 
 
+#: wall time [s] at a realtime run's start that `late_share_after_warmup` leaves out (the
+#: bare ping-pong of bench/graph.py counts from 0.5 s on too)
+LATENCY_WARMUP = 0.5
+
+
 def plant_latency(report: Mapping | None, control_period: float) -> dict:
     """Latency figures [s] from the plant's counters (its `exit` status event): the plant
     measures where it can be measured, from publishing t_k to receiving the command stamped
@@ -296,10 +301,17 @@ def plant_latency(report: Mapping | None, control_period: float) -> dict:
     if not report or report.get("latency_median") is None:
         return {"measured_at": "pendulum_sim (no latency in its counters)"}
     steps = max(int(report["steps"]), 1)
-    return {"measured_at": "pendulum_sim (publishing t_k -> receiving its command)",
-            "median": report["latency_median"], "p99": report["latency_p99"],
-            "late_periods": report["late_periods"], "periods": steps,
-            "late_share": report["late_periods"] / steps, "control_period": control_period}
+    figures = {"measured_at": "pendulum_sim (publishing t_k -> receiving its command)",
+               "median": report["latency_median"], "p99": report["latency_p99"],
+               "late_periods": report["late_periods"], "periods": steps,
+               "late_share": report["late_periods"] / steps, "control_period": control_period}
+    late_steps = report.get("late_steps")
+    warmup = round(LATENCY_WARMUP / control_period)
+    if isinstance(late_steps, list) and len(late_steps) == report["late_periods"] and steps > warmup:
+        # the same figure without the first LATENCY_WARMUP s (a benchmark's floor leaves them out)
+        late = sum(1 for step in late_steps if step >= warmup)
+        figures.update(warmup=LATENCY_WARMUP, late_share_after_warmup=late / (steps - warmup))
+    return figures
 
 
 def format_latency(latency: dict) -> str:

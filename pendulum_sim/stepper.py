@@ -56,6 +56,9 @@ Outgoing = list[tuple[str, bytes]]
 #: the node's decoder of a command of any other layout: data -> (stamp_ns, names, positions)
 Decoder = Callable[[bytes], tuple[int, Sequence[str], Sequence[float]]]
 
+#: late periods whose step the counters list (a run with more lists only these)
+LATE_STEPS_KEPT = 10_000
+
 
 class PlantStepper:
     """Steps one plant by the lockstep or realtime protocol (see the module docstring).
@@ -85,6 +88,8 @@ class PlantStepper:
         self.ignored_commands = 0    # commands for another stamp (or another actuator)
         self.rejected_commands = 0   # malformed or non-finite commands
         self.late_periods = 0        # realtime: ticks whose command had not come
+        #: realtime: the step of each late tick's unanswered sample (the first LATE_STEPS_KEPT)
+        self.late_steps: list[int] = []
         self.latencies: list[float] = []  # realtime: wall s from publishing t_k to its command
         self.states_published = 0    # joint_states messages sent (re-sent t0 samples too)
         self.clocks_published = 0    # /clock messages sent
@@ -176,6 +181,8 @@ class PlantStepper:
         """Realtime, once per control period: step with the held command."""
         if not self.answered:
             self.late_periods += 1
+            if len(self.late_steps) < LATE_STEPS_KEPT:
+                self.late_steps.append(self.published_step)
         out: Outgoing = []
         self._step(out)
         return out
@@ -342,7 +349,8 @@ class PlantStepper:
         """The run's counters, as the `finished` and `exit` status events carry them: steps,
         t [s], lockstep_timeouts, ignored/rejected/received commands, published joint_states
         and /clock, steps_per_second (None before the start), latency_median and latency_p99
-        [s] (None without realtime latencies), late_periods."""
+        [s] (None without realtime latencies), late_periods and late_steps (the step of the
+        sample whose command had not come, for the first LATE_STEPS_KEPT late periods)."""
         steps = self.published_step
         rate = None
         if self.started:
@@ -357,7 +365,7 @@ class PlantStepper:
                 "published_clock": self.clocks_published, "steps_per_second": rate,
                 "latency_median": latency.median if latency.count else None,
                 "latency_p99": latency.p99 if latency.count else None,
-                "late_periods": self.late_periods}
+                "late_periods": self.late_periods, "late_steps": list(self.late_steps)}
 
     def summary(self) -> str:
         """The counters as the one line a person reads."""

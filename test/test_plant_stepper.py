@@ -136,7 +136,22 @@ def test_realtime_latency_late_ticks_and_the_newest_command_held():
         "older than the one applied, or for a sample not published yet: ignored"
     counters = stepper.counters()
     assert counters["late_periods"] == 1 and counters["latency_median"] == pytest.approx(0.0004)
+    assert counters["late_steps"] == [1], "the late tick went without the command for t_1"
     assert "command latency median 0.400 ms" in summary_line(counters)
+
+
+def test_the_late_share_after_the_warm_up_leaves_out_the_first_half_second():
+    """bringup's latency figures: the late share of the whole run, and the one after the first
+    0.5 s (as the benchmark's bare ping-pong counts), from the plant's late steps."""
+    from pendulum_experiment.run_rows import plant_latency
+
+    report = {"latency_median": 3e-4, "latency_p99": 6e-4, "steps": 2000,
+              "late_periods": 4, "late_steps": [3, 10, 499, 1500]}
+    figures = plant_latency(report, 0.001)
+    assert figures["late_share"] == 4 / 2000
+    assert figures["warmup"] == 0.5 and figures["late_share_after_warmup"] == 1 / 1500
+    truncated = {**report, "late_periods": 20_000}  # more late periods than the steps kept
+    assert "late_share_after_warmup" not in plant_latency(truncated, 0.001)
 
 
 def test_the_measurement_goes_out_last_and_its_latency_counts_from_its_publish():
