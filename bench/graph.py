@@ -96,6 +96,8 @@ def pong(executor_kind: str, priority: int = 0, cpu: int = -1) -> int:
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
+    from afsmc_common.runtime import shut_down
+
     rclpy.init()
     node = rclpy.create_node("pong", namespace=NAMESPACE)
     publisher = node.create_publisher(JointState, "pong", _stream_qos())
@@ -119,9 +121,7 @@ def pong(executor_kind: str, priority: int = 0, cpu: int = -1) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        shut_down(executor, node)  # the nodes' teardown, within its timeout
     return 0
 
 
@@ -140,6 +140,8 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
     import rclpy
     from rclpy.task import Future
     from sensor_msgs.msg import JointState
+
+    from afsmc_common.runtime import shut_down
 
     rclpy.init()
     node = rclpy.create_node("ping", namespace=NAMESPACE)
@@ -184,9 +186,7 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
     while not done.done() and time.monotonic() < end:  # spun the way the nodes spin
         executor.spin_once(timeout_sec=0.1)
     result = done.result() if done.done() else None
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
+    shut_down(executor, node)  # the nodes' teardown, within its timeout
     print(json.dumps({"round_trips_per_second": result}))
     return 0 if result else 1
 
@@ -207,6 +207,8 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     as JSON (round trips [s])."""
     import rclpy
     from sensor_msgs.msg import JointState
+
+    from afsmc_common.runtime import shut_down
 
     rclpy.init()
     node = rclpy.create_node("ping", namespace=NAMESPACE)
@@ -264,9 +266,7 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     end = time.monotonic() + warmup + duration + timeout
     while state["end"] is None and time.monotonic() < end:  # spun the way the nodes spin
         executor.spin_once(timeout_sec=0.1)
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
+    shut_down(executor, node)  # the nodes' teardown, within its timeout
     if state["end"] is None or not state["ticks"]:
         print(json.dumps({"error": "the timer did not run its duration"}))
         return 1

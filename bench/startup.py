@@ -50,6 +50,8 @@ def bare(role: str) -> int:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
+    from afsmc_common.runtime import shut_down
+
     rclpy.init()
     node = rclpy.create_node(role, namespace=NAMESPACE)
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -70,9 +72,7 @@ def bare(role: str) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        shut_down(executor, node)  # the nodes' teardown, within its timeout
     if role == "ping":
         print(json.dumps({"answered": answered[0] if answered else None}))
     return 0
