@@ -133,6 +133,7 @@ from .launch_plan import (
     EXIT_CONFLICT,
     EXIT_ERROR,
     EXIT_USAGE,
+    MAX_CLOCK_PERIOD,
     PLANT,
     BringupError,
     GraphConflict,
@@ -744,6 +745,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--loop-cpu", type=int, default=RunOptions.loop_cpu,
                         help="pin the plant and controller processes to this CPU (0-based; -1: any), "
                              "so that the 1 kHz loop's wake-ups stay on one CPU")
+    parser.add_argument("--clock-period", type=float, default=RunOptions.clock_period,
+                        help="sim time [s] between two /clock messages of the plant (0: at every "
+                             f"sample; at most {MAX_CLOCK_PERIOD} s: the reference sees the plant's "
+                             "time by it)")
     parser.add_argument("--no-bag", dest="bag", action="store_false",
                         help="do not record the run to DIR/run.mcap (the recorder is not started)")
     parser.add_argument("--domain-id", default=None, metavar="ID|auto",
@@ -787,6 +792,9 @@ def _checked(args: argparse.Namespace) -> tuple[Scenario, float, RunOptions]:
             raise ScenarioError(f"--{name.replace('_', '-')} must be > 0, got {value}")
     if not 0 <= args.realtime_priority <= 99:
         raise ScenarioError(f"--realtime-priority must be in 0..99, got {args.realtime_priority}")
+    if not (math.isfinite(args.clock_period) and 0.0 <= args.clock_period <= MAX_CLOCK_PERIOD):
+        raise ScenarioError(f"--clock-period must be in [0, {MAX_CLOCK_PERIOD}] s (0: at every sample), "
+                            f"got {args.clock_period}")
     cpus = sorted(os.sched_getaffinity(0))
     if args.loop_cpu != -1 and args.loop_cpu not in cpus:
         raise ScenarioError(f"--loop-cpu must be -1 or one of the CPUs this process may use {cpus}, "
@@ -795,7 +803,8 @@ def _checked(args: argparse.Namespace) -> tuple[Scenario, float, RunOptions]:
     options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
                          real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
                          stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority,
-                         loop_cpu=args.loop_cpu, bag=args.bag, recorder_args=live_view)
+                         loop_cpu=args.loop_cpu, clock_period=args.clock_period, bag=args.bag,
+                         recorder_args=live_view)
     return scenario, duration, options
 
 

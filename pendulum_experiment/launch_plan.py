@@ -39,11 +39,13 @@ REFERENCE_WINDOW, REFERENCE_PUBLISH_PERIOD = 2.0, 0.25
 #: second keeps the controller 1 s of reference ahead, and the controller checks a 2001-point
 #: window once a second instead of four times (each check is work in the 1 kHz loop's thread)
 REALTIME_REFERENCE_PUBLISH_PERIOD = 1.0
-#: sim time between two /clock messages in realtime [s] (lockstep: every sample). The reference
-#: is the only node on sim time and publishes a window a second; /clock at every sample was two
-#: more deliveries per 1 ms period on the loop's CPU, and bench runs gave about twice the late
-#: periods with it (docs/performance.md). The samples' stamps never depend on it.
-REALTIME_CLOCK_PERIOD = 0.01
+#: sim time between two /clock messages in bringup's runs [s] (0: at every sample), and its
+#: bound. The reference is the only node on sim time and publishes a window every 0.25 s (1 s in
+#: realtime); /clock at every sample was two more deliveries per step (reference, recorder):
+#: alternating runs gave about half the realtime late periods and 1.2 times the lockstep rate
+#: with 10 ms (docs/performance.md). The samples' stamps never depend on it; lockstep stays
+#: equal to `simulate`.
+CLOCK_PERIOD, MAX_CLOCK_PERIOD = 0.01, 0.1
 
 EXIT_ERROR, EXIT_USAGE, EXIT_CONFLICT = 1, 2, 3
 #: what to do when another graph shares the domain (the end of bringup's conflict messages)
@@ -103,6 +105,7 @@ class RunOptions:
     stop_timeout: float = 5.0
     realtime_priority: int = 0
     loop_cpu: int = -1  # the CPU plant and controller are pinned to (-1: any)
+    clock_period: float = CLOCK_PERIOD  # sim time between two /clock messages [s] (0: every sample)
     bag: bool = True  # record every topic to DIR/run.mcap with the `recorder` executable
     record: bool = True  # bringup records joint_states and controller_state itself
     recorder_args: tuple[str, ...] = ()  # more options of the `recorder` (the live view's)
@@ -160,7 +163,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         "joint_name": (JOINT_NAME, REQUIRED), "actuator_name": (ACTUATOR_NAME, REQUIRED),
         "wait_for_subscribers": (listeners, 0), "realtime_priority": (options.realtime_priority, 0),
         "pin_cpu": (options.loop_cpu, -1),
-        "clock_period": (REALTIME_CLOCK_PERIOD if options.mode == "realtime" else 0.0, 0.0)})
+        "clock_period": (options.clock_period, 0.0)})
     if not plant.sensor.ideal:
         # simulate's rows hold the true state at t_k; with a sensor model joint_states carries the
         # measurement (quantised, noisy, delayed, maybe without rate): the rows then come from

@@ -169,6 +169,14 @@ def test_scenario_reaches_the_nodes_unchanged(tmp_path):
     assert read["orbit_reference"]["use_sim_time"]
     assert not read["afsmc_controller"].get("use_sim_time", False), "the controller needs no /clock"
     assert read["afsmc_controller"]["joint_states_reliability"] == "reliable"
+    # /clock every 10 ms of sim time (the reference's only use of it), at every sample if asked
+    assert read["pendulum_sim"]["clock_period"] == 0.01
+    every = node_parameters(scenario, 10.0, RunOptions(clock_period=0.0))
+    assert every["pendulum_sim"]["clock_period"] == 0.0
+    from pendulum_experiment.bringup import main
+    for bad in ("-0.01", "0.2", "nan"):
+        assert main(["--clock-period", bad, "--duration", "1", "--quiet", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
     free = node_parameters(load_scenario("free"), 5.0, RunOptions())
     assert set(free) == {"pendulum_sim"}  # no controller, no reference: no such nodes
 
