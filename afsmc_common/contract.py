@@ -101,7 +101,8 @@ TRUE_STATE = Topic(
     "sample, stamp = t_k; only with publish_true_state (simulation only, no rig has it)")
 CLOCK_TOPIC = Topic(
     "/clock", CLOCK_TYPE, CLOCK, "pendulum_sim", "the nodes on sim time",
-    "t_k, at every sample (or every `clock_period`)")
+    "t_k, at every sample (or every `clock_period`; bringup's runs: every 10 ms of sim time, "
+    "`--clock-period`)")
 DIAGNOSTICS_TOPIC = Topic(
     "/diagnostics", DIAGNOSTIC_ARRAY, DIAGNOSTICS, "every node", "anyone",
     "one status per node, named by its fully qualified name, once a second")
