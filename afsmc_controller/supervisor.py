@@ -87,6 +87,8 @@ class ControllerSupervisor:
         self._pending: AfsmcConfig | None = None
         self._waiting: tuple[int, float, float | None] | None = None  # accepted, no window yet
         self._reported_rejections = 0  # measurements rejected up to the last health()
+        self._counters_key: tuple | None = None  # what signal_counters() was built from
+        self._counters: tuple[float, ...] = ()
         # the hot loop's messages as CDR bytes of a fixed layout (see afsmc_common.codec)
         self.measurement_layout = JointStateLayout([joint_name], positions=1, velocities=1)
         self.angle_layout = JointStateLayout([joint_name], positions=1)  # angle-only rigs
@@ -276,7 +278,16 @@ class ControllerSupervisor:
             stamp_ns, (*law, *self.signal_counters(), *adaptive_vector)))
 
     def signal_counters(self) -> tuple[float, ...]:
-        """controller_state's values between f_hat and P_hat_0, in SIGNALS order."""
+        """controller_state's values between f_hat and P_hat_0, in SIGNALS order (rebuilt only
+        when one of them changed: each sample's controller_state carries them)."""
+        measured, windows, timebase = self.measurement_rejections, self.window_rejections, self.timebase
+        key = (measured.total, windows.total, timebase.stale, timebase.trips, self.output_enabled,
+               self.uncovered_measurements, self.reference.fallbacks)
+        if key != self._counters_key:
+            self._counters_key, self._counters = key, self._build_signal_counters()
+        return self._counters
+
+    def _build_signal_counters(self) -> tuple[float, ...]:
         measured, windows = self.measurement_rejections, self.window_rejections
         kinds = measured.counts
         return (float(measured.total), *(float(kinds[k]) for k in REJECTION_KINDS),
