@@ -536,7 +536,8 @@ def decode_window(data: bytes | memoryview, joint_name: str | None = None) -> Re
     if not np.isfinite(values).all():
         raise WindowError("window values must be finite", "nonfinite")
     phi, phi_dot, phi_ddot = (tuple(column) for column in values.tolist())
-    return ReferenceWindow(start_ns, names, tuple(times.tolist()), phi, phi_dot, phi_ddot)
+    peaks = tuple(np.abs(values).max(axis=1).tolist())  # the bounds check's, in one pass
+    return ReferenceWindow(start_ns, names, tuple(times.tolist()), phi, phi_dot, phi_ddot, peaks)
 
 
 @lru_cache(maxsize=16)

@@ -61,6 +61,7 @@ class ManagedNode(LifecycleNode):
         self._autostarting = False  # start() reports a failed configure itself
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC.name,
                                                             DIAGNOSTICS_QOS)
+        self._diagnostic_pairs: dict[str, KeyValue] = {}  # diagnostic_array's, kept
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics,
                                                     clock=steady)
@@ -168,16 +169,28 @@ class ManagedNode(LifecycleNode):
         health = self.health()
         values = {"lifecycle_state": self.lifecycle_state, **health.values}
         self._diagnostics_publisher.publish(diagnostic_array(
-            self, Health(health.level, health.message, values)))
+            self, Health(health.level, health.message, values), self._diagnostic_pairs))
 
 
-def diagnostic_array(node, health: Health) -> DiagnosticArray:
+def diagnostic_array(node, health: Health, pairs: dict[str, KeyValue] | None = None) -> DiagnosticArray:
     """Return `health` of `node` as a DiagnosticArray of one status named by the node's fully
-    qualified name (its hardware_id: the node's name), stamped with the node's clock."""
+    qualified name (its hardware_id: the node's name), stamped with the node's clock.
+
+    `pairs` keeps the KeyValue of each key from one call to the next (only its value is set
+    again): building some 30 of them anew each second was most of the message's cost, and the
+    diagnostics run in the 1 kHz loop's thread. The next call with the same `pairs` changes
+    the values of the array returned before: publish it first."""
+    pairs = {} if pairs is None else pairs
+    values = []
+    for key, value in health.values.items():
+        pair = pairs.get(key)
+        if pair is None:
+            pair = pairs[key] = KeyValue(key=key)
+        pair.value = value_text(value)
+        values.append(pair)
     status = DiagnosticStatus(
         level=bytes([int(health.level)]), name=node.get_fully_qualified_name(),
-        message=health.message, hardware_id=node.get_name(),
-        values=[KeyValue(key=key, value=value_text(value)) for key, value in health.values.items()])
+        message=health.message, hardware_id=node.get_name(), values=values)
     array = DiagnosticArray(status=[status])
     array.header.stamp = node.get_clock().now().to_msg()
     return array

@@ -4,7 +4,7 @@ times, and the interpolation between them that the controller reads the referenc
 from __future__ import annotations
 
 from bisect import bisect_right
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from .stamps import NANOSECONDS_PER_SECOND
@@ -35,6 +35,8 @@ class ReferenceWindow:
     """Samples of phi_d [rad], phi_dot_d [rad/s], phi_ddot_d [rad/s^2] at absolute times [ns].
 
     `times_ns` is strictly increasing; `start_ns` is the header stamp (the window's t_s).
+    `peaks`, if given, is (max |phi|, max |phi_dot|, max |phi_ddot|) of the samples, as the
+    decoder finds them in one vectorised pass (see `largest`).
     """
 
     start_ns: int
@@ -43,10 +45,18 @@ class ReferenceWindow:
     phi: tuple[float, ...]
     phi_dot: tuple[float, ...]
     phi_ddot: tuple[float, ...]
+    peaks: tuple[float, float, float] | None = field(default=None, compare=False, repr=False)
 
     @property
     def end_ns(self) -> int:
         return self.times_ns[-1]
+
+    def largest(self) -> tuple[float, float, float]:
+        """(max |phi|, max |phi_dot|, max |phi_ddot|) of the samples: `peaks`, or computed."""
+        if self.peaks is not None:
+            return self.peaks
+        return tuple(max(max(values), -min(values))  # type: ignore[return-value]
+                     for values in (self.phi, self.phi_dot, self.phi_ddot))
 
     def covers(self, stamp_ns: int) -> bool:
         """True when t_0 <= `stamp_ns` <= t_M: the window has a reference there."""

@@ -84,11 +84,10 @@ class ReferenceBounds:
 
     def violation(self, window: ReferenceWindow) -> str | None:
         """Why `window` is out of bounds (its values finite), else None."""
-        for name, values, bound, unit in (("phi_d", window.phi, self.phi, "rad"),
-                                          ("phi_dot_d", window.phi_dot, self.phi_dot, "rad/s"),
-                                          ("phi_ddot_d", window.phi_ddot, self.phi_ddot, "rad/s^2")):
-            largest = max(max(values), -min(values))  # max |value| (finite: checked on decoding)
-            if largest > bound:
+        for name, largest, bound, unit in zip(("phi_d", "phi_dot_d", "phi_ddot_d"), window.largest(),
+                                              (self.phi, self.phi_dot, self.phi_ddot),
+                                              ("rad", "rad/s", "rad/s^2")):
+            if largest > bound:  # largest: max |value| (finite: checked on decoding)
                 return f"|{name}| reaches {largest:.6g} {unit}, beyond its bound {bound:g} {unit}"
         return None
 

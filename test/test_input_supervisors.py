@@ -453,6 +453,26 @@ def test_a_single_stray_window_never_takes_over_and_never_latches_unless_it_cove
     assert supervisor.handovers == 0
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(*[st.floats(-1e6, 1e6, allow_nan=False)] * 3), min_size=2, max_size=40))
+def test_decoded_peaks_are_the_samples_largest_magnitudes(points):
+    """The bounds check reads the peaks the decoder found in one vectorised pass: they are
+    max |value| of each column of the samples, as computed from the samples themselves."""
+    phi, phi_dot, phi_ddot = (list(column) for column in zip(*points))
+    window = decode_window(encode_window(0, "pendulum", [j * MS for j in range(len(points))],
+                                         phi, phi_dot, phi_ddot))
+    plain = ReferenceWindow(window.start_ns, window.joint_names, window.times_ns, window.phi,
+                            window.phi_dot, window.phi_ddot)
+    assert plain.peaks is None and plain == window  # peaks take no part in equality
+    assert window.largest() == plain.largest() == tuple(max(abs(v) for v in column)
+                                                        for column in (phi, phi_dot, phi_ddot))
+    bound = max(plain.largest()[0], 1e-9)
+    verdicts = [ReferenceBounds(phi=bound * factor, phi_dot=1e7, phi_ddot=1e7).violation(w)
+                for w in (window, plain) for factor in (1.0, 0.5)]
+    assert verdicts[0] is None and verdicts[2] is None
+    assert (verdicts[1] is None) == (verdicts[3] is None) == (plain.largest()[0] <= bound * 0.5)
+
+
 def test_window_bounds_must_be_positive_and_finite():
     for bad in (0.0, -1.0, math.inf, math.nan):
         with pytest.raises(ValueError, match="reference_phi_bound"):
