@@ -418,6 +418,7 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
     period = scenario.timing.control_period
     variants = [-1] + ([args.loop_cpu] if args.loop_cpu >= 0 else [])
     late: dict[int, dict[str, list[float]]] = {cpu: {"graph": [], "bare": []} for cpu in variants}
+    p99: dict[int, dict[str, list[float]]] = {cpu: {"graph": [], "bare": []} for cpu in variants}
     for repeat in range(args.realtime_repeats):
         for cpu in variants:
             where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
@@ -446,8 +447,11 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
                       f"{100 * graph_late:.3f} % (whole run {100 * plant['late_share']:.3f} %)")
             if graph_late is not None:
                 late[cpu]["graph"].append(graph_late)
+            if plant.get("p99") is not None:
+                p99[cpu]["graph"].append(plant["p99"])
             if pingpong_figures is not None:
                 late[cpu]["bare"].append(pingpong_figures["late_share"])
+                p99[cpu]["bare"].append(pingpong_figures["p99"])
             if pingpong_figures is not None and graph_late is not None:
                 bare_late = pingpong_figures["late_share"]
                 ratio = (f"{graph_late / bare_late:.2f}" if bare_late > 0
@@ -462,6 +466,26 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
                                 f"{', '.join(f'{100 * v:.3f}' for v in values)})"
                                 for name, values in late[cpu].items() if values)
             print(f"  {where:34s} {figures}")
+            print(f"  {'':34s} {ratio_of_medians(late[cpu], 'target <= 2')}")
+        print("p99 command latency (bare: round trip), medians over the runs:")
+        for cpu in variants:
+            where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+            figures = ", ".join(f"{name} {1e3 * median(values):.3f} ms (runs "
+                                f"{', '.join(f'{1e3 * v:.3f}' for v in values)})"
+                                for name, values in p99[cpu].items() if values)
+            print(f"  {where:34s} {figures}")
+            print(f"  {'':34s} {ratio_of_medians(p99[cpu], 'target <= 1.2 pinned')}")
+
+
+def ratio_of_medians(figures: dict[str, list[float]], target: str) -> str:
+    """'ratio graph / bare of the medians R (target; per-run ratios ...)', or why there is none."""
+    graph, bare = figures["graph"], figures["bare"]
+    if not graph or not bare:
+        return "ratio: n/a (a side has no run)"
+    if median(bare) <= 0:
+        return "ratio: n/a (the bare median is 0)"
+    runs = ", ".join(f"{g / b:.2f}" if b > 0 else "n/a" for g, b in zip(graph, bare))
+    return f"ratio graph / bare of the medians {median(graph) / median(bare):.2f} ({target}; per run {runs})"
 
 
 def main(argv: list[str] | None = None) -> int:

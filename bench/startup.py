@@ -16,7 +16,7 @@ is launched, so that Python's start-up and every import count):
     defaults (the graph's processes announce themselves every 0.25 s: afsmc_common.discovery).
   - the ratio graph / floor.
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
-environment (default: one of 233..235 picked from the pid).
+environment (default: one of 215..217 picked from the pid; Fast DDS takes domain ids up to 232).
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=1.0, help="plant time of each bringup run [s]")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(233 + os.getpid() % 3))  # the benchmarks' ids
+    os.environ.setdefault("ROS_DOMAIN_ID", str(215 + os.getpid() % 3))  # below 233: Fast DDS
     if args.role != "bench":
         return bare(args.role)
     env = child_environment()
