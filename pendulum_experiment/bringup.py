@@ -182,7 +182,7 @@ DRAIN_TIME = 0.2
 #: itself every ANNOUNCEMENT_PERIOD s (afsmc_common.discovery), so one that was there first is
 #: seen within a few periods: a plant and a reference started by hand were both listed 0.16 to
 #: 0.77 s after a participant with bringup's profile came up (49 of 50 tries; once 1.12 s), so
-#: three periods (0.75 s) let about one try in twenty through; with Fast DDS's 3 s period, nodes
+#: three periods (0.75 s) let 4 of the 50 tries through; with Fast DDS's 3 s period, nodes
 #: started by hand were missed by a 1 s watch in 3 of 5 tries. One seen later, until the run
 #: opens, still has the run refused (it may have met the run's nodes then: a stray plant that
 #: saw the run's one ends itself).
