@@ -16,6 +16,13 @@ only once the run runs (bringup then marks the run corrupted instead of refusing
 started from one that took the profile inherit the variable and the profile. bringup's own
 participant, created before every process of its run, also announces itself every 0.1 s for its
 first BRINGUP_ANNOUNCEMENTS periods (Fast DDS: 5), so that the run's nodes hear of it at once.
+
+The profile also makes every reliable writer send its heartbeat every HEARTBEAT_PERIOD s
+(Fast DDS: 3 s). A reader acknowledges what it got when a heartbeat asks it to, and the writer
+then drops the acknowledged samples from its history: with the streams' keep_last 5000 and a
+heartbeat every 3 s, each acknowledgement released some 3000 samples at once, 1 to 2 ms of Fast
+DDS's receive thread in the plant and the controller, several times every 3 s, which made the
+1 kHz loop miss periods. Every 0.1 s, each releases about 100.
 """
 
 from __future__ import annotations
@@ -32,6 +39,8 @@ from pathlib import Path
 PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: period [s] of a participant's announcements after its first ones (Fast DDS's default: 3 s)
 ANNOUNCEMENT_PERIOD = 0.25
+#: period [s] of a reliable writer's heartbeats (Fast DDS's default: 3 s), see participant_profile
+HEARTBEAT_PERIOD = 0.1
 #: the rmw this profile is for (RMW_IMPLEMENTATION unset means it too)
 FAST_DDS = "rmw_fastrtps_cpp"
 
@@ -52,6 +61,11 @@ def participant_profile(initial_announcements: int = 5) -> str:
       <leaseAnnouncement><sec>0</sec><nanosec>{round(ANNOUNCEMENT_PERIOD * 1e9)}</nanosec></leaseAnnouncement>
     </discovery_config></builtin></rtps>
   </participant>
+  <data_writer profile_name="afsmc_pendulum_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>{round(HEARTBEAT_PERIOD * 1e9)}</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
 """
 

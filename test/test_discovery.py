@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
+
+import pytest
 
 from afsmc_common import discovery
 
@@ -88,3 +93,38 @@ def test_an_unwritable_temporary_directory_leaves_fast_dds_defaults(tmp_path, mo
     monkeypatch.setattr(discovery.tempfile, "tempdir", str(missing))
     environ: dict[str, str] = {}
     assert discovery.use_participant_profile(environ) is None and environ == {}
+
+
+def test_reliable_writers_send_a_heartbeat_every_heartbeat_period():
+    """The default data_writer profile sets the heartbeat period (Fast DDS's own is 3 s)."""
+    root = ElementTree.parse(discovery.use_participant_profile({})).getroot()
+    writer = root.find(f"{NAMESPACE}data_writer")
+    assert writer is not None and writer.get("is_default_profile") == "true"
+    period = writer.find(f"{NAMESPACE}times/{NAMESPACE}heartbeatPeriod")
+    seconds = int(period.findtext(f"{NAMESPACE}sec")) + int(period.findtext(f"{NAMESPACE}nanosec")) * 1e-9
+    assert seconds == discovery.HEARTBEAT_PERIOD < 3.0
+
+
+@pytest.mark.ros
+def test_fast_dds_takes_the_profile_without_a_complaint(ros_env):
+    """A process with the profile creates a participant and a reliable publisher, and Fast DDS's
+    XML parser says nothing on stderr (it logs a profile it cannot read and goes on with its
+    defaults)."""
+    script = (
+        "import rclpy\n"
+        "from sensor_msgs.msg import JointState\n"
+        "from afsmc_common import discovery\n"
+        "from afsmc_common.runtime import STREAM_QOS\n"
+        "assert discovery.use_participant_profile() is not None\n"
+        "rclpy.init()\n"
+        "node = rclpy.create_node('profile_probe')\n"
+        "node.create_publisher(JointState, 'profile_probe', STREAM_QOS).publish(JointState())\n"
+        "node.destroy_node()\n"
+        "rclpy.shutdown()\n")
+    env = {**ros_env, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
+                                                     ros_env.get("PYTHONPATH", "")])}
+    env.pop(discovery.PROFILES_VARIABLE, None)
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "XML" not in done.stderr and "Error" not in done.stderr, done.stderr
