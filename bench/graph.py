@@ -459,22 +459,23 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
                 print(f"ratio late share graph / bare ping-pong: {ratio} "
                       f"({100 * graph_late:.3f} % / {100 * bare_late:.3f} %)", flush=True)
     if len(variants) > 1 or args.realtime_repeats > 1:
-        print("late share, medians over the runs:")
-        for cpu in variants:
-            where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
-            figures = ", ".join(f"{name} {100 * median(values):.3f} % (runs "
-                                f"{', '.join(f'{100 * v:.3f}' for v in values)})"
-                                for name, values in late[cpu].items() if values)
-            print(f"  {where:34s} {figures}")
-            print(f"  {'':34s} {ratio_of_medians(late[cpu], 'target <= 2')}")
-        print("p99 command latency (bare: round trip), medians over the runs:")
-        for cpu in variants:
-            where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
-            figures = ", ".join(f"{name} {1e3 * median(values):.3f} ms (runs "
-                                f"{', '.join(f'{1e3 * v:.3f}' for v in values)})"
-                                for name, values in p99[cpu].items() if values)
-            print(f"  {where:34s} {figures}")
-            print(f"  {'':34s} {ratio_of_medians(p99[cpu], 'target <= 1.2 pinned')}")
+        print_medians("late share, medians over the runs:", late, 100.0, "%", "target <= 2")
+        print_medians("p99 command latency (bare: round trip), medians over the runs:", p99, 1e3, "ms",
+                      "target <= 1.2 pinned")
+
+
+def print_medians(title: str, figures: dict[int, dict[str, list[float]]], scale: float, unit: str,
+                  target: str) -> None:
+    """Print each variant's (CPU, -1: unpinned) medians of the graph's and the bare runs'
+    figures (times `scale`, in `unit`) and the ratio of the medians."""
+    print(title)
+    for cpu, sides in figures.items():
+        where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+        line = ", ".join(f"{name} {scale * median(values):.3f} {unit} (runs "
+                         f"{', '.join(f'{scale * v:.3f}' for v in values)})"
+                         for name, values in sides.items() if values)
+        print(f"  {where:34s} {line}")
+        print(f"  {'':34s} {ratio_of_medians(sides, target)}")
 
 
 def ratio_of_medians(figures: dict[str, list[float]], target: str) -> str:
