@@ -304,11 +304,16 @@ def test_controller_contract_and_live_parameters(ros_env, tmp_path):
                          "the command publisher")
         ctl.wait_active()  # measurements before that are not looked at
         time.sleep(0.3)  # let the reverse (publisher -> probe) match settle
+
+        def readers(topic: str) -> set[str]:
+            return {e.node_name for e in probe.node.get_subscriptions_info_by_topic(topic)}
+
+        # the graph lists an endpoint before the name of its node, which comes with the node's
+        # discovery info (up to about a second later here): wait for the name, then look
+        probe.spin_until(lambda: "afsmc_controller" in readers("/pendulum/joint_states"), 20.0,
+                         "the controller's name on its joint_states subscription")
         # it answers each measurement at its stamp: no /clock wakes it (use_sim_time false)
-        clock_readers = [e.node_name for e in probe.node.get_subscriptions_info_by_topic("/clock")]
-        assert "afsmc_controller" not in clock_readers, "the controller subscribes no /clock"
-        assert "afsmc_controller" in {e.node_name for e in
-                                      probe.node.get_subscriptions_info_by_topic("/pendulum/joint_states")}
+        assert "afsmc_controller" not in readers("/clock"), "the controller subscribes no /clock"
 
         offline = AfsmcController()
         orbit = GenericOrbit()
