@@ -8,6 +8,7 @@ diagnostic_msgs (OK 0, WARN 1, ERROR 2, STALE 3).
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -55,10 +56,8 @@ class LatencyFigures:
         if not latencies:
             return cls(0, math.nan, math.nan)
         ordered = sorted(latencies)
-        count = len(ordered)
-        middle = count // 2  # statistics.median's figure, without sorting a second time
-        median = ordered[middle] if count % 2 else (ordered[middle - 1] + ordered[middle]) / 2
-        return cls(count, median, ordered[min(count - 1, int(0.99 * count))])
+        return cls(len(ordered), statistics.median(ordered),
+                   ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))])
 
 
 def late_share(late: int, periods: int) -> float:
