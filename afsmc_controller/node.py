@@ -16,7 +16,10 @@ Topics (relative, in the node's namespace, /pendulum by default):
   is used). On a window sample (t_k is exactly a point's time in ns) the sample's values are
   used unchanged, so a lockstep run over ROS sees the offline loop's numbers bit for bit;
   between samples phi_d is the cubic Hermite interpolant of (phi_d, phi_dot_d) and phi_dot_d,
-  phi_ddot_d are linear. A window that does not cover t_k is never sampled for it.
+  phi_ddot_d are linear. A window that does not cover t_k is never sampled for it. While
+  the loop runs, a window is taken once the command of the next measurement is out (at once
+  when that measurement needs it): its 0.4 ms of decoding and checks then fall in the period's
+  slack instead of before a command.
 * publishes ``command`` (sensor_msgs/JointState): name [actuator_name], position [delta_l] m
   (delta_l = -u), header.stamp = the stamp of the measurement it answers (while stale: the
   last answered one).
@@ -203,6 +206,7 @@ class AfsmcControllerNode(ManagedNode):
         self.answering = False
         self._watchdog_timer.cancel()
         self._stale_timer.cancel()
+        self._send(self.supervisor.take_queued_window())
         self._send(self.supervisor.zero())
         self.supervisor.law.last_command = 0.0
         self.get_logger().info("deactivated: sent delta_l = 0, answering no measurement")
@@ -245,12 +249,15 @@ class AfsmcControllerNode(ManagedNode):
             self._last_window = (data, seq)
             return
         self._last_window = None
-        self._send(self.supervisor.window(data, seq))
+        self._send(self.supervisor.window(data, seq, defer=self.answering))
 
     def _on_measurement(self, data: bytes, info: dict | None = None) -> None:
         """A measurement, to the supervisor. Not active: ignored (nothing is answered)."""
         if self.answering:
-            self._send(self.supervisor.measurement(data, sequence_number(info), decode_measurement))
+            supervisor = self.supervisor
+            self._send(supervisor.measurement(data, sequence_number(info), decode_measurement))
+            if supervisor.queued_window:  # a window that came meanwhile, now the command is out
+                self._send(supervisor.take_queued_window())
 
     def _on_watchdog(self) -> None:
         out = self.supervisor.watchdog()

@@ -13,7 +13,13 @@ callbacks forward to; each returns the messages to publish, in order, as (topic,
   node's rclpy decoder: data -> (stamp_ns, names, positions, velocities)). Content first, then
   publisher and stamp (`TimeBase.admit`), then the law against the window that covers the
   stamp; a measurement no window covers waits for one (`window`).
-* `window(data, seq)`: a reference window; a waiting measurement it covers is answered.
+* `window(data, seq, defer)`: a reference window; a waiting measurement it covers is answered.
+  While the loop runs (`defer`, the time base armed and not stale, no measurement waiting) the
+  window is queued instead and taken by `take_queued_window()`, which the node calls once the
+  next command is out, or at once by a measurement no taken window covers: decoding and
+  checking a 2001-point window takes about 0.4 ms, and taken as it came it delayed the command
+  of the sample beside it. Overlapping windows hold the same samples (the reference samples
+  its grid once), so a covered measurement gets the same reference either way.
 * `watchdog()`, `stale_tick()`: stale, delta_l = 0 once per control period, stamped with the
   last answered measurement's stamp.
 * `set_output(enabled)`, `reset_adaptation()`, `zero()`, `reconfigure(config)`.
@@ -86,6 +92,7 @@ class ControllerSupervisor:
         self.states_published = 0    # controller_state messages sent
         self._pending: AfsmcConfig | None = None
         self._waiting: tuple[int, float, float | None] | None = None  # accepted, no window yet
+        self._queued: tuple[bytes, int | None] | None = None  # a window for take_queued_window
         self._reported_rejections = 0  # measurements rejected up to the last health()
         self._counters_key: tuple | None = None  # what signal_counters() was built from
         self._counters: tuple[float, ...] = ()
@@ -101,9 +108,33 @@ class ControllerSupervisor:
         self._state_layout = JointStateLayout(names, positions=len(names))
 
     # inputs -------------------------------------------------------------------------------
-    def window(self, data: bytes, seq: int | None) -> Outgoing:
+    def window(self, data: bytes, seq: int | None, defer: bool = False) -> Outgoing:
         """A reference window from the publisher numbering it `seq`; a measurement waiting for
-        one is answered if it now has a covering window."""
+        one is answered if it now has a covering window. With `defer`, while the loop runs (the
+        time base armed, not stale, no measurement waiting) it is queued for
+        `take_queued_window` instead; one is queued at most (an older one is taken first)."""
+        out = self.take_queued_window()
+        timebase = self.timebase
+        if defer and self._waiting is None and timebase.armed and not timebase.stale:
+            self._queued = (data, seq)
+            return out
+        return out + self._take_window(data, seq)
+
+    def take_queued_window(self) -> Outgoing:
+        """Take the window `window` queued, if any (the node calls this once the command of a
+        measurement is out); what to publish after it (a waiting measurement's answer)."""
+        if self._queued is None:
+            return []
+        data, seq = self._queued
+        self._queued = None
+        return self._take_window(data, seq)
+
+    @property
+    def queued_window(self) -> bool:
+        """A window waits for `take_queued_window`."""
+        return self._queued is not None
+
+    def _take_window(self, data: bytes, seq: int | None) -> Outgoing:
         self.reference.offer(data, seq)
         if self._waiting is None:
             return []
@@ -163,6 +194,9 @@ class ControllerSupervisor:
         if admission.new_base:
             self._start_time_base(stamp_ns)
         window = self.reference.window_for(stamp_ns)
+        if window is None and self._queued is not None:  # (no measurement waits meanwhile)
+            self.take_queued_window()
+            window = self.reference.window_for(stamp_ns)
         if window is None:
             self.uncovered_measurements += 1
             self._waiting = (stamp_ns, phi, phi_dot)
@@ -224,6 +258,7 @@ class ControllerSupervisor:
         if not timebase.check(now):
             return []
         silence = timebase.silence(now)
+        self.take_queued_window()  # stale: windows are taken as they come (no one waits here)
         self._emit("watchdog_trip", silence=silence, trips=timebase.trips)
         if self._throttle.ready("stale"):
             self._warn(f"no measurement answered for {silence * 1e3:.1f} ms (watchdog_timeout "

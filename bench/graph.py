@@ -34,7 +34,8 @@ beside it, measured in the same run (unless --skip-floor):
     (the graph's from the plant's late steps; its whole-run share is printed beside it).
 With `--loop-cpu N` each realtime run is made twice, interleaved: unpinned, and with plant and
 controller (and ping and pong) pinned to CPU N; `--realtime-repeats` repeats the pair, and the
-late shares' medians per variant close the report.
+late shares' and p99s' medians per variant close the report, then the quiet runs: those whose
+bare ping-pong was late in at most 0.05 % of its periods, where the graph must be at most 0.1 %.
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
 environment (default: one of 230..232 picked from the pid).
@@ -419,6 +420,7 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
     variants = [-1] + ([args.loop_cpu] if args.loop_cpu >= 0 else [])
     late: dict[int, dict[str, list[float]]] = {cpu: {"graph": [], "bare": []} for cpu in variants}
     p99: dict[int, dict[str, list[float]]] = {cpu: {"graph": [], "bare": []} for cpu in variants}
+    pairs: dict[int, list[tuple[float, float]]] = {cpu: [] for cpu in variants}  # graph, bare
     for repeat in range(args.realtime_repeats):
         for cpu in variants:
             where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
@@ -454,6 +456,7 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
                 p99[cpu]["bare"].append(pingpong_figures["p99"])
             if pingpong_figures is not None and graph_late is not None:
                 bare_late = pingpong_figures["late_share"]
+                pairs[cpu].append((graph_late, bare_late))
                 ratio = (f"{graph_late / bare_late:.2f}" if bare_late > 0
                          else "n/a (no late period in the ping-pong)")
                 print(f"ratio late share graph / bare ping-pong: {ratio} "
@@ -462,6 +465,31 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
         print_medians("late share, medians over the runs:", late, 100.0, "%", "target <= 2")
         print_medians("p99 command latency (bare: round trip), medians over the runs:", p99, 1e3, "ms",
                       "target <= 1.2 pinned")
+    print_quiet_runs(pairs)
+
+
+#: a bare ping-pong late in at most this share of its periods makes a quiet run, in which the
+#: graph's late share must be at most QUIET_TARGET
+QUIET_FLOOR, QUIET_TARGET = 0.0005, 0.001
+
+
+def print_quiet_runs(pairs: dict[int, list[tuple[float, float]]]) -> None:
+    """The runs whose bare ping-pong was late in at most QUIET_FLOOR of its periods, with the
+    graph's late share beside it (target <= QUIET_TARGET); or the lowest bare run when none was."""
+    print(f"runs whose bare ping-pong was late in at most {100 * QUIET_FLOOR:.2f} % of its periods "
+          f"(target: the graph at most {100 * QUIET_TARGET:.1f} %):")
+    for cpu, runs in pairs.items():
+        where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+        quiet = [(graph, bare) for graph, bare in runs if bare <= QUIET_FLOOR]
+        if quiet:
+            text = ", ".join(f"graph {100 * graph:.3f} % beside {100 * bare:.3f} % "
+                             f"({'met' if graph <= QUIET_TARGET else 'NOT met'})" for graph, bare in quiet)
+        elif runs:
+            graph, bare = min(runs, key=lambda run: run[1])
+            text = f"none (the lowest bare {100 * bare:.3f} %, the graph {100 * graph:.3f} % beside it)"
+        else:
+            text = "no run with both figures"
+        print(f"  {where:34s} {text}")
 
 
 def print_medians(title: str, figures: dict[int, dict[str, list[float]]], scale: float, unit: str,

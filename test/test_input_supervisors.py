@@ -538,14 +538,20 @@ def _controller_supervisor(events: list, now: list[float], **overrides):
                                 emit=lambda event, **fields: events.append((event, fields)))
 
 
+def _orbit_window(start_ns: int = 0, points: int = 2001) -> bytes:
+    """A window of the generic orbit sampled every 1 ms from `start_ns`, as the reference sends."""
+    from upo_planner.reference import GenericOrbit
+    orbit = GenericOrbit()
+    samples = [orbit.sample((start_ns + j * MS) / 1e9) for j in range(points)]
+    return encode_window(start_ns, "pendulum", [j * MS for j in range(points)],
+                         [s.phi for s in samples], [s.phi_dot for s in samples],
+                         [s.phi_ddot for s in samples])
+
+
 def test_supervisor_answers_once_per_stamp_trips_the_watchdog_and_counts():
     from afsmc_common.codec import JointStateLayout
     from afsmc_controller.supervisor import COMMAND, CONTROLLER_STATE
-    from upo_planner.reference import GenericOrbit
-    orbit = GenericOrbit()
-    samples = [orbit.sample(j * 1e-3) for j in range(2001)]
-    window = encode_window(0, "pendulum", [j * MS for j in range(2001)], [s.phi for s in samples],
-                           [s.phi_dot for s in samples], [s.phi_ddot for s in samples])
+    window = _orbit_window()
     events: list = []
     now = [10.0]
     supervisor = _controller_supervisor(events, now, watchdog_timeout=0.05)
@@ -575,3 +581,63 @@ def test_supervisor_answers_once_per_stamp_trips_the_watchdog_and_counts():
     assert counters["uncovered_measurements"] == 1 and counters["commands"] == 5
     assert counters["controller_states"] == 4
     assert "1 watchdog trips; published 5 commands and 4 controller_state" in supervisor.summary()
+
+
+def _loop_with_windows(defer: bool) -> list[bytes]:
+    """The windows sequence of the test below through one supervisor (`defer` as the node passes
+    it while active); the commands it gave."""
+    from afsmc_common.codec import JointStateLayout
+    from afsmc_controller.supervisor import COMMAND, CONTROLLER_STATE
+    short, second, third = _orbit_window(0, 11), _orbit_window(5 * MS), _orbit_window(1950 * MS, 101)
+    layout = JointStateLayout(["pendulum"], positions=1, velocities=1)
+    events: list = []
+    now = [10.0]
+    supervisor = _controller_supervisor(events, now, watchdog_timeout=0.05)
+    reference = supervisor.reference
+    commands: list[bytes] = []
+
+    def measure(stamp_ns: int) -> list[str]:
+        out = supervisor.measurement(layout.encode(stamp_ns, (0.1 + stamp_ns / 1e9,), (0.0,)),
+                                     None, lambda data: (_ for _ in ()).throw(ValueError("no")))
+        commands.extend(data for topic, data in out if topic == COMMAND)
+        return [topic for topic, _ in out]
+
+    assert supervisor.window(short, 1, defer) == [] and not supervisor.queued_window, \
+        "unarmed: taken as it comes"
+    measure(0)
+    measure(0)
+    assert measure(MS) == [COMMAND, CONTROLLER_STATE] and supervisor.timebase.armed
+    assert supervisor.window(second, 2, defer) == []
+    assert supervisor.queued_window is defer
+    assert (reference.window_for(1000 * MS) is None) is defer, "queued: not taken yet"
+    for k in range(2, 11):  # covered by the short window: the queued one stays queued
+        assert measure(k * MS) == [COMMAND, CONTROLLER_STATE]
+    assert supervisor.queued_window is defer
+    assert measure(11 * MS) == [COMMAND, CONTROLLER_STATE], "needed: taken at once"
+    assert not supervisor.queued_window and supervisor.uncovered_measurements == 0
+    assert supervisor.window(third, 3, defer) == [] and supervisor.queued_window is defer
+    assert supervisor.take_queued_window() == [] and not supervisor.queued_window
+    assert reference.window_for(2050 * MS) is not None
+    assert measure(12 * MS) == [COMMAND, CONTROLLER_STATE]
+    if defer:  # one waits at most: an older one is taken when the next comes
+        supervisor.window(_orbit_window(1960 * MS, 101), 4, True)
+        supervisor.window(_orbit_window(1970 * MS, 101), 5, True)
+        assert reference.window_for(2060 * MS) is not None
+        assert reference.window_for(2070 * MS) is None and supervisor.queued_window
+        now[0] += 0.036  # stale: the watchdog takes it, and windows are taken as they come
+        assert [topic for topic, _ in supervisor.watchdog()] == [COMMAND, CONTROLLER_STATE]
+        assert not supervisor.queued_window and reference.window_for(2070 * MS) is not None
+        supervisor.window(_orbit_window(1980 * MS, 101), 6, True)
+        assert not supervisor.queued_window and reference.window_for(2080 * MS) is not None
+    assert supervisor.window_rejections.total == 0 and events[:-1] == []
+    return commands
+
+
+def test_a_window_that_comes_while_the_loop_runs_is_taken_after_the_next_command():
+    """While the loop runs a window waits for take_queued_window (the node's call once the
+    command is out); a measurement that needs it takes it at once; one waits at most; not
+    running (defer false, unarmed, stale) it is taken as it comes. The commands are those of
+    windows taken as they come."""
+    deferred, as_they_come = _loop_with_windows(True), _loop_with_windows(False)
+    assert len(deferred) == 13 and deferred == as_they_come, \
+        "the same commands, bit for bit, as with every window taken as it came"
