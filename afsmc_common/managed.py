@@ -20,8 +20,10 @@ the node waits, unconfigured, for `ros2 lifecycle set <node> configure` and `act
 
 Every node publishes its `Health` (afsmc_common.health) on /diagnostics
 (diagnostic_msgs/DiagnosticArray) every DIAGNOSTICS_PERIOD s of steady time, in every state,
-with the lifecycle state among its values. `DeadlineCounter` counts the missed-deadline events
-of the loop topics' publishers and subscriptions for that status.
+with the lifecycle state among its values; while the node's control loop runs (`in_loop`) the
+message waits for the loop's slack (`publish_due_diagnostics`, afsmc_common.slack), at most one
+period. `DeadlineCounter` counts the missed-deadline events of the loop topics' publishers and
+subscriptions for that status.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from rclpy.qos import QoSProfile
 from . import contract, status
 from .health import Health, Level, value_text
 from .runtime import DEFAULT_NAMESPACE, one_line, qos_profile
+from .slack import SlackJob
 
 #: steady time between two /diagnostics messages of one node [s]
 DIAGNOSTICS_PERIOD = 1.0
@@ -63,7 +66,8 @@ class ManagedNode(LifecycleNode):
                                                             DIAGNOSTICS_QOS)
         self._diagnostic_pairs: dict[str, KeyValue] = {}  # diagnostic_array's, kept
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics,
+        self._diagnostics_job = SlackJob()  # while in_loop(), published in the loop's slack
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics_timer,
                                                     clock=steady)
 
     @property
@@ -165,6 +169,23 @@ class ManagedNode(LifecycleNode):
         self._state_machine.destroy_when_not_in_use()
 
     # /diagnostics -------------------------------------------------------------------------
+    def in_loop(self) -> bool:
+        """Whether the node's control loop runs (subclasses say): its /diagnostics then wait
+        for `publish_due_diagnostics`, which the loop calls in its slack (afsmc_common.slack)."""
+        return False
+
+    def _on_diagnostics_timer(self) -> None:
+        if self._diagnostics_job.due(self.in_loop()):
+            self.publish_diagnostics()
+
+    def publish_due_diagnostics(self) -> bool:
+        """In the loop's slack (once the period's output is out): publish /diagnostics if due;
+        return whether it did."""
+        if not self._diagnostics_job.take():
+            return False
+        self.publish_diagnostics()
+        return True
+
     def publish_diagnostics(self) -> None:
         health = self.health()
         values = {"lifecycle_state": self.lifecycle_state, **health.values}

@@ -258,6 +258,13 @@ class AfsmcControllerNode(ManagedNode):
             self._send(supervisor.measurement(data, sequence_number(info), decode_measurement))
             if supervisor.queued_window:  # a window that came meanwhile, now the command is out
                 self._send(supervisor.take_queued_window())
+            else:  # one piece of slack work a period: /diagnostics wait for the next one
+                self.publish_due_diagnostics()
+
+    def in_loop(self) -> bool:
+        """Answering an armed time base: /diagnostics wait for the slack after a command."""
+        supervisor = self.supervisor
+        return self.answering and supervisor.timebase.armed and not supervisor.timebase.stale
 
     def _on_watchdog(self) -> None:
         out = self.supervisor.watchdog()

@@ -254,6 +254,12 @@ class PendulumSimNode(ManagedNode):
         self._send(stepper.command(data, decode_command, self._everyone_listens))
         if not started and stepper.started and self._tick_timer is not None:
             self._tick_timer.reset()
+        self.publish_due_diagnostics()  # the command is applied: the period's slack
+
+    def in_loop(self) -> bool:
+        """Stepping a started run: /diagnostics wait for the slack after a command."""
+        stepper = self.stepper
+        return self.stepping and stepper.started and not stepper.finished
 
     def _on_tick(self) -> None:
         self._send(self.stepper.tick())

@@ -364,6 +364,44 @@ def test_a_live_control_period_beyond_half_the_watchdog_is_refused(controller_fa
     assert node.set_parameters([Parameter("control_period", Parameter.Type.DOUBLE, 0.02)])[0].successful
 
 
+def test_the_controller_takes_windows_and_diagnostics_in_the_slack_after_a_command(
+        controller_factory, monkeypatch):
+    """In the loop, a window and the /diagnostics due wait until a command is out, one of them
+    a period; out of the loop /diagnostics go out at the timer."""
+    from afsmc_common.codec import JointStateLayout
+    node = controller_factory()
+    sent: list[str] = []
+    diagnostics: list[tuple[int, int]] = []  # (stamp answered, commands sent) when published
+    send = node._send
+    monkeypatch.setattr(node, "_send", lambda out: (sent.extend(topic for topic, _ in out), send(out)))
+    monkeypatch.setattr(node, "publish_diagnostics", lambda: diagnostics.append(
+        (node.supervisor.timebase.answered_ns, sent.count("command"))))
+    layout = JointStateLayout([JOINT], positions=1, velocities=1)
+
+    def measure(k: int) -> None:
+        node._on_measurement(layout.encode(k * MS, (0.1,), (0.0,)), None)
+
+    node._on_reference(_window_bytes(0), None)
+    assert not node.in_loop()
+    node._on_diagnostics_timer()
+    assert diagnostics == [(-1, 0)], "out of the loop: at the timer"
+    for k in (0, 0, 1):
+        measure(k)
+    assert node.in_loop() and sent.count("command") == 2
+    node._on_diagnostics_timer()
+    node._on_reference(_window_bytes(1000 * MS), None)
+    assert len(diagnostics) == 1 and node.supervisor.queued_window, "in the loop: both wait"
+    measure(2)
+    assert not node.supervisor.queued_window and len(diagnostics) == 1, \
+        "the window after the command; the diagnostics wait for the next period"
+    assert node.supervisor.reference.window_for(2500 * MS) is not None
+    measure(3)
+    assert diagnostics[1:] == [(3 * MS, 4)], "after the command of the next period"
+    node._on_diagnostics_timer()
+    node._on_diagnostics_timer()
+    assert diagnostics[2:] == [(3 * MS, 4)], "no slack came for a whole period: at the timer"
+
+
 @pytest.mark.parametrize("overrides, reason", [
     ({"sensor.counts_per_revolution": -1}, "sensor.counts_per_revolution"),
     ({"sensor.angle_noise": -0.1}, "sensor.angle_noise"),
