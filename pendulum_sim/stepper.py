@@ -178,7 +178,11 @@ class PlantStepper:
         return positions[index]
 
     def tick(self) -> Outgoing:
-        """Realtime, once per control period: step with the held command."""
+        """Realtime, once per control period: step with the held command. Once the run reached
+        its duration, nothing: the last sample's command would hold for no period of the run,
+        so a tick without it is not late (the graph may be stopping its controller then)."""
+        if self.finished:
+            return []
         if not self.answered:
             self.late_periods += 1
             if len(self.late_steps) < LATE_STEPS_KEPT:

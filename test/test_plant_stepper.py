@@ -140,6 +140,21 @@ def test_realtime_latency_late_ticks_and_the_newest_command_held():
     assert "command latency median 0.400 ms" in summary_line(counters)
 
 
+def test_realtime_ticks_after_the_duration_step_nothing_and_count_no_late_period():
+    stepper, wall = _stepper("realtime", live={"duration": 0.003})
+    stepper.first_sample()
+    stepper.command(_command(stepper, 0, 0.0), _no_other_layout, _listening)
+    stepper.tick()  # t_1 out
+    stepper.tick()  # no command for t_1: late, t_2 out
+    stepper.command(_command(stepper, 2 * MS, 0.0), _no_other_layout, _listening)
+    out = stepper.tick()  # t_3: the duration's last sample
+    assert stepper.finished and _states(out) and stepper.late_periods == 1
+    for _ in range(3):  # its command never comes (the graph is stopping): no period of the run
+        assert stepper.tick() == []
+    assert stepper.late_periods == 1 and stepper.late_steps == [1]
+    assert stepper.counters()["steps"] == 3
+
+
 def test_the_late_share_after_the_warm_up_leaves_out_the_first_half_second():
     """bringup's latency figures: the late share of the whole run, and the one after the first
     0.5 s (as the benchmark's bare ping-pong counts), from the plant's late steps."""
