@@ -17,10 +17,10 @@ import time
 from collections.abc import Callable
 
 from node_harness import Probe
+from orbit_windows import window
 
-from afsmc_common.codec import JointStateLayout, clock, encode_window
+from afsmc_common.codec import JointStateLayout, clock
 from afsmc_common.runtime import CLOCK_QOS, REFERENCE_QOS, STREAM_QOS
-from upo_planner.reference import GenericOrbit
 
 MS = 1_000_000
 NAMESPACE = "/pendulum"
@@ -81,19 +81,6 @@ MEASUREMENT = JointStateLayout([JOINT], positions=1, velocities=1)
 def sample(stamp_ns: int, phi: float = 0.1, phi_dot: float = 0.0) -> bytes:
     """A joint_states sample in the plant's layout."""
     return MEASUREMENT.encode(stamp_ns, (phi,), (phi_dot,))
-
-
-def window(start_ns: int, points: int = 1001, sample_ns: int = MS, amplitude: float = 2.3,
-           frequency: float = 1.0, joint: str = JOINT,
-           value: Callable[[int, float], float] | None = None) -> bytes:
-    """A reference window of the generic orbit phi_d = A sin(2 pi f t) from `start_ns`, points
-    j * sample_ns apart (what orbit_reference sends; `value(j, phi_d)` replaces phi_d)."""
-    orbit = GenericOrbit(amplitude=amplitude, frequency=frequency)
-    offsets = [j * sample_ns for j in range(points)]
-    samples = [orbit.sample((start_ns + offset) / 1e9) for offset in offsets]
-    phi = [s.phi if value is None else value(j, s.phi) for j, s in enumerate(samples)]
-    return encode_window(start_ns, joint, offsets, phi, [s.phi_dot for s in samples],
-                         [s.phi_ddot for s in samples])
 
 
 def truncations(data: bytes) -> list[bytes]:

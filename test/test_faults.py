@@ -24,6 +24,7 @@ from conftest import ROS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from node_harness import ROOT, NodeProcess, Probe
+from orbit_windows import window as orbit_window
 
 pytestmark = ROS
 
@@ -107,15 +108,6 @@ def controller_factory():
     lock.close()
 
 
-def _window_bytes(start_ns: int = 0, points: int = 2001) -> bytes:
-    from afsmc_common.codec import encode_window
-    from upo_planner.reference import GenericOrbit
-    orbit = GenericOrbit()
-    samples = [orbit.sample((start_ns + j * MS) / 1e9) for j in range(points)]
-    return encode_window(start_ns, JOINT, [j * MS for j in range(points)], [s.phi for s in samples],
-                         [s.phi_dot for s in samples], [s.phi_ddot for s in samples])
-
-
 def _commands(loop: Loop) -> list[tuple[int, float]]:
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
@@ -162,7 +154,7 @@ def test_arbitrary_messages_never_escape_and_commands_stay_within_limits(sequenc
     output_limit and each step within output_rate_limit * control_period of the one before."""
     from rclpy.serialization import serialize_message
     node = Loop(output_limit=0.03, output_rate_limit=0.5, watchdog_timeout=30.0)
-    node.window(_window_bytes())
+    node.window(orbit_window(0, 2001))
     for stamp_ns, names, position, velocity, as_bytes in sequence:
         msg = _joint_state(stamp_ns, names, position, velocity)
         if as_bytes:
@@ -215,7 +207,7 @@ def test_watchdog_reaction_reads_the_send_times():
 
 def test_each_bad_measurement_is_rejected_and_counted_by_kind():
     node = Loop(watchdog_timeout=30.0)
-    node.window(_window_bytes())
+    node.window(orbit_window(0, 2001))
     for _ in range(2):  # a time base opens on two samples that agree: the first one re-sent
         node.measurement(_joint_state(5 * MS, [JOINT], [0.1], [0.0]))
     bad = [
@@ -241,7 +233,7 @@ def test_each_bad_measurement_is_rejected_and_counted_by_kind():
 def test_angle_only_measurements_use_the_observer():
     from afsmc_common.codec import JointStateLayout
     node = Loop(watchdog_timeout=30.0)
-    node.window(_window_bytes())
+    node.window(orbit_window(0, 2001))
     layout = JointStateLayout([JOINT], positions=1)  # what an angle-only plant publishes
     node.measurement_bytes(layout.encode(0, (0.0,)))  # the first sample, re-sent below
     for k in range(50):
@@ -254,7 +246,7 @@ def test_output_limits_act_live_and_services_disable_and_reset():
     from afsmc_controller.node_parameters import GAIN_NAMES, PARAMETERS, config_from
     gains = {spec.name: spec.default for spec in PARAMETERS if spec.name in GAIN_NAMES}
     node = Loop(watchdog_timeout=30.0)
-    node.window(_window_bytes())
+    node.window(orbit_window(0, 2001))
     with pytest.raises(ValueError, match="output_limit"):
         config_from({**gains, "output_limit": -1.0})
     node.supervisor.reconfigure(config_from({**gains, "output_limit": 1e-3}))
@@ -293,7 +285,7 @@ def test_watchdog_zeros_are_published_and_a_sample_on_the_time_base_ends_them():
     stale = 1; the last answered stamp re-sent gets delta_l = 0, no adaptation step; the next
     sample of the time base is answered by the law, with its state kept."""
     node = Loop(watchdog_timeout=0.05)
-    node.window(_window_bytes())
+    node.window(orbit_window(0, 2001))
     for k in (0, 0, 1, 2, 3):
         node.measurement(_joint_state((1000 + k) * MS, [JOINT], [0.1], [0.0]))
     assert [stamp for stamp, _ in _commands(node)] == [(1000 + k) * MS for k in range(4)]
@@ -381,7 +373,7 @@ def test_the_controller_takes_windows_and_diagnostics_in_the_slack_after_a_comma
     def measure(k: int) -> None:
         node._on_measurement(layout.encode(k * MS, (0.1,), (0.0,)), None)
 
-    node._on_reference(_window_bytes(0), None)
+    node._on_reference(orbit_window(0, 2001), None)
     assert not node.in_loop()
     node._on_diagnostics_timer()
     assert diagnostics == [(-1, 0)], "out of the loop: at the timer"
@@ -389,7 +381,7 @@ def test_the_controller_takes_windows_and_diagnostics_in_the_slack_after_a_comma
         measure(k)
     assert node.in_loop() and sent.count("command") == 2
     node._on_diagnostics_timer()
-    node._on_reference(_window_bytes(1000 * MS), None)
+    node._on_reference(orbit_window(1000 * MS, 2001), None)
     assert len(diagnostics) == 1 and node.supervisor.queued_window, "in the loop: both wait"
     measure(2)
     assert not node.supervisor.queued_window and len(diagnostics) == 1, \

@@ -14,6 +14,7 @@ import sys
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from orbit_windows import window as orbit_window
 
 from afsmc_common.codec import WindowError, decode_window, encode_window
 from afsmc_common.reference_window import OutsideWindow, ReferenceWindow
@@ -538,20 +539,10 @@ def _controller_supervisor(events: list, now: list[float], **overrides):
                                 emit=lambda event, **fields: events.append((event, fields)))
 
 
-def _orbit_window(start_ns: int = 0, points: int = 2001) -> bytes:
-    """A window of the generic orbit sampled every 1 ms from `start_ns`, as the reference sends."""
-    from upo_planner.reference import GenericOrbit
-    orbit = GenericOrbit()
-    samples = [orbit.sample((start_ns + j * MS) / 1e9) for j in range(points)]
-    return encode_window(start_ns, "pendulum", [j * MS for j in range(points)],
-                         [s.phi for s in samples], [s.phi_dot for s in samples],
-                         [s.phi_ddot for s in samples])
-
-
 def test_supervisor_answers_once_per_stamp_trips_the_watchdog_and_counts():
     from afsmc_common.codec import JointStateLayout
     from afsmc_controller.supervisor import COMMAND, CONTROLLER_STATE
-    window = _orbit_window()
+    window = orbit_window(0, 2001)
     events: list = []
     now = [10.0]
     supervisor = _controller_supervisor(events, now, watchdog_timeout=0.05)
@@ -588,7 +579,7 @@ def _loop_with_windows(defer: bool) -> list[bytes]:
     it while active); the commands it gave."""
     from afsmc_common.codec import JointStateLayout
     from afsmc_controller.supervisor import COMMAND, CONTROLLER_STATE
-    short, second, third = _orbit_window(0, 11), _orbit_window(5 * MS), _orbit_window(1950 * MS, 101)
+    short, second, third = orbit_window(0, 11), orbit_window(5 * MS, 2001), orbit_window(1950 * MS, 101)
     layout = JointStateLayout(["pendulum"], positions=1, velocities=1)
     events: list = []
     now = [10.0]
@@ -620,14 +611,14 @@ def _loop_with_windows(defer: bool) -> list[bytes]:
     assert reference.window_for(2050 * MS) is not None
     assert measure(12 * MS) == [COMMAND, CONTROLLER_STATE]
     if defer:  # one waits at most: an older one is taken when the next comes
-        supervisor.window(_orbit_window(1960 * MS, 101), 4, True)
-        supervisor.window(_orbit_window(1970 * MS, 101), 5, True)
+        supervisor.window(orbit_window(1960 * MS, 101), 4, True)
+        supervisor.window(orbit_window(1970 * MS, 101), 5, True)
         assert reference.window_for(2060 * MS) is not None
         assert reference.window_for(2070 * MS) is None and supervisor.queued_window
         now[0] += 0.036  # stale: the watchdog takes it, and windows are taken as they come
         assert [topic for topic, _ in supervisor.watchdog()] == [COMMAND, CONTROLLER_STATE]
         assert not supervisor.queued_window and reference.window_for(2070 * MS) is not None
-        supervisor.window(_orbit_window(1980 * MS, 101), 6, True)
+        supervisor.window(orbit_window(1980 * MS, 101), 6, True)
         assert not supervisor.queued_window and reference.window_for(2080 * MS) is not None
     assert supervisor.window_rejections.total == 0 and events[:-1] == []
     return commands
