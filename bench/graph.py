@@ -412,6 +412,11 @@ def show(values: list[float]) -> str:
     return f"median {median(values):8.0f} /s   runs [{', '.join(f'{v:.0f}' for v in values)}]"
 
 
+def variant_name(cpu: int) -> str:
+    """A realtime variant as the report names it: pinned to `cpu`, or unpinned (-1)."""
+    return f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+
+
 def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) -> None:
     """The realtime graph beside the bare realtime ping-pong and the do-nothing loop, for each
     variant (unpinned; plant and controller pinned to --loop-cpu), interleaved; then medians."""
@@ -423,7 +428,7 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
     pairs: dict[int, list[tuple[float, float]]] = {cpu: [] for cpu in variants}  # graph, bare
     for repeat in range(args.realtime_repeats):
         for cpu in variants:
-            where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+            where = variant_name(cpu)
             record = run_graph(scenario, args.duration, tmp / f"realtime_{repeat}_{cpu}",
                                RunOptions(mode="realtime", realtime_priority=args.realtime_priority,
                                           loop_cpu=cpu), progress=False, write=False)
@@ -479,7 +484,7 @@ def print_quiet_runs(pairs: dict[int, list[tuple[float, float]]]) -> None:
     print(f"runs whose bare ping-pong was late in at most {100 * QUIET_FLOOR:.2f} % of its periods "
           f"(target: the graph at most {100 * QUIET_TARGET:.1f} %):")
     for cpu, runs in pairs.items():
-        where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+        where = variant_name(cpu)
         quiet = [(graph, bare) for graph, bare in runs if bare <= QUIET_FLOOR]
         if quiet:
             text = ", ".join(f"graph {100 * graph:.3f} % beside {100 * bare:.3f} % "
@@ -498,7 +503,7 @@ def print_medians(title: str, figures: dict[int, dict[str, list[float]]], scale:
     figures (times `scale`, in `unit`) and the ratio of the medians."""
     print(title)
     for cpu, sides in figures.items():
-        where = f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+        where = variant_name(cpu)
         line = ", ".join(f"{name} {scale * median(values):.3f} {unit} (runs "
                          f"{', '.join(f'{scale * v:.3f}' for v in values)})"
                          for name, values in sides.items() if values)
