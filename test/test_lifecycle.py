@@ -16,7 +16,8 @@ import time
 import pytest
 from conftest import ROS
 from node_harness import NodeProcess, Probe
-from test_faults import ACTUATOR, JOINT, MS, _joint_state, _window_bytes
+from orbit_windows import window as orbit_window
+from test_faults import ACTUATOR, JOINT, MS, _joint_state
 
 from afsmc_controller.supervisor import COMMAND, CONTROLLER_STATE
 
@@ -91,7 +92,7 @@ def test_controller_transitions_build_arm_zero_and_release(private_context):
     node.outlets[COMMAND] = commands = Published()
     node.outlets[CONTROLLER_STATE] = Published()
     assert node.lifecycle_state == "unconfigured" and node.controller is None
-    node._on_reference(_window_bytes())  # kept for configure (transient_local comes once)
+    node._on_reference(orbit_window(0, 2001))  # kept for configure (transient_local comes once)
     _measure(node, _joint_state(0, [JOINT], [0.1], [0.0]))
     assert commands.messages == [], "unconfigured: nothing answered"
 
@@ -156,7 +157,7 @@ def test_controller_diagnostics_report_the_watchdog_rejections_and_adaptation(pr
     node._diagnostics_publisher = diagnostics = Published()
     assert _ok(node.trigger_configure()) and _ok(node.trigger_activate())
     node._watchdog_timer.cancel()
-    node._on_reference(_window_bytes())
+    node._on_reference(orbit_window(0, 2001))
     for k in (0, 0, 1, 2):
         _measure(node, _joint_state(k * MS, [JOINT], [0.3], [0.0]))
     _measure(node, _joint_state(3 * MS, [JOINT], [math.nan], [0.0]))
