@@ -18,6 +18,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, TypeVar
 
+from .cpu_latency import MAXIMUM as CPU_LATENCY_MAXIMUM
+
 #: parameter kinds and the Python type of their values
 KINDS = {"bool": bool, "int": int, "double": float, "string": str, "double_array": tuple}
 
@@ -172,6 +174,16 @@ def pin_cpu_spec() -> ParameterSpec:
                          "CPU (0-based) that every thread of the process is pinned to (-1: any); "
                          "plant and controller on one CPU spare a 1 kHz loop the cross-CPU wake-ups",
                          minimum=-1, maximum=4095, read_only=True)
+
+
+def cpu_latency_spec() -> ParameterSpec:
+    """The `cpu_latency` parameter of the nodes on the hot loop (afsmc_common.cpu_latency)."""
+    return ParameterSpec("cpu_latency", "int", -1, "us",
+                         "limit on every CPU's wake-up latency that the process holds while it runs "
+                         "(Linux CPU latency QoS, /dev/cpu_dma_latency; 0: idle CPUs poll instead of "
+                         "sleeping, which spares a 1 kHz loop the wake-ups of a halted CPU; -1: the "
+                         "machine's power management as it is); needs write access to the device, "
+                         "else a warning", minimum=-1, maximum=CPU_LATENCY_MAXIMUM, read_only=True)
 
 
 # --- parameters declared on the core's dataclasses -----------------------------------------------

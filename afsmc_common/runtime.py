@@ -33,6 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from . import contract, status
+from .cpu_latency import CpuLatencyLimit
 from .discovery import use_participant_profile
 from .parameters import (
     ParameterSpec,
@@ -210,16 +211,44 @@ def apply_realtime_priority(node: Node, priority: int) -> bool:
         "running with normal scheduling")
 
 
+#: this process's CPU wake-up latency request (hold_cpu_latency_limit), held until it ends
+CPU_LATENCY = CpuLatencyLimit()
+
+
+def hold_cpu_latency_limit(node: Node, microseconds: int) -> bool:
+    """Hold a limit of `microseconds` on every CPU's wake-up latency for as long as this process
+    runs (afsmc_common.cpu_latency; 0: idle CPUs poll), as a rig's realtime loop asks for it;
+    return whether it is held (-1: no request). It needs write access to the device, else a
+    warning: the loop then runs with the machine's power management as it is."""
+    if microseconds < 0:
+        return False
+    try:
+        CPU_LATENCY.hold(microseconds)
+    except (OSError, ValueError) as error:
+        reason = (f"cannot hold a CPU wake-up latency limit of {microseconds} us "
+                  f"({CPU_LATENCY.device}): {error}; idle CPUs sleep as the kernel chooses")
+        node.get_logger().warn(reason)
+        status.emit("scheduling", **scheduling(), reason=reason)
+        return False
+    node.get_logger().info(f"holding every CPU's wake-up latency at most {microseconds} us "
+                           f"({CPU_LATENCY.device}, while this process runs)")
+    status.emit("scheduling", **scheduling(), reason="")
+    return True
+
+
 def scheduling() -> dict[str, Any]:
     """This process's scheduling as the `scheduling` status event states it: fifo (SCHED_FIFO),
-    priority, cpu (the one CPU it is pinned to, -1: any)."""
+    priority, cpu (the one CPU it is pinned to, -1: any), cpu_latency (the CPU wake-up latency
+    limit it holds [us], -1: none)."""
+    held = CPU_LATENCY.limit
     try:
         fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
         priority = os.sched_getparam(0).sched_priority
         cpus = os.sched_getaffinity(0)
     except (OSError, AttributeError):
-        return {"fifo": False, "priority": 0, "cpu": -1}
-    return {"fifo": fifo, "priority": priority, "cpu": next(iter(cpus)) if len(cpus) == 1 else -1}
+        return {"fifo": False, "priority": 0, "cpu": -1, "cpu_latency": held}
+    return {"fifo": fifo, "priority": priority, "cpu": next(iter(cpus)) if len(cpus) == 1 else -1,
+            "cpu_latency": held}
 
 
 def _for_every_thread(node: Node, apply: Callable[[int], None], done: str, failed: str,

@@ -107,6 +107,7 @@ from afsmc_common.runtime import (
     apply_realtime_priority,
     changed_values,
     declare_parameters,
+    hold_cpu_latency_limit,
     run_node,
     stamp_to_ns,
 )
@@ -142,6 +143,7 @@ class AfsmcControllerNode(ManagedNode):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
         apply_cpu_pinning(self, values["pin_cpu"])
+        hold_cpu_latency_limit(self, values["cpu_latency"])
         self.supervisor: ControllerSupervisor | None = None  # built by configure
         self.answering = False                               # active: measurements are answered
         self.output_enabled = True                           # the ~/enable_output state

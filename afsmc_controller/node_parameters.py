@@ -11,6 +11,7 @@ from afsmc_common.parameters import (
     AUTOSTART_SPEC,
     ParameterSpec,
     check_finite,
+    cpu_latency_spec,
     declared_fields,
     pin_cpu_spec,
     realtime_priority_spec,
@@ -64,6 +65,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   minimum=0.0, read_only=True),
     realtime_priority_spec(),
     pin_cpu_spec(),
+    cpu_latency_spec(),
     AUTOSTART_SPEC,
 )
 

@@ -2,7 +2,7 @@
 
     python bench/graph.py [--repeats 3] [--steps-duration 5] [--pingpong-duration 3]
                           [--duration 10] [--realtime-priority 0] [--skip-realtime] [--skip-lockstep]
-                          [--skip-floor] [--loop-cpu -1] [--realtime-repeats 1]
+                          [--skip-floor] [--loop-cpu -1] [--cpu-latency -1] [--realtime-repeats 1]
 
 Measured in one run, interleaved, medians over `repeats`:
   - ping-pong: two processes, one sends a sensor_msgs/JointState (one joint, position and
@@ -36,6 +36,10 @@ With `--loop-cpu N` each realtime run is made twice, interleaved: unpinned, and 
 controller (and ping and pong) pinned to CPU N; `--realtime-repeats` repeats the pair, and the
 late shares' and p99s' medians per variant close the report, then the quiet runs: those whose
 bare ping-pong was late in at most 0.05 % of its periods, where the graph must be at most 0.1 %.
+`--cpu-latency US` adds one more variant, pinned when --loop-cpu is given: plant and controller
+(bringup's --cpu-latency), ping and pong and, during the do-nothing loop, the bench itself hold
+every CPU's wake-up latency at most US microseconds (afsmc_common.cpu_latency; 0: idle CPUs
+poll instead of halting).
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
 environment (default: one of 230..232 picked from the pid).
@@ -52,6 +56,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,6 +65,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import jitter  # noqa: E402
 
+from afsmc_common.cpu_latency import CpuLatencyLimit  # noqa: E402
 from afsmc_common.processes import stop_group  # noqa: E402
 from afsmc_common.status import ENVIRONMENT, last_event  # noqa: E402
 from pendulum_experiment.bringup import (  # noqa: E402
@@ -90,9 +96,9 @@ def _executor(kind: str):
     return rclpy.executors.SingleThreadedExecutor()
 
 
-def pong(executor_kind: str, priority: int = 0, cpu: int = -1) -> int:
+def pong(executor_kind: str, priority: int = 0, cpu: int = -1, cpu_latency: int = -1) -> int:
     """Answer every ping with a JointState echoing its stamp, until SIGINT / SIGTERM; every
-    thread under SCHED_FIFO `priority` when > 0."""
+    thread under SCHED_FIFO `priority` when > 0 (and the rest of `_realtime`)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
@@ -113,7 +119,7 @@ def pong(executor_kind: str, priority: int = 0, cpu: int = -1) -> int:
     node.create_subscription(JointState, "ping", answer, _stream_qos())
     executor = _executor(executor_kind)
     executor.add_node(node)
-    _realtime(node, priority, cpu)
+    _realtime(node, priority, cpu, cpu_latency)
     try:
         # spin_once in a loop: this Jazzy EventsExecutor never returns from (nor processes
         # anything in) a spin without a timeout
@@ -192,16 +198,18 @@ def ping(executor_kind: str, duration: float, warmup: float = 0.5, timeout: floa
     return 0 if result else 1
 
 
-def _realtime(node, priority: int, cpu: int = -1) -> bool:
+def _realtime(node, priority: int, cpu: int = -1, cpu_latency: int = -1) -> bool:
     """Every thread of this process under SCHED_FIFO `priority` (> 0) and pinned to `cpu`
-    (>= 0), as the nodes do it; return whether SCHED_FIFO was applied."""
-    from afsmc_common.runtime import apply_cpu_pinning, apply_realtime_priority
+    (>= 0), and the CPU wake-up latency limit `cpu_latency` [us] (>= 0) held, as the nodes do
+    it; return whether SCHED_FIFO was applied."""
+    from afsmc_common.runtime import apply_cpu_pinning, apply_realtime_priority, hold_cpu_latency_limit
     apply_cpu_pinning(node, cpu)
+    hold_cpu_latency_limit(node, cpu_latency)
     return apply_realtime_priority(node, priority)
 
 
 def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup: float = 0.5,
-                  timeout: float = 30.0, cpu: int = -1) -> int:
+                  timeout: float = 30.0, cpu: int = -1, cpu_latency: int = -1) -> int:
     """Send a ping on a `period` wall timer; a tick is late when the previous tick's ping has no
     answer yet (pendulum_sim.node's rule for its realtime ticks). After `warmup` s, count ticks,
     late ticks and the round trips of the answers that came in time, for `duration` s; print them
@@ -216,7 +224,9 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     publisher = node.create_publisher(JointState, "ping", _stream_qos())
     executor = _executor("events")
     executor.add_node(node)
-    fifo = _realtime(node, priority, cpu)
+    fifo = _realtime(node, priority, cpu, cpu_latency)
+    from afsmc_common.runtime import CPU_LATENCY
+    latency_held = CPU_LATENCY.limit
     state = {"k": 0, "answered": False, "sent": 0.0, "start": None, "end": None, "ticks": 0, "late": 0}
     round_trips: list[float] = []
 
@@ -275,7 +285,8 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     count = len(round_trips)
     span = state["end"] - state["start"]
     print(json.dumps({
-        "sched_fifo": fifo, "priority": priority, "cpu": cpu, "period": period, "ticks": state["ticks"],
+        "sched_fifo": fifo, "priority": priority, "cpu": cpu, "cpu_latency": cpu_latency,
+        "cpu_latency_held": latency_held, "period": period, "ticks": state["ticks"],
         "expected_ticks": round(span / period), "late": state["late"],
         "late_share": state["late"] / state["ticks"], "answered": count,
         "median": statistics.median(round_trips) if count else math.nan,
@@ -283,30 +294,32 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     return 0
 
 
-def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], cpu: int = -1) -> dict:
+def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], cpu: int = -1,
+                          cpu_latency: int = -1) -> dict:
     """Run pong and the timed ping (realtime_ping) as two processes (both pinned to `cpu` when
-    >= 0); return ping's figures."""
+    >= 0, both holding the CPU latency limit `cpu_latency` when >= 0); return ping's figures."""
     script = [sys.executable, str(Path(__file__).resolve())]
+    realtime = ["--realtime-priority", str(priority), "--loop-cpu", str(cpu),
+                "--cpu-latency", str(cpu_latency)]
     with tempfile.TemporaryDirectory() as tmp:
         pong_status = Path(tmp) / "pong.jsonl"
-        answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events",
-                                              "--realtime-priority", str(priority),
-                                              "--loop-cpu", str(cpu)],
+        answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events", *realtime],
                                     env={**env, ENVIRONMENT: str(pong_status)}, start_new_session=True,
                                     stderr=subprocess.DEVNULL)
         try:
-            out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration),
-                                           "--realtime-priority", str(priority), "--loop-cpu", str(cpu)],
+            out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration), *realtime],
                                  env=env, capture_output=True, text=True, timeout=duration + 90)
         finally:
             stop_group(answerer, 10.0)
         scheduling = last_event(pong_status, "scheduling")  # afsmc_common.runtime says how it went
         pong_fifo = bool(scheduling and scheduling.get("fifo"))
+        pong_latency = scheduling.get("cpu_latency", -1) if scheduling else -1
     lines = out.stdout.strip().splitlines()
     figures = json.loads(lines[-1]) if lines else {"error": out.stderr.strip()[-500:]}
     if "error" in figures:
         raise RuntimeError(f"realtime ping-pong failed: {figures['error']}")
     figures["pong_sched_fifo"] = pong_fifo
+    figures["pong_cpu_latency"] = pong_latency
     return figures
 
 
@@ -319,6 +332,11 @@ def format_pingpong(figures: dict) -> str:
         scheduling = "normal scheduling"
     if figures.get("cpu", -1) >= 0:
         scheduling += f", both on CPU {figures['cpu']}"
+    if figures.get("cpu_latency", -1) >= 0:
+        wanted = figures["cpu_latency"]
+        scheduling += (f", CPU wake-up latency <= {wanted} us, held by ping: "
+                       f"{'yes' if figures.get('cpu_latency_held') == wanted else 'NO'}, pong: "
+                       f"{'yes' if figures.get('pong_cpu_latency') == wanted else 'NO'}")
     return (f"  bare rclpy ping-pong ({scheduling}; {1 / figures['period']:.0f} Hz wall timer, "
             f"EventsExecutor): round trip median {figures['median'] * 1e3:.3f} ms, p99 "
             f"{figures['p99'] * 1e3:.3f} ms, late {100 * figures['late_share']:.3f} % of "
@@ -412,34 +430,62 @@ def show(values: list[float]) -> str:
     return f"median {median(values):8.0f} /s   runs [{', '.join(f'{v:.0f}' for v in values)}]"
 
 
-def variant_name(cpu: int) -> str:
-    """A realtime variant as the report names it: pinned to `cpu`, or unpinned (-1)."""
-    return f"plant and controller on CPU {cpu}" if cpu >= 0 else "unpinned"
+@dataclass(frozen=True)
+class Variant:
+    """How a realtime run places plant and controller (and ping and pong): pinned to `cpu`
+    (-1: any CPU), holding the CPU wake-up latency limit `cpu_latency` [us] (-1: none)."""
+
+    cpu: int = -1
+    cpu_latency: int = -1
+
+    @property
+    def name(self) -> str:
+        """The variant as the report names it."""
+        where = f"plant and controller on CPU {self.cpu}" if self.cpu >= 0 else "unpinned"
+        return where + (f", CPU latency <= {self.cpu_latency} us" if self.cpu_latency >= 0 else "")
+
+
+def variants_of(args: argparse.Namespace) -> list[Variant]:
+    """Unpinned; pinned to --loop-cpu when given; and, with --cpu-latency, the last of those
+    again holding the limit."""
+    variants = [Variant()] + ([Variant(args.loop_cpu)] if args.loop_cpu >= 0 else [])
+    if args.cpu_latency >= 0:
+        variants.append(Variant(variants[-1].cpu, args.cpu_latency))
+    return variants
+
+
+@dataclass
+class RunFigures:
+    """One realtime run of a variant and the bare ping-pong beside it (None: that side failed)."""
+
+    graph_late: float | None = None
+    graph_p99: float | None = None
+    bare_late: float | None = None
+    bare_p99: float | None = None
 
 
 def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) -> None:
     """The realtime graph beside the bare realtime ping-pong and the do-nothing loop, for each
-    variant (unpinned; plant and controller pinned to --loop-cpu), interleaved; then medians."""
+    variant (variants_of), interleaved; then medians and the quiet runs."""
     scenario = load_scenario("generic_orbit")
     period = scenario.timing.control_period
-    variants = [-1] + ([args.loop_cpu] if args.loop_cpu >= 0 else [])
-    late: dict[int, dict[str, list[float]]] = {cpu: {"graph": [], "bare": []} for cpu in variants}
-    p99: dict[int, dict[str, list[float]]] = {cpu: {"graph": [], "bare": []} for cpu in variants}
-    pairs: dict[int, list[tuple[float, float]]] = {cpu: [] for cpu in variants}  # graph, bare
+    variants = variants_of(args)
+    runs: dict[Variant, list[RunFigures]] = {variant: [] for variant in variants}
     for repeat in range(args.realtime_repeats):
-        for cpu in variants:
-            where = variant_name(cpu)
-            record = run_graph(scenario, args.duration, tmp / f"realtime_{repeat}_{cpu}",
-                               RunOptions(mode="realtime", realtime_priority=args.realtime_priority,
-                                          loop_cpu=cpu), progress=False, write=False)
+        for number, variant in enumerate(variants):
+            options = RunOptions(mode="realtime", realtime_priority=args.realtime_priority,
+                                 loop_cpu=variant.cpu, cpu_latency=variant.cpu_latency)
+            record = run_graph(scenario, args.duration, tmp / f"realtime_{repeat}_{number}", options,
+                               progress=False, write=False)
             pingpong_figures = floor = None
             if not args.skip_floor:
                 try:
-                    pingpong_figures = run_realtime_pingpong(args.duration, args.realtime_priority, env, cpu)
+                    pingpong_figures = run_realtime_pingpong(args.duration, args.realtime_priority, env,
+                                                             variant.cpu, variant.cpu_latency)
                 except (RuntimeError, ValueError, subprocess.TimeoutExpired) as error:
                     print(f"  {error}", flush=True)
-                floor = jitter.measure(min(args.duration, 10.0), period, args.realtime_priority)
-            print(f"realtime, {1 / period:.0f} Hz, {args.duration:g} s, {where} "
+                floor = _floor(min(args.duration, 10.0), period, args.realtime_priority, variant.cpu_latency)
+            print(f"realtime, {1 / period:.0f} Hz, {args.duration:g} s, {variant.name} "
                   f"(run {repeat + 1}/{args.realtime_repeats}):")
             print(format_latency(record.latency))
             if pingpong_figures is not None:
@@ -448,29 +494,35 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
                 print("  " + jitter.format_figures(floor))
             plant = record.latency.get("plant") or {}
             # like for like: the ping-pong counts its periods after 0.5 s of warm-up
-            graph_late = plant.get("late_share_after_warmup", plant.get("late_share"))
+            run = RunFigures(graph_late=plant.get("late_share_after_warmup", plant.get("late_share")),
+                             graph_p99=plant.get("p99"))
             if "late_share_after_warmup" in plant:
                 print(f"  graph late share after its first {plant['warmup']:g} s, as the ping-pong's: "
-                      f"{100 * graph_late:.3f} % (whole run {100 * plant['late_share']:.3f} %)")
-            if graph_late is not None:
-                late[cpu]["graph"].append(graph_late)
-            if plant.get("p99") is not None:
-                p99[cpu]["graph"].append(plant["p99"])
+                      f"{100 * run.graph_late:.3f} % (whole run {100 * plant['late_share']:.3f} %)")
             if pingpong_figures is not None:
-                late[cpu]["bare"].append(pingpong_figures["late_share"])
-                p99[cpu]["bare"].append(pingpong_figures["p99"])
-            if pingpong_figures is not None and graph_late is not None:
-                bare_late = pingpong_figures["late_share"]
-                pairs[cpu].append((graph_late, bare_late))
-                ratio = (f"{graph_late / bare_late:.2f}" if bare_late > 0
+                run.bare_late, run.bare_p99 = pingpong_figures["late_share"], pingpong_figures["p99"]
+            runs[variant].append(run)
+            if run.graph_late is not None and run.bare_late is not None:
+                ratio = (f"{run.graph_late / run.bare_late:.2f}" if run.bare_late > 0
                          else "n/a (no late period in the ping-pong)")
                 print(f"ratio late share graph / bare ping-pong: {ratio} "
-                      f"({100 * graph_late:.3f} % / {100 * bare_late:.3f} %)", flush=True)
+                      f"({100 * run.graph_late:.3f} % / {100 * run.bare_late:.3f} %)", flush=True)
     if len(variants) > 1 or args.realtime_repeats > 1:
-        print_medians("late share, medians over the runs:", late, 100.0, "%", "target <= 2")
-        print_medians("p99 command latency (bare: round trip), medians over the runs:", p99, 1e3, "ms",
-                      "target <= 1.2 pinned")
-    print_quiet_runs(pairs)
+        print_medians("late share, medians over the runs:", runs, "late", 100.0, "%", "target <= 2")
+        print_medians("p99 command latency (bare: round trip), medians over the runs:", runs, "p99", 1e3,
+                      "ms", "target <= 1.2 pinned")
+    print_quiet_runs(runs)
+
+
+def _floor(duration: float, period: float, priority: int, cpu_latency: int) -> dict:
+    """bench/jitter.py's do-nothing loop, with the CPU latency limit held meanwhile (>= 0)."""
+    with CpuLatencyLimit() as limit:
+        if cpu_latency >= 0:
+            try:
+                limit.hold(cpu_latency)
+            except OSError as error:
+                print(f"  the do-nothing loop runs without its CPU latency limit: {error}", flush=True)
+        return jitter.measure(duration, period, priority)
 
 
 #: a bare ping-pong late in at most this share of its periods makes a quiet run, in which the
@@ -478,48 +530,57 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
 QUIET_FLOOR, QUIET_TARGET = 0.0005, 0.001
 
 
-def print_quiet_runs(pairs: dict[int, list[tuple[float, float]]]) -> None:
+def print_quiet_runs(runs: dict[Variant, list[RunFigures]]) -> None:
     """The runs whose bare ping-pong was late in at most QUIET_FLOOR of its periods, with the
     graph's late share beside it (target <= QUIET_TARGET); or the lowest bare run when none was."""
     print(f"runs whose bare ping-pong was late in at most {100 * QUIET_FLOOR:.2f} % of its periods "
           f"(target: the graph at most {100 * QUIET_TARGET:.1f} %):")
-    for cpu, runs in pairs.items():
-        where = variant_name(cpu)
-        quiet = [(graph, bare) for graph, bare in runs if bare <= QUIET_FLOOR]
+    for variant, figures in runs.items():
+        pairs = [(run.graph_late, run.bare_late) for run in figures
+                 if run.graph_late is not None and run.bare_late is not None]
+        quiet = [(graph, bare) for graph, bare in pairs if bare <= QUIET_FLOOR]
         if quiet:
+            met = sum(graph <= QUIET_TARGET for graph, _ in quiet)
             text = ", ".join(f"graph {100 * graph:.3f} % beside {100 * bare:.3f} % "
                              f"({'met' if graph <= QUIET_TARGET else 'NOT met'})" for graph, bare in quiet)
-        elif runs:
-            graph, bare = min(runs, key=lambda run: run[1])
+            text += f"; met in {met} of {len(quiet)}"
+        elif pairs:
+            graph, bare = min(pairs, key=lambda pair: pair[1])
             text = f"none (the lowest bare {100 * bare:.3f} %, the graph {100 * graph:.3f} % beside it)"
         else:
             text = "no run with both figures"
-        print(f"  {where:34s} {text}")
+        print(f"  {variant.name:50s} {text}")
 
 
-def print_medians(title: str, figures: dict[int, dict[str, list[float]]], scale: float, unit: str,
-                  target: str) -> None:
-    """Print each variant's (CPU, -1: unpinned) medians of the graph's and the bare runs'
-    figures (times `scale`, in `unit`) and the ratio of the medians."""
+def print_medians(title: str, runs: dict[Variant, list[RunFigures]], figure: str, scale: float,
+                  unit: str, target: str) -> None:
+    """Print each variant's medians of the graph's and the bare runs' `figure` ("late" or "p99",
+    times `scale`, in `unit`) and the ratio of the medians with the per-run ratios."""
     print(title)
-    for cpu, sides in figures.items():
-        where = variant_name(cpu)
-        line = ", ".join(f"{name} {scale * median(values):.3f} {unit} (runs "
-                         f"{', '.join(f'{scale * v:.3f}' for v in values)})"
-                         for name, values in sides.items() if values)
-        print(f"  {where:34s} {line}")
-        print(f"  {'':34s} {ratio_of_medians(sides, target)}")
+    for variant, figures in runs.items():
+        sides = {side: [getattr(run, f"{side}_{figure}") for run in figures] for side in ("graph", "bare")}
+        line = ", ".join(f"{side} {scale * median(_known(values)):.3f} {unit} (runs "
+                         f"{', '.join('failed' if v is None else f'{scale * v:.3f}' for v in values)})"
+                         for side, values in sides.items() if _known(values))
+        print(f"  {variant.name:50s} {line}")
+        print(f"  {'':50s} {ratio_of_medians(sides['graph'], sides['bare'], target)}")
 
 
-def ratio_of_medians(figures: dict[str, list[float]], target: str) -> str:
-    """'ratio graph / bare of the medians R (target; per-run ratios ...)', or why there is none."""
-    graph, bare = figures["graph"], figures["bare"]
-    if not graph or not bare:
+def _known(values: list[float | None]) -> list[float]:
+    return [v for v in values if v is not None]
+
+
+def ratio_of_medians(graph: list[float | None], bare: list[float | None], target: str) -> str:
+    """'ratio graph / bare of the medians R (target; per-run ratios ...)', or why there is none.
+    graph[i] and bare[i] are one run's two sides (None: that side failed)."""
+    if not _known(graph) or not _known(bare):
         return "ratio: n/a (a side has no run)"
-    if median(bare) <= 0:
+    if median(_known(bare)) <= 0:
         return "ratio: n/a (the bare median is 0)"
-    runs = ", ".join(f"{g / b:.2f}" if b > 0 else "n/a" for g, b in zip(graph, bare))
-    return f"ratio graph / bare of the medians {median(graph) / median(bare):.2f} ({target}; per run {runs})"
+    runs = ", ".join(f"{g / b:.2f}" if g is not None and b is not None and b > 0 else "n/a"
+                     for g, b in zip(graph, bare, strict=True))
+    return (f"ratio graph / bare of the medians {median(_known(graph)) / median(_known(bare)):.2f} "
+            f"({target}; per run {runs})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -540,6 +601,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loop-cpu", type=int, default=-1,
                         help="also run the realtime graph (and the bare ping-pong) with plant and controller "
                              "pinned to this CPU, interleaved with the unpinned runs (-1: unpinned only)")
+    parser.add_argument("--cpu-latency", type=int, default=-1, metavar="US",
+                        help="also run the realtime graph, the bare ping-pong and the do-nothing loop with "
+                             "every CPU's wake-up latency held at most US microseconds (bringup's "
+                             "--cpu-latency), pinned when --loop-cpu is given (-1: not)")
     parser.add_argument("--realtime-repeats", type=int, default=1,
                         help="realtime runs of each variant, interleaved")
     parser.add_argument("--skip-floor", action="store_true",
@@ -551,11 +616,12 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", str(230 + os.getpid() % 3))  # the benchmarks' ids
     if args.role == "pong":
-        return pong(args.executor, args.realtime_priority, args.loop_cpu)
+        return pong(args.executor, args.realtime_priority, args.loop_cpu, args.cpu_latency)
     if args.role == "ping":
         return ping(args.executor, args.pingpong_duration)
     if args.role == "realtime-ping":
-        return realtime_ping(args.duration, args.realtime_priority, cpu=args.loop_cpu)
+        return realtime_ping(args.duration, args.realtime_priority, cpu=args.loop_cpu,
+                             cpu_latency=args.cpu_latency)
 
     env = child_environment()
     print(f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, "

@@ -73,5 +73,7 @@
     realtime_priority: 0
     # CPU (0-based) that every thread of the process is pinned to (-1: any); plant and controller on one CPU spare a 1 kHz loop the cross-CPU wake-ups, range [-1, 4095], read-only after start
     pin_cpu: -1
+    # limit on every CPU's wake-up latency that the process holds while it runs (Linux CPU latency QoS, /dev/cpu_dma_latency; 0: idle CPUs poll instead of sleeping, which spares a 1 kHz loop the wake-ups of a halted CPU; -1: the machine's power management as it is); needs write access to the device, else a warning [us], range [-1, 1000000], read-only after start
+    cpu_latency: -1
     # configure and activate the node as it starts (false: it starts unconfigured and waits for ros2 lifecycle set <node> configure, then activate), read-only after start
     autostart: true

@@ -100,6 +100,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from afsmc_common.cpu_latency import MAXIMUM as CPU_LATENCY_MAXIMUM
 from afsmc_common.discovery import (
     ANNOUNCEMENT_PERIOD,
     PROFILES_VARIABLE,
@@ -748,6 +749,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--loop-cpu", type=int, default=RunOptions.loop_cpu,
                         help="pin the plant and controller processes to this CPU (0-based; -1: any), "
                              "so that the 1 kHz loop's wake-ups stay on one CPU")
+    parser.add_argument("--cpu-latency", type=int, default=RunOptions.cpu_latency, metavar="US",
+                        help="the plant and controller processes hold every CPU's wake-up latency at most "
+                             f"this many microseconds while they run (0..{CPU_LATENCY_MAXIMUM}; 0: idle CPUs "
+                             "poll, which spares the 1 kHz loop a halted CPU's wake-ups; -1: leave power "
+                             "management alone; needs write access to /dev/cpu_dma_latency)")
     parser.add_argument("--clock-period", type=float, default=RunOptions.clock_period,
                         help="sim time [s] between two /clock messages of the plant (0: at every "
                              f"sample; at most {MAX_CLOCK_PERIOD} s: the reference sees the plant's "
@@ -798,6 +804,9 @@ def _checked(args: argparse.Namespace) -> tuple[Scenario, float, RunOptions]:
     if not (math.isfinite(args.clock_period) and 0.0 <= args.clock_period <= MAX_CLOCK_PERIOD):
         raise ScenarioError(f"--clock-period must be in [0, {MAX_CLOCK_PERIOD}] s (0: at every sample), "
                             f"got {args.clock_period}")
+    if not -1 <= args.cpu_latency <= CPU_LATENCY_MAXIMUM:
+        raise ScenarioError(f"--cpu-latency must be -1 (none) or in 0..{CPU_LATENCY_MAXIMUM} us, "
+                            f"got {args.cpu_latency}")
     cpus = sorted(os.sched_getaffinity(0))
     if args.loop_cpu != -1 and args.loop_cpu not in cpus:
         raise ScenarioError(f"--loop-cpu must be -1 or one of the CPUs this process may use {cpus}, "
@@ -806,7 +815,8 @@ def _checked(args: argparse.Namespace) -> tuple[Scenario, float, RunOptions]:
     options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
                          real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
                          stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority,
-                         loop_cpu=args.loop_cpu, clock_period=args.clock_period, bag=args.bag,
+                         loop_cpu=args.loop_cpu, cpu_latency=args.cpu_latency,
+                         clock_period=args.clock_period, bag=args.bag,
                          recorder_args=live_view)
     return scenario, duration, options
 

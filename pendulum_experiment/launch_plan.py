@@ -105,6 +105,7 @@ class RunOptions:
     stop_timeout: float = 5.0
     realtime_priority: int = 0
     loop_cpu: int = -1  # the CPU plant and controller are pinned to (-1: any)
+    cpu_latency: int = -1  # the CPU wake-up latency limit [us] they hold (-1: none)
     clock_period: float = CLOCK_PERIOD  # sim time between two /clock messages [s] (0: every sample)
     bag: bool = True  # record every topic to DIR/run.mcap with the `recorder` executable
     record: bool = True  # bringup records joint_states and controller_state itself
@@ -162,7 +163,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         "real_time_factor": (options.real_time_factor, REQUIRED), "duration": (duration, REQUIRED),
         "joint_name": (JOINT_NAME, REQUIRED), "actuator_name": (ACTUATOR_NAME, REQUIRED),
         "wait_for_subscribers": (listeners, 0), "realtime_priority": (options.realtime_priority, 0),
-        "pin_cpu": (options.loop_cpu, -1),
+        "pin_cpu": (options.loop_cpu, -1), "cpu_latency": (options.cpu_latency, -1),
         "clock_period": (options.clock_period, 0.0)})
     if not plant.sensor.ideal:
         # simulate's rows hold the true state at t_k; with a sensor model joint_states carries the
@@ -177,7 +178,8 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         wanted[CONTROLLER].update({"joint_name": (JOINT_NAME, REQUIRED),
                                    "actuator_name": (ACTUATOR_NAME, REQUIRED),
                                    "realtime_priority": (options.realtime_priority, 0),
-                                   "pin_cpu": (options.loop_cpu, -1)})
+                                   "pin_cpu": (options.loop_cpu, -1),
+                                   "cpu_latency": (options.cpu_latency, -1)})
     if scenario.reference is not None:
         try:
             reference = reference_parameters(scenario.spec["reference"])

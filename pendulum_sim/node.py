@@ -98,6 +98,7 @@ from afsmc_common.runtime import (
     apply_realtime_priority,
     changed_values,
     declare_parameters,
+    hold_cpu_latency_limit,
     run_node,
     stamp_to_ns,
 )
@@ -136,6 +137,7 @@ class PendulumSimNode(ManagedNode):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         apply_realtime_priority(self, values["realtime_priority"])
         apply_cpu_pinning(self, values["pin_cpu"])
+        hold_cpu_latency_limit(self, values["cpu_latency"])
         self.stepper: PlantStepper | None = None  # built by configure
         self.stepping = False                      # active: the plant steps and takes commands
         self.refusal: str | None = None  # why the plant ended before its start, if it did

@@ -17,6 +17,7 @@ from afsmc_common.parameters import (
     AUTOSTART_SPEC,
     ParameterSpec,
     check_finite,
+    cpu_latency_spec,
     declared_fields,
     from_values,
     pin_cpu_spec,
@@ -77,6 +78,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     *specs_of(PlantNodeSettings),
     realtime_priority_spec(),
     pin_cpu_spec(),
+    cpu_latency_spec(),
     AUTOSTART_SPEC,
 )
 

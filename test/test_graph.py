@@ -375,7 +375,7 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
     # plant and controller under SCHED_FIFO where the machine allows it, as on a rig (else
     # they warn and run with normal scheduling; the bounds below hold either way)
     with Bringup(ros_env, tmp_path / "run", "--duration", "600", "--mode", "realtime",
-                 "--realtime-priority", "50") as run:
+                 "--realtime-priority", "50", "--cpu-latency", "0") as run:
         run.wait_until_running()
         time.sleep(2.0)  # two seconds of control
         os.kill(run.node_pids()["pendulum_sim"], signal.SIGKILL)
@@ -388,6 +388,8 @@ def test_a_plant_killed_in_a_realtime_bringup_leaves_delta_l_zero_in_the_bag(ros
         text = (run.out / "logs" / f"{node}.log").read_text(errors="replace")
         assert ("running with SCHED_FIFO priority 50" in text
                 or "cannot use SCHED_FIFO priority 50" in text), node
+        assert ("holding every CPU's wake-up latency at most 0 us" in text
+                or "cannot hold a CPU wake-up latency limit of 0 us" in text), node
     assert not (run.out / "trajectory.csv").exists()
     bag = run.out / "run.mcap"
     samples, stamps, commands, signals_sent = [], set(), [], []
@@ -506,6 +508,47 @@ def test_cpu_pinning_reaches_every_thread_and_a_bad_cpu_is_refused(ros_env, tmp_
     assert masks == f"[({cpu},)]", f"every one of {threads.strip()} threads on CPU {cpu}: {masks}"
     assert "cannot pin to CPU 4095" in out.stderr
     assert main(["--loop-cpu", "4095", "--duration", "1", "--quiet", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_cpu_latency_limit_is_held_reported_and_its_failure_warned(ros_env, tmp_path):
+    """cpu_latency >= 0 holds the CPU wake-up latency limit for the process's life and says so
+    in its `scheduling` status event; a device it cannot write leaves a warning and no limit;
+    bringup refuses a --cpu-latency out of range (exit 2)."""
+    from afsmc_common.cpu_latency import DEVICE
+    from afsmc_common.status import ENVIRONMENT, last_event
+    from pendulum_experiment.bringup import main
+
+    writable = os.access(DEVICE, os.W_OK)
+    script = (
+        "import rclpy\n"
+        "from afsmc_common import runtime\n"
+        "from afsmc_common.cpu_latency import limit_in_force\n"
+        "rclpy.init(); node = rclpy.create_node('held')\n"
+        "ok = runtime.hold_cpu_latency_limit(node, 0)\n"
+        "print(ok, limit_in_force(), flush=True)\n"
+        "runtime.CPU_LATENCY.release(); runtime.CPU_LATENCY.device = '/nonexistent/cpu_dma_latency'\n"
+        "print(runtime.hold_cpu_latency_limit(node, 0), runtime.hold_cpu_latency_limit(node, -1))\n"
+        "node.destroy_node(); rclpy.try_shutdown()\n")
+    events = tmp_path / "held.jsonl"
+    out = subprocess.run([sys.executable, "-c", script],
+                         env={**ros_env, "PYTHONPATH": str(ROOT), ENVIRONMENT: str(events)},
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    (ok, in_force), (failed, not_asked) = (line.split() for line in out.stdout.splitlines())
+    assert (failed, not_asked) == ("False", "False")
+    assert "cannot hold a CPU wake-up latency limit of 0 us (/nonexistent/cpu_dma_latency)" in out.stderr
+    last = last_event(events, "scheduling")
+    assert last["cpu_latency"] == -1 and "cannot hold" in last["reason"]
+    if writable:
+        assert ok == "True" and in_force == "0", "the kernel had the limit while the node held it"
+        assert "holding every CPU's wake-up latency at most 0 us" in out.stderr
+        held = [json.loads(line) for line in events.read_text().splitlines()][0]
+        assert held["event"] == "scheduling" and held["cpu_latency"] == 0 and held["reason"] == ""
+    else:
+        assert ok == "False" and f"cannot hold a CPU wake-up latency limit of 0 us ({DEVICE})" in out.stderr
+    for bad in ("-2", "1000001"):
+        assert main(["--cpu-latency", bad, "--duration", "1", "--quiet", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
 
 
 def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatch):
