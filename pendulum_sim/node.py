@@ -62,7 +62,9 @@ AFSMC_STATUS_FILE set it emits the status events `started` (the first command ca
 
 `realtime_priority` > 0 puts every thread of the process under SCHED_FIFO (as a rig's driver
 runs; it needs CAP_SYS_NICE), which is what keeps a 1 kHz realtime loop on time on a busy
-machine.
+machine; `pin_cpu` keeps every thread on one CPU, and `cpu_latency` >= 0 holds the kernel's CPU
+wake-up latency limit while the node runs (afsmc_common.cpu_latency; 0: idle CPUs poll, so that
+a period's timer does not wait for a halted CPU to wake).
 
 The command reaches the pendulum through the actuator model (actuator.range_limit,
 rate_limit, time_constant: `Actuator.advance` once per period); sensor.* and actuator.* default
