@@ -18,6 +18,7 @@ from typing import Any
 import yaml
 
 from afsmc_common import contract
+from afsmc_common.parameters import plain_value
 from afsmc_common.processes import ChildProcess
 
 from .scenario import Scenario
@@ -226,8 +227,8 @@ def node_parameters(scenario: Scenario, duration: float, options: RunOptions) ->
                 values[name] = _typed(spec.kind, value)
             elif default is REQUIRED:
                 unsupported.append(f"{node} declares no parameter {name}")
-            elif _plain(value) != _plain(default):
-                unsupported.append(f"{node} has no parameter {name} (scenario: {_plain(value)!r})")
+            elif plain_value(value) != plain_value(default):
+                unsupported.append(f"{node} has no parameter {name} (scenario: {plain_value(value)!r})")
         if node == REFERENCE:  # the controller needs no clock: every sample carries its stamp
             values["use_sim_time"] = True
         if node == CONTROLLER:  # a sample lost to a best-effort reader would end determinism
@@ -251,10 +252,6 @@ def _gate_the_reference(scenario: Scenario, params: dict[str, dict]) -> None:
     delayed = int(params[PLANT].get("sensor.delay_periods", 0)) > 0
     if scenario.controller_enabled and not delayed:
         params[REFERENCE]["wait_for_subscribers"] += 1
-
-
-def _plain(value: Any) -> Any:
-    return [float(v) for v in value] if isinstance(value, (tuple, list)) else value
 
 
 def write_params_file(path: Path, node_name: str, namespace: str, parameters: dict) -> Path:

@@ -145,3 +145,23 @@ def test_generic_orbit_is_the_closed_form_sample():
         h = 1e-5
         assert sample.phi_ddot == pytest.approx(
             (orbit.sample(t + h).phi_dot - orbit.sample(t - h).phi_dot) / (2 * h), rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    ({"amplitude": 20.5}, "generic orbit amplitude must be <= 20.0, got 20.5"),
+    ({"amplitude": -1e308}, "generic orbit amplitude must be >= -20.0"),
+    ({"frequency": 0.0}, "generic orbit frequency must be > 0.0, got 0.0"),
+    ({"frequency": 21.0}, "generic orbit frequency must be <= 20.0, got 21.0"),
+    ({"amplitude": math.nan}, "generic orbit amplitude must be a finite number"),
+    ({"frequency": "1"}, "generic orbit frequency must be a finite number"),
+])
+def test_a_generic_orbit_beyond_its_declared_ranges_is_refused_however_it_is_made(options, message):
+    """The class holds the ranges the reference node's parameters declare, so a scenario, the
+    node's `options` string or a switching schedule cannot make an orbit the parameters refuse."""
+    with pytest.raises(ValueError, match=message):
+        GenericOrbit(**options)
+    with pytest.raises(ValueError, match=message):
+        reference_from_spec({"type": "switching", "schedule": [
+            {"at": 0.0, "reference": {"type": "generic_orbit", **options}}]})
+    edge = GenericOrbit(amplitude=-20.0, frequency=20.0)  # the ranges are inclusive at the top
+    assert edge.sample(0.0125) == pytest.approx((-20.0, 0.0, 20.0 * (40 * math.pi) ** 2), abs=1e-9)

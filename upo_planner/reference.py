@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from afsmc_common.parameters import parameter
+from afsmc_common.parameters import check_bounds, parameter
 from afsmc_common.reference_window import ReferenceSample
 
 
@@ -72,9 +72,9 @@ class GenericOrbit:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"generic orbit {name} must be a finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if self.frequency <= 0.0:
-            raise ValueError(f"generic orbit frequency must be > 0 Hz, got {self.frequency}")
+        # the declared ranges (the node's parameter ranges) hold however the orbit is made: a
+        # scenario, the `options` parameter, a switching schedule
+        check_bounds(self, "generic orbit")
         object.__setattr__(self, "_angular", 2.0 * math.pi * self.frequency)
 
     def sample(self, t: float) -> ReferenceSample:
