@@ -394,6 +394,66 @@ def test_the_controller_takes_windows_and_diagnostics_in_the_slack_after_a_comma
     assert diagnostics[2:] == [(3 * MS, 4)], "no slack came for a whole period: at the timer"
 
 
+def test_the_plant_publishes_diagnostics_in_the_slack_after_a_command(monkeypatch):
+    """A realtime plant: before the run's start /diagnostics go out at the timer; once it steps
+    they wait for the next command to be applied (not the tick's publish), at most one timer
+    period; after the run's duration at the timer again."""
+    import rclpy
+    from conftest import claim_domain_id
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from afsmc_common.codec import JointStateLayout
+    from pendulum_sim.node import PendulumSimNode
+
+    domain_id, lock = claim_domain_id()
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)  # nothing is spun: the test drives the callbacks
+    node = None
+    try:
+        node = _started(PendulumSimNode(context=context, parameter_overrides=[
+            Parameter("mode", Parameter.Type.STRING, "realtime"),
+            Parameter("use_sim_time", Parameter.Type.BOOL, False),
+            Parameter("wait_for_subscribers", Parameter.Type.INTEGER, 0),
+            Parameter("duration", Parameter.Type.DOUBLE, 0.004)]))
+        stepper = node.stepper
+        published: list[tuple[int, int]] = []  # (command applied, sample published) when published
+        monkeypatch.setattr(node, "publish_diagnostics", lambda: published.append(
+            (stepper._applied_ns, stepper.stamp_ns)))
+        layout = JointStateLayout([ACTUATOR], positions=1)
+
+        def answer() -> None:  # the command for the last sample published, on time
+            node._on_command(layout.encode(stepper.stamp_ns, (0.001,)))
+
+        node._on_diagnostics_timer()
+        assert not node.in_loop() and published == [(-1, 0)], "before the start: at the timer"
+        answer()
+        assert stepper.started and node.in_loop() and len(published) == 1
+        node._on_diagnostics_timer()
+        node._on_tick()  # the next sample goes out: not the slack
+        assert len(published) == 1 and stepper.stamp_ns == MS, "in the loop: it waits"
+        answer()
+        assert published[1:] == [(MS, MS)], "published once the command of t = 1 ms was applied"
+        node._on_tick()
+        answer()
+        assert len(published) == 2, "nothing due: nothing published"
+        node._on_diagnostics_timer()
+        node._on_tick()
+        node._on_diagnostics_timer()  # no command came within a timer period: published then
+        assert published[2:] == [(2 * MS, 3 * MS)]
+        while not stepper.finished:
+            answer()
+            node._on_tick()
+        node._on_diagnostics_timer()
+        assert not node.in_loop() and len(published) == 4, "the run's duration reached: at the timer"
+    finally:
+        if node is not None:
+            node.destroy_node()
+        gc.collect()
+        rclpy.try_shutdown(context=context)
+        lock.close()
+
+
 @pytest.mark.parametrize("overrides, reason", [
     ({"sensor.counts_per_revolution": -1}, "sensor.counts_per_revolution"),
     ({"sensor.angle_noise": -0.1}, "sensor.angle_noise"),
