@@ -2,8 +2,7 @@
 
     python bench/graph.py [--repeats 3] [--steps-duration 5] [--pingpong-duration 3]
                           [--duration 10] [--realtime-priority 0] [--skip-realtime] [--skip-lockstep]
-                          [--skip-floor] [--loop-cpu -1] [--cpu-latency -1] [--plant-above]
-                          [--realtime-repeats 1]
+                          [--skip-floor] [--loop-cpu -1] [--cpu-latency -1] [--realtime-repeats 1]
 
 Measured in one run, interleaved, medians over `repeats`:
   - ping-pong: two processes, one sends a sensor_msgs/JointState (one joint, position and
@@ -40,8 +39,7 @@ bare ping-pong was late in at most 0.05 % of its periods, where the graph must b
 `--cpu-latency US` adds one more variant, pinned when --loop-cpu is given: plant and controller
 (bringup's --cpu-latency), ping and pong and, during the do-nothing loop, the bench itself hold
 every CPU's wake-up latency at most US microseconds (afsmc_common.cpu_latency; 0: idle CPUs
-poll instead of halting); `--plant-above` adds that variant once more with the plant (and ping)
-one SCHED_FIFO priority above the controller (and pong).
+poll instead of halting).
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID from the
 environment (default: one of 230..232 picked from the pid).
@@ -297,45 +295,37 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
 
 
 def run_realtime_pingpong(duration: float, priority: int, env: dict[str, str], cpu: int = -1,
-                          cpu_latency: int = -1, ping_priority: int = -1) -> dict:
+                          cpu_latency: int = -1) -> dict:
     """Run pong and the timed ping (realtime_ping) as two processes (both pinned to `cpu` when
-    >= 0, both holding the CPU latency limit `cpu_latency` when >= 0, ping at `ping_priority`
-    when >= 0, as the plant may run above the controller); return ping's figures."""
+    >= 0, both holding the CPU latency limit `cpu_latency` when >= 0); return ping's figures."""
     script = [sys.executable, str(Path(__file__).resolve())]
-    placed = ["--loop-cpu", str(cpu), "--cpu-latency", str(cpu_latency)]
-    ping_priority = priority if ping_priority < 0 else ping_priority
+    realtime = ["--realtime-priority", str(priority), "--loop-cpu", str(cpu),
+                "--cpu-latency", str(cpu_latency)]
     with tempfile.TemporaryDirectory() as tmp:
         pong_status = Path(tmp) / "pong.jsonl"
-        answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events",
-                                              "--realtime-priority", str(priority), *placed],
+        answerer = subprocess.Popen(script + ["--role", "pong", "--executor", "events", *realtime],
                                     env={**env, ENVIRONMENT: str(pong_status)}, start_new_session=True,
                                     stderr=subprocess.DEVNULL)
         try:
-            out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration),
-                                           "--realtime-priority", str(ping_priority), *placed],
+            out = subprocess.run(script + ["--role", "realtime-ping", "--duration", str(duration), *realtime],
                                  env=env, capture_output=True, text=True, timeout=duration + 90)
         finally:
             stop_group(answerer, 10.0)
         scheduling = last_event(pong_status, "scheduling")  # afsmc_common.runtime says how it went
         pong_fifo = bool(scheduling and scheduling.get("fifo"))
         pong_latency = scheduling.get("cpu_latency", -1) if scheduling else -1
-        pong_priority = scheduling.get("priority", 0) if scheduling else 0
     lines = out.stdout.strip().splitlines()
     figures = json.loads(lines[-1]) if lines else {"error": out.stderr.strip()[-500:]}
     if "error" in figures:
         raise RuntimeError(f"realtime ping-pong failed: {figures['error']}")
     figures["pong_sched_fifo"] = pong_fifo
     figures["pong_cpu_latency"] = pong_latency
-    figures["pong_priority"] = pong_priority
     return figures
 
 
 def format_pingpong(figures: dict) -> str:
     if figures["priority"] > 0:
-        pong = figures.get("pong_priority", figures["priority"])
-        priorities = (f"{figures['priority']}" if pong == figures["priority"]
-                      else f"ping {figures['priority']}, pong {pong}")
-        scheduling = (f"SCHED_FIFO {priorities}, applied in ping: "
+        scheduling = (f"SCHED_FIFO {figures['priority']}, applied in ping: "
                       f"{'yes' if figures['sched_fifo'] else 'NO'}, "
                       f"pong: {'yes' if figures['pong_sched_fifo'] else 'NO'}")
     else:
@@ -447,24 +437,20 @@ class Variant:
 
     cpu: int = -1
     cpu_latency: int = -1
-    plant_above: bool = False  # the plant (and ping) one SCHED_FIFO priority above the controller (pong)
 
     @property
     def name(self) -> str:
         """The variant as the report names it."""
         where = f"plant and controller on CPU {self.cpu}" if self.cpu >= 0 else "unpinned"
-        return (where + (f", CPU latency <= {self.cpu_latency} us" if self.cpu_latency >= 0 else "")
-                + (", plant +1" if self.plant_above else ""))
+        return where + (f", CPU latency <= {self.cpu_latency} us" if self.cpu_latency >= 0 else "")
 
 
 def variants_of(args: argparse.Namespace) -> list[Variant]:
-    """Unpinned; pinned to --loop-cpu when given; with --cpu-latency, the last of those again
-    holding the limit; with --plant-above too, that one again with the plant one priority up."""
+    """Unpinned; pinned to --loop-cpu when given; and, with --cpu-latency, the last of those
+    again holding the limit."""
     variants = [Variant()] + ([Variant(args.loop_cpu)] if args.loop_cpu >= 0 else [])
     if args.cpu_latency >= 0:
         variants.append(Variant(variants[-1].cpu, args.cpu_latency))
-        if args.plant_above and args.realtime_priority > 0:
-            variants.append(Variant(variants[-1].cpu, args.cpu_latency, plant_above=True))
     return variants
 
 
@@ -487,17 +473,15 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
     runs: dict[Variant, list[RunFigures]] = {variant: [] for variant in variants}
     for repeat in range(args.realtime_repeats):
         for number, variant in enumerate(variants):
-            above = args.realtime_priority + 1 if variant.plant_above else -1
             options = RunOptions(mode="realtime", realtime_priority=args.realtime_priority,
-                                 plant_realtime_priority=above, loop_cpu=variant.cpu,
-                                 cpu_latency=variant.cpu_latency)
+                                 loop_cpu=variant.cpu, cpu_latency=variant.cpu_latency)
             record = run_graph(scenario, args.duration, tmp / f"realtime_{repeat}_{number}", options,
                                progress=False, write=False)
             pingpong_figures = floor = None
             if not args.skip_floor:
                 try:
                     pingpong_figures = run_realtime_pingpong(args.duration, args.realtime_priority, env,
-                                                             variant.cpu, variant.cpu_latency, above)
+                                                             variant.cpu, variant.cpu_latency)
                 except (RuntimeError, ValueError, subprocess.TimeoutExpired) as error:
                     print(f"  {error}", flush=True)
                 floor = _floor(min(args.duration, 10.0), period, args.realtime_priority, variant.cpu_latency)
@@ -621,10 +605,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="also run the realtime graph, the bare ping-pong and the do-nothing loop with "
                              "every CPU's wake-up latency held at most US microseconds (bringup's "
                              "--cpu-latency), pinned when --loop-cpu is given (-1: not)")
-    parser.add_argument("--plant-above", action="store_true",
-                        help="with --cpu-latency, also that variant with the plant (bringup's "
-                             "--plant-realtime-priority) and ping one SCHED_FIFO priority above the "
-                             "controller and pong, as a rig's driver runs")
     parser.add_argument("--realtime-repeats", type=int, default=1,
                         help="realtime runs of each variant, interleaved")
     parser.add_argument("--skip-floor", action="store_true",

@@ -746,9 +746,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--realtime-priority", type=int, default=RunOptions.realtime_priority,
                         help="SCHED_FIFO priority (1..99) of the plant and controller processes; 0: normal "
                              "scheduling (needs CAP_SYS_NICE)")
-    parser.add_argument("--plant-realtime-priority", type=int, default=RunOptions.plant_realtime_priority,
-                        metavar="N", help="SCHED_FIFO priority (1..99) of the plant alone (default: "
-                        "--realtime-priority); a rig's driver usually runs one above its controller")
     parser.add_argument("--loop-cpu", type=int, default=RunOptions.loop_cpu,
                         help="pin the plant and controller processes to this CPU (0-based; -1: any), "
                              "so that the 1 kHz loop's wake-ups stay on one CPU")
@@ -804,9 +801,6 @@ def _checked(args: argparse.Namespace) -> tuple[Scenario, float, RunOptions]:
             raise ScenarioError(f"--{name.replace('_', '-')} must be > 0, got {value}")
     if not 0 <= args.realtime_priority <= 99:
         raise ScenarioError(f"--realtime-priority must be in 0..99, got {args.realtime_priority}")
-    if not (args.plant_realtime_priority == -1 or 0 <= args.plant_realtime_priority <= 99):
-        raise ScenarioError(f"--plant-realtime-priority must be in 0..99 (or -1: --realtime-priority), "
-                            f"got {args.plant_realtime_priority}")
     if not (math.isfinite(args.clock_period) and 0.0 <= args.clock_period <= MAX_CLOCK_PERIOD):
         raise ScenarioError(f"--clock-period must be in [0, {MAX_CLOCK_PERIOD}] s (0: at every sample), "
                             f"got {args.clock_period}")
@@ -821,7 +815,6 @@ def _checked(args: argparse.Namespace) -> tuple[Scenario, float, RunOptions]:
     options = RunOptions(mode=args.mode, namespace=args.namespace, lockstep_timeout=args.lockstep_timeout,
                          real_time_factor=args.real_time_factor, graph_timeout=args.graph_timeout,
                          stall_timeout=args.stall_timeout, realtime_priority=args.realtime_priority,
-                         plant_realtime_priority=args.plant_realtime_priority,
                          loop_cpu=args.loop_cpu, cpu_latency=args.cpu_latency,
                          clock_period=args.clock_period, bag=args.bag,
                          recorder_args=live_view)

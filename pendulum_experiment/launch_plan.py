@@ -105,18 +105,12 @@ class RunOptions:
     stall_timeout: float = 20.0
     stop_timeout: float = 5.0
     realtime_priority: int = 0
-    plant_realtime_priority: int = -1  # the plant's own SCHED_FIFO priority (-1: realtime_priority)
     loop_cpu: int = -1  # the CPU plant and controller are pinned to (-1: any)
     cpu_latency: int = -1  # the CPU wake-up latency limit [us] they hold (-1: none)
     clock_period: float = CLOCK_PERIOD  # sim time between two /clock messages [s] (0: every sample)
     bag: bool = True  # record every topic to DIR/run.mcap with the `recorder` executable
     record: bool = True  # bringup records joint_states and controller_state itself
     recorder_args: tuple[str, ...] = ()  # more options of the `recorder` (the live view's)
-    @property
-    def plant_priority(self) -> int:
-        """The plant's SCHED_FIFO priority: plant_realtime_priority, else realtime_priority."""
-        return self.realtime_priority if self.plant_realtime_priority < 0 else self.plant_realtime_priority
-
     #: bringup opens the run: the reference also waits for bringup's own subscription to it
     #: (made once the graph is up); False for nodes started by hand
     gate: bool = False
@@ -169,7 +163,7 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         "mode": (options.mode, REQUIRED), "lockstep_timeout": (options.lockstep_timeout, REQUIRED),
         "real_time_factor": (options.real_time_factor, REQUIRED), "duration": (duration, REQUIRED),
         "joint_name": (JOINT_NAME, REQUIRED), "actuator_name": (ACTUATOR_NAME, REQUIRED),
-        "wait_for_subscribers": (listeners, 0), "realtime_priority": (options.plant_priority, 0),
+        "wait_for_subscribers": (listeners, 0), "realtime_priority": (options.realtime_priority, 0),
         "pin_cpu": (options.loop_cpu, -1), "cpu_latency": (options.cpu_latency, -1),
         "clock_period": (options.clock_period, 0.0)})
     if not plant.sensor.ideal:

@@ -551,27 +551,6 @@ def test_a_cpu_latency_limit_is_held_reported_and_its_failure_warned(ros_env, tm
     assert not (tmp_path / "x").exists()
 
 
-def test_the_plant_may_run_at_a_priority_of_its_own_and_a_bad_one_is_refused(tmp_path):
-    """--realtime-priority sets plant and controller, --plant-realtime-priority the plant alone
-    (a rig's driver one above its controller); the realtime options reach both nodes' parameters;
-    a priority out of 0..99 is refused before anything starts (exit 2)."""
-    from pendulum_experiment.bringup import main
-    from pendulum_experiment.launch_plan import RunOptions, node_parameters
-
-    scenario = load_scenario("generic_orbit")
-    same = node_parameters(scenario, 1.0, RunOptions(mode="realtime", realtime_priority=50, loop_cpu=1,
-                                                     cpu_latency=0))
-    above = node_parameters(scenario, 1.0, RunOptions(mode="realtime", realtime_priority=50,
-                                                      plant_realtime_priority=51))
-    for node in ("pendulum_sim", "afsmc_controller"):
-        assert (same[node]["realtime_priority"], same[node]["pin_cpu"], same[node]["cpu_latency"]) == (50, 1, 0)
-        assert above[node]["realtime_priority"] == (51 if node == "pendulum_sim" else 50)
-    for bad in ("100", "-2"):
-        assert main(["--plant-realtime-priority", bad, "--duration", "1", "--quiet",
-                     "--out", str(tmp_path / "x")]) == 2
-    assert not (tmp_path / "x").exists()
-
-
 def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatch):
     """A scenario setting that no node declares (here: a plant node without the sensor's delay
     line) is refused by name before anything starts, exit 2, rather than run differently."""
