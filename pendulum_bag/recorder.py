@@ -54,7 +54,7 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.srv import GetParameters, ListParameters
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -65,7 +65,14 @@ from afsmc_common import contract, status
 from afsmc_common.health import Health, Level
 from afsmc_common.managed import DIAGNOSTICS_PERIOD, DIAGNOSTICS_QOS, diagnostic_array
 from afsmc_common.ros_arguments import ArgumentError
-from afsmc_common.runtime import StopSignals, init_rclpy, qos_profile, shut_down, spin_until_stopped
+from afsmc_common.runtime import (
+    StopSignals,
+    init_rclpy,
+    make_executor,
+    qos_profile,
+    shut_down,
+    spin_until_stopped,
+)
 
 from . import live_view
 from .mcap_writer import BagWriteError, Ros2McapWriter
@@ -417,7 +424,7 @@ def _record(options: argparse.Namespace, argv: list[str], stop: StopSignals) -> 
         node = RecorderNode(writer, namespace=options.namespace, topics=options.topics,
                             discovery_period=options.discovery_period,
                             chunk_interval=options.chunk_interval, contract=options.contract)
-        spinner = SingleThreadedExecutor()
+        spinner = make_executor()  # the nodes' EventsExecutor: less CPU per timer wake-up
         try:
             spinner.add_node(node)
             spin_until_stopped(spinner, node, stop, until=lambda: node.write_failure is not None)
