@@ -146,6 +146,7 @@ class AfsmcControllerNode(ManagedNode):
         hold_cpu_latency_limit(self, values["cpu_latency"])
         self.supervisor: ControllerSupervisor | None = None  # built by configure
         self.answering = False                               # active: measurements are answered
+        self._listened = False  # command and controller_state have met their wait_for_* subscriptions
         self.output_enabled = True                           # the ~/enable_output state
         self._last_window: tuple[bytes, int | None] | None = None  # kept for configure
         self._make_interfaces(values)
@@ -253,9 +254,21 @@ class AfsmcControllerNode(ManagedNode):
         self._last_window = None
         self._send(self.supervisor.window(data, seq, defer=self.answering))
 
+    def _everyone_listens(self) -> bool:
+        """True once command and controller_state have met wait_for_command_subscribers and
+        wait_for_state_subscribers subscriptions (then for good): before, a measurement is not
+        answered, as its command and signals could go unheard (a reliable writer sends only to
+        the readers it has matched; a recorder's subscription may see the writer first)."""
+        values, outlets = self._values, self.outlets
+        self._listened = (
+            outlets[COMMAND].get_subscription_count() >= values["wait_for_command_subscribers"]
+            and outlets[CONTROLLER_STATE].get_subscription_count() >= values["wait_for_state_subscribers"])
+        return self._listened
+
     def _on_measurement(self, data: bytes, info: dict | None = None) -> None:
-        """A measurement, to the supervisor. Not active: ignored (nothing is answered)."""
-        if self.answering:
+        """A measurement, to the supervisor. Not active, or before everyone listens: ignored
+        (nothing is answered)."""
+        if self.answering and (self._listened or self._everyone_listens()):
             supervisor = self.supervisor
             self._send(supervisor.measurement(data, sequence_number(info), decode_measurement))
             if supervisor.queued_window:  # a window that came meanwhile, now the command is out

@@ -46,6 +46,14 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   "re-sends a lost sample; reliable matches reliable publishers only and loses "
                   "none (a lockstep simulation: bringup sets it)", read_only=True,
                   choices=RELIABILITIES),
+    ParameterSpec("wait_for_command_subscribers", "int", 0, "",
+                  "no measurement is answered until this many subscriptions have met command (>= 0; "
+                  "the plant's, and a launcher's recorders), so that no command of the run goes "
+                  "unheard (the plant re-sends its first sample until it is answered)",
+                  minimum=0, maximum=100, read_only=True),
+    ParameterSpec("wait_for_state_subscribers", "int", 0, "",
+                  "likewise for controller_state (>= 0; a launcher that records the run counts its "
+                  "recorders)", minimum=0, maximum=100, read_only=True),
     ParameterSpec("watchdog_timeout", "double", 0.05, "s",
                   "longest wall (steady-clock) time without an answered measurement before "
                   "delta_l = 0 is commanded at the control rate and the state is stale (at "

@@ -61,6 +61,10 @@
     actuator_name: "string_actuator"
     # QoS reliability of the joint_states subscription: best_effort matches every publisher (a driver's sensor-data QoS too) but a reliable writer then never re-sends a lost sample; reliable matches reliable publishers only and loses none (a lockstep simulation: bringup sets it), one of best_effort, reliable, read-only after start
     joint_states_reliability: "best_effort"
+    # no measurement is answered until this many subscriptions have met command (>= 0; the plant's, and a launcher's recorders), so that no command of the run goes unheard (the plant re-sends its first sample until it is answered), range [0, 100], read-only after start
+    wait_for_command_subscribers: 0
+    # likewise for controller_state (>= 0; a launcher that records the run counts its recorders), range [0, 100], read-only after start
+    wait_for_state_subscribers: 0
     # longest wall (steady-clock) time without an answered measurement before delta_l = 0 is commanded at the control rate and the state is stale (at least 2 control periods; checked every tenth of it); also how long a silent joint_states publisher keeps its latch, and how far ahead of the last sample a stamp may be on one time base [s], range [0.01, 30.0], read-only after start
     watchdog_timeout: 0.05
     # a reference window with |phi_d| beyond this is rejected (> 0) [rad], range [0.0, inf], read-only after start

@@ -176,8 +176,13 @@ def _wanted_parameters(scenario: Scenario, duration: float, options: RunOptions)
         gains = AfsmcConfig().as_dict()  # a gain at its default needs no declaration
         wanted[CONTROLLER] = {name: (value, gains.get(name, REQUIRED)) for name, value
                               in controller_parameters(scenario.controller, scenario.nominal).items()}
+        # the controller answers once its streams' listeners have met them: the plant and the
+        # bag's recorder on command, the bag's recorder or bringup's own recording on
+        # controller_state (a reader that met the writer first would lose the first messages)
         wanted[CONTROLLER].update({"joint_name": (JOINT_NAME, REQUIRED),
                                    "actuator_name": (ACTUATOR_NAME, REQUIRED),
+                                   "wait_for_command_subscribers": (1 + int(options.bag), 0),
+                                   "wait_for_state_subscribers": (int(options.bag) + int(options.record), 0),
                                    "realtime_priority": (options.realtime_priority, 0),
                                    "pin_cpu": (options.loop_cpu, -1),
                                    "cpu_latency": (options.cpu_latency, -1)})

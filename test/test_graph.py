@@ -551,6 +551,20 @@ def test_a_cpu_latency_limit_is_held_reported_and_its_failure_warned(ros_env, tm
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.parametrize(("bag", "record", "command", "state"),
+                         [(True, False, 2, 1), (False, True, 1, 1), (False, False, 1, 0)])
+def test_the_controller_waits_for_every_listener_of_its_streams(bag, record, command, state):
+    """bringup's controller answers once the plant and the bag's recorder have met command, and
+    the recorder (or bringup's own recording) controller_state: a recorder whose subscription
+    met the controller's writer before the writer met it would lose the first messages."""
+    from pendulum_experiment.launch_plan import RunOptions, node_parameters
+
+    params = node_parameters(load_scenario("generic_orbit"), 1.0, RunOptions(bag=bag, record=record))
+    controller = params["afsmc_controller"]
+    assert (controller["wait_for_command_subscribers"], controller["wait_for_state_subscribers"]) == (
+        command, state)
+
+
 def test_scenarios_the_graph_cannot_run_are_refused_by_name(tmp_path, monkeypatch):
     """A scenario setting that no node declares (here: a plant node without the sensor's delay
     line) is refused by name before anything starts, exit 2, rather than run differently."""
