@@ -146,7 +146,8 @@ class AfsmcControllerNode(ManagedNode):
         hold_cpu_latency_limit(self, values["cpu_latency"])
         self.supervisor: ControllerSupervisor | None = None  # built by configure
         self.answering = False                               # active: measurements are answered
-        self._listened = False  # command and controller_state have met their wait_for_* subscriptions
+        # command and controller_state have met their wait_for_* subscriptions (none asked: at once)
+        self._listened = not (values["wait_for_command_subscribers"] or values["wait_for_state_subscribers"])
         self.output_enabled = True                           # the ~/enable_output state
         self._last_window: tuple[bytes, int | None] | None = None  # kept for configure
         self._make_interfaces(values)
