@@ -673,8 +673,12 @@ def test_reference_never_goes_back_on_a_foreign_clock(ros_env, tmp_path):
     assert stamps.count(0) == 1  # only the first window starts at t = 0
     counts = _clock_counts(log)
     print(f"{len(stamps)} windows from 0 to {stamps[-1] / 1e9} s; /clock counts {counts}")
-    assert counts["backwards"] == foreign and counts["restarts"] == 0
-    assert counts["taken"] == 400 and counts["out of range"] == 1
+    # every forward message taken; every foreign one refused as backwards, but the first may
+    # come before the forward t = 5 ms (two writers' messages keep no order between them: seen
+    # once in a full-suite run), and a t = 0 no later than the newest time is taken, rightly
+    overtaken = counts["taken"] - 400
+    assert overtaken in (0, 1) and counts["restarts"] == 0 and counts["out of range"] == 1
+    assert counts["backwards"] + counts["late"] + overtaken == foreign and counts["late"] <= 1
     assert "Traceback" not in errors
 
 
