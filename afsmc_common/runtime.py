@@ -225,15 +225,10 @@ def hold_cpu_latency_limit(node: Node, microseconds: int) -> bool:
     try:
         CPU_LATENCY.hold(microseconds)
     except (OSError, ValueError) as error:
-        reason = (f"cannot hold a CPU wake-up latency limit of {microseconds} us "
-                  f"({CPU_LATENCY.device}): {error}; idle CPUs sleep as the kernel chooses")
-        node.get_logger().warn(reason)
-        status.emit("scheduling", **scheduling(), reason=reason)
-        return False
-    node.get_logger().info(f"holding every CPU's wake-up latency at most {microseconds} us "
-                           f"({CPU_LATENCY.device}, while this process runs)")
-    status.emit("scheduling", **scheduling(), reason="")
-    return True
+        return _said(node, reason=f"cannot hold a CPU wake-up latency limit of {microseconds} us "
+                     f"({CPU_LATENCY.device}): {error}; idle CPUs sleep as the kernel chooses")
+    return _said(node, done=f"holding every CPU's wake-up latency at most {microseconds} us "
+                 f"({CPU_LATENCY.device}, while this process runs)")
 
 
 def scheduling() -> dict[str, Any]:
@@ -259,13 +254,19 @@ def _for_every_thread(node: Node, apply: Callable[[int], None], done: str, faile
         for task in os.listdir("/proc/self/task"):
             apply(int(task))
     except (OSError, AttributeError) as error:
-        reason = f"{failed}: {error}; {instead}"
+        return _said(node, reason=f"{failed}: {error}; {instead}")
+    return _said(node, done=done)
+
+
+def _said(node: Node, done: str = "", reason: str = "") -> bool:
+    """Log how a scheduling setting went (`reason`: why it failed, a warning; else `done`) and
+    emit it as a `scheduling` status event; return whether it worked."""
+    if reason:
         node.get_logger().warn(reason)
-        status.emit("scheduling", **scheduling(), reason=reason)
-        return False
-    node.get_logger().info(done)
-    status.emit("scheduling", **scheduling(), reason="")
-    return True
+    else:
+        node.get_logger().info(done)
+    status.emit("scheduling", **scheduling(), reason=reason)
+    return not reason
 
 
 class WithMessageInfo:
