@@ -217,7 +217,7 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from afsmc_common.runtime import shut_down
+    from afsmc_common.runtime import CPU_LATENCY, shut_down
 
     rclpy.init()
     node = rclpy.create_node("ping", namespace=NAMESPACE)
@@ -225,7 +225,6 @@ def realtime_ping(duration: float, priority: int, period: float = 0.001, warmup:
     executor = _executor("events")
     executor.add_node(node)
     fifo = _realtime(node, priority, cpu, cpu_latency)
-    from afsmc_common.runtime import CPU_LATENCY
     latency_held = CPU_LATENCY.limit
     state = {"k": 0, "answered": False, "sent": 0.0, "start": None, "end": None, "ticks": 0, "late": 0}
     round_trips: list[float] = []
@@ -456,12 +455,13 @@ def variants_of(args: argparse.Namespace) -> list[Variant]:
 
 @dataclass
 class RunFigures:
-    """One realtime run of a variant and the bare ping-pong beside it (None: that side failed)."""
+    """One realtime run of a variant and the bare ping-pong beside it (NaN: that side failed,
+    as `median` counts it)."""
 
-    graph_late: float | None = None
-    graph_p99: float | None = None
-    bare_late: float | None = None
-    bare_p99: float | None = None
+    graph_late: float = math.nan
+    graph_p99: float = math.nan
+    bare_late: float = math.nan
+    bare_p99: float = math.nan
 
 
 def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) -> None:
@@ -494,15 +494,16 @@ def report_realtime(args: argparse.Namespace, env: dict[str, str], tmp: Path) ->
                 print("  " + jitter.format_figures(floor))
             plant = record.latency.get("plant") or {}
             # like for like: the ping-pong counts its periods after 0.5 s of warm-up
-            run = RunFigures(graph_late=plant.get("late_share_after_warmup", plant.get("late_share")),
-                             graph_p99=plant.get("p99"))
+            late = plant.get("late_share_after_warmup", plant.get("late_share"))
+            run = RunFigures(graph_late=math.nan if late is None else late,
+                             graph_p99=math.nan if plant.get("p99") is None else plant["p99"])
             if "late_share_after_warmup" in plant:
                 print(f"  graph late share after its first {plant['warmup']:g} s, as the ping-pong's: "
                       f"{100 * run.graph_late:.3f} % (whole run {100 * plant['late_share']:.3f} %)")
             if pingpong_figures is not None:
                 run.bare_late, run.bare_p99 = pingpong_figures["late_share"], pingpong_figures["p99"]
             runs[variant].append(run)
-            if run.graph_late is not None and run.bare_late is not None:
+            if not (math.isnan(run.graph_late) or math.isnan(run.bare_late)):
                 ratio = (f"{run.graph_late / run.bare_late:.2f}" if run.bare_late > 0
                          else "n/a (no late period in the ping-pong)")
                 print(f"ratio late share graph / bare ping-pong: {ratio} "
@@ -537,7 +538,7 @@ def print_quiet_runs(runs: dict[Variant, list[RunFigures]]) -> None:
           f"(target: the graph at most {100 * QUIET_TARGET:.1f} %):")
     for variant, figures in runs.items():
         pairs = [(run.graph_late, run.bare_late) for run in figures
-                 if run.graph_late is not None and run.bare_late is not None]
+                 if not (math.isnan(run.graph_late) or math.isnan(run.bare_late))]
         quiet = [(graph, bare) for graph, bare in pairs if bare <= QUIET_FLOOR]
         if quiet:
             met = sum(graph <= QUIET_TARGET for graph, _ in quiet)
@@ -559,28 +560,23 @@ def print_medians(title: str, runs: dict[Variant, list[RunFigures]], figure: str
     print(title)
     for variant, figures in runs.items():
         sides = {side: [getattr(run, f"{side}_{figure}") for run in figures] for side in ("graph", "bare")}
-        line = ", ".join(f"{side} {scale * median(_known(values)):.3f} {unit} (runs "
-                         f"{', '.join('failed' if v is None else f'{scale * v:.3f}' for v in values)})"
-                         for side, values in sides.items() if _known(values))
+        line = ", ".join(f"{side} {scale * median(values):.3f} {unit} (runs "
+                         f"{', '.join('failed' if math.isnan(v) else f'{scale * v:.3f}' for v in values)})"
+                         for side, values in sides.items() if not math.isnan(median(values)))
         print(f"  {variant.name:50s} {line}")
         print(f"  {'':50s} {ratio_of_medians(sides['graph'], sides['bare'], target)}")
 
 
-def _known(values: list[float | None]) -> list[float]:
-    return [v for v in values if v is not None]
-
-
-def ratio_of_medians(graph: list[float | None], bare: list[float | None], target: str) -> str:
+def ratio_of_medians(graph: list[float], bare: list[float], target: str) -> str:
     """'ratio graph / bare of the medians R (target; per-run ratios ...)', or why there is none.
-    graph[i] and bare[i] are one run's two sides (None: that side failed)."""
-    if not _known(graph) or not _known(bare):
+    graph[i] and bare[i] are one run's two sides (NaN: that side failed)."""
+    if math.isnan(median(graph)) or math.isnan(median(bare)):
         return "ratio: n/a (a side has no run)"
-    if median(_known(bare)) <= 0:
+    if median(bare) <= 0:
         return "ratio: n/a (the bare median is 0)"
-    runs = ", ".join(f"{g / b:.2f}" if g is not None and b is not None and b > 0 else "n/a"
+    runs = ", ".join(f"{g / b:.2f}" if b > 0 and not math.isnan(g) else "n/a"
                      for g, b in zip(graph, bare, strict=True))
-    return (f"ratio graph / bare of the medians {median(_known(graph)) / median(_known(bare)):.2f} "
-            f"({target}; per run {runs})")
+    return f"ratio graph / bare of the medians {median(graph) / median(bare):.2f} ({target}; per run {runs})"
 
 
 def main(argv: list[str] | None = None) -> int:
