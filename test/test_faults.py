@@ -394,9 +394,10 @@ def test_the_controller_takes_windows_and_diagnostics_in_the_slack_after_a_comma
     assert diagnostics[2:] == [(3 * MS, 4)], "no slack came for a whole period: at the timer"
 
 
-def test_the_controller_answers_only_once_its_streams_have_their_listeners(controller_factory):
+def test_the_controller_answers_only_once_its_streams_have_their_listeners(controller_factory, monkeypatch):
     """wait_for_command_subscribers: measurements go unanswered (no command, no signals) until
     that many subscriptions have met command; then they are answered, and stay so."""
+    import rclpy
     from sensor_msgs.msg import JointState
 
     from afsmc_common.codec import JointStateLayout
@@ -405,13 +406,13 @@ def test_the_controller_answers_only_once_its_streams_have_their_listeners(contr
     node = controller_factory(wait_for_command_subscribers=1)
     sent: list[str] = []
     send = node._send
-    node._send = lambda out: (sent.extend(topic for topic, _ in out), send(out))
+    monkeypatch.setattr(node, "_send", lambda out: (sent.extend(topic for topic, _ in out), send(out)))
     layout = JointStateLayout([JOINT], positions=1, velocities=1)
     node._on_reference(orbit_window(0, 2001), None)
     for k in range(3):
         node._on_measurement(layout.encode(k * MS, (0.1,), (0.0,)), None)
     assert sent == [] and node.supervisor.timebase.answered_ns == -1, "nobody listens: no answer"
-    listener = rclpy_node(node.context, "command_listener")
+    listener = rclpy.create_node("command_listener", context=node.context, namespace="/pendulum")
     listener.create_subscription(JointState, node.outlets[COMMAND].topic_name, lambda _: None, 10)
     deadline = time.monotonic() + 20.0
     while node.outlets[COMMAND].get_subscription_count() < 1 and time.monotonic() < deadline:
@@ -423,11 +424,6 @@ def test_the_controller_answers_only_once_its_streams_have_their_listeners(contr
         assert sent.count(COMMAND) == 2 and sent.count("controller_state") == 2
     finally:
         listener.destroy_node()
-
-
-def rclpy_node(context, name: str):
-    import rclpy
-    return rclpy.create_node(name, context=context, namespace="/pendulum")
 
 
 def test_the_plant_publishes_diagnostics_in_the_slack_after_a_command(monkeypatch):
