@@ -133,7 +133,8 @@ class LiveView:
 class ServedBag:
     """A bag writer whose topics and messages are also served by a LiveView.
 
-    It has the writer's interface: add_topic and write go to the bag, then to the live view;
+    It has the writer's interface: add_topic, write and write_messages go to the bag, then
+    to the live view;
     close closes the bag, then stops the server; everything else is the writer's own.
     """
 
@@ -152,6 +153,15 @@ class ServedBag:
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         self.bag.write(topic, data, log_time_ns, publish_time_ns)
         self.live.publish(topic, data, log_time_ns)
+
+    def write_messages(self, messages: Sequence[tuple[str, bytes, int, int]]) -> None:
+        """The bag's `write_messages`, then each message the bag took to the live view."""
+        before = self.bag.messages_written
+        try:
+            self.bag.write_messages(messages)
+        finally:
+            for topic, data, log_time_ns, _ in messages[:self.bag.messages_written - before]:
+                self.live.publish(topic, data, log_time_ns)
 
     def close(self) -> None:
         try:

@@ -8,8 +8,9 @@ The `mcap` library knows nothing of ROS; this adapter adds the ROS part:
 * one channel per topic: message encoding `cdr`, metadata `offered_qos_profiles` (rosbag2's
   version-9 YAML) and `topic_type_hash` (RIHS01);
 * messages with log_time = receive time and publish_time = source time [ns], one by one
-  (`write`) or many at once (`write_batch`: the same bytes, without mcap's per-message Python
-  work, for messages known in advance such as an offline run's);
+  (`write`) or many at once, the same bytes without mcap's per-message Python work:
+  `write_batch` for messages known in advance such as an offline run's (rows of equal size
+  per topic), `write_messages` for a recorder's take (any sizes, in log-time order);
 * zstd chunks, each closed once it holds `chunk_interval_ns` of log time (default 1 s) or
   `chunk_size` bytes, and on `flush()`; every closed chunk is in the OS's hands at once, so the
   file is readable by a streaming MCAP reader up to its last closed chunk at every moment (a
@@ -36,6 +37,7 @@ from __future__ import annotations
 
 import errno
 import os
+import struct
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -66,6 +68,15 @@ INCOMPLETE_RECORD = "incomplete"
 _MESSAGE_HEAD = np.dtype({"names": ["opcode", "length", "channel", "sequence", "log_time", "publish_time"],
                           "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
                           "offsets": [0, 1, 9, 11, 15, 23], "itemsize": 31})
+
+
+#: `write_messages` hands fewer messages than this to `write` one by one: below it the bulk
+#: path's fixed numpy cost (about 50 us a call) is more than mcap's per-message Python (about
+#: 5 us a message; bulk: 2.4 us a message in takes of 30, 4.9 in takes of 12, 8.8 in takes of 6)
+_FEWEST_IN_BULK = 12
+#: the same head packed from Python values (`write_messages`)
+_MESSAGE_HEAD_STRUCT = struct.Struct("<BQHIQQ")
+assert _MESSAGE_HEAD_STRUCT.size == _MESSAGE_HEAD.itemsize
 
 
 class MessageBatch(NamedTuple):
@@ -426,6 +437,44 @@ class Ros2McapWriter:
             return
         self._write_records(internals, self._records(batches, order, log[order]))
 
+    def write_messages(self, messages: Sequence[tuple[str, bytes, int, int]]) -> None:
+        """Append `messages`, each (topic, CDR bytes, log_time_ns, publish_time_ns) of a topic
+        added before, in non-decreasing log time: the file `write` would give called for each
+        in turn (a recorder's take, sorted by receive time).
+
+        BagWriteError as from `write`; `messages_written` then tells how many of them (the
+        first ones) are in the file, the others are counted as refused."""
+        if not messages:
+            return
+        if any(later[2] < earlier[2] for earlier, later in zip(messages, messages[1:])):
+            raise ValueError("write_messages: the messages are not in log-time order")
+        if self._failure is not None:
+            self.messages_refused += len(messages)
+            raise self._failure
+        internals = _open_chunk(self._writer) if len(messages) >= _FEWEST_IN_BULK else None
+        if internals is None:
+            for index, (topic, data, log_time_ns, publish_time_ns) in enumerate(messages):
+                try:
+                    self.write(topic, data, log_time_ns, publish_time_ns)
+                except BagWriteError:
+                    self.messages_refused += len(messages) - index - 1
+                    raise
+            return
+        channel_of, pack, opcode = self._channels, _MESSAGE_HEAD_STRUCT.pack, int(Opcode.MESSAGE)
+        parts, sizes, channels, log = [], [], [], []
+        for topic, data, log_time_ns, publish_time_ns in messages:
+            channel = channel_of[topic]
+            parts.append(pack(opcode, 22 + len(data), channel, 0, log_time_ns, publish_time_ns))
+            parts.append(data)
+            sizes.append(31 + len(data))
+            channels.append(channel)
+            log.append(log_time_ns)
+        ends = np.cumsum(np.array(sizes, dtype=np.int64))
+        self._largest_message = max(self._largest_message, max(sizes) - 31)
+        self._write_records(internals, _Records(memoryview(b"".join(parts)), np.array(log, dtype=np.int64),
+                                                np.array(channels, dtype=np.int64),
+                                                ends - np.array(sizes, dtype=np.int64), ends))
+
     def _records(self, batches: Sequence[MessageBatch], order: np.ndarray, log: np.ndarray
                  ) -> _Records:
         """Every message of `batches` as its whole MCAP Message record, in the file order
@@ -461,6 +510,9 @@ class Ros2McapWriter:
         log, starts, ends, total = records.log, records.starts, records.ends, len(records.log)
         i = 0
         while i < total:
+            if self._failure is not None:  # the last chunk went into the reserve: no more
+                self.messages_refused += total - i
+                raise self._failure
             if self._chunk_start_ns is not None:
                 stop = int(np.searchsorted(log, self._chunk_start_ns + self.chunk_interval_ns, "left"))
                 if stop <= i:  # the open chunk spans chunk_interval_ns: close it (as `write` does)

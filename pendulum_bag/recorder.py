@@ -305,19 +305,23 @@ class RecorderNode(Node):
                     single = subscription.get_publisher_count() == 1
                 self._count_lost(topic, info.get("publication_sequence_number"), single)
                 received = info.get("received_timestamp") or time.time_ns()
-                batch.append((received, info.get("source_timestamp") or received, topic, data))
-        batch.sort(key=lambda item: item[0])
-        for index, (received, source, topic, data) in enumerate(batch):
-            if self.write_failure is None:
-                try:
-                    self.writer.write(topic, data, received, source)
-                except BagWriteError as error:
-                    self.write_failure = error
-            if self.write_failure is not None:
-                self.not_recorded += len(batch) - index
-                break
-            self.received[topic] += 1
-            if self.received[topic] == 1:  # the stream is in the bag from here on
+                batch.append((topic, data, received, info.get("source_timestamp") or received))
+        batch.sort(key=lambda item: item[2])
+        written = len(batch)
+        if self.write_failure is not None:
+            written = 0
+        elif batch:
+            before = self.writer.messages_written
+            try:
+                self.writer.write_messages(batch)
+            except BagWriteError as error:
+                self.write_failure = error
+                written = self.writer.messages_written - before  # the first ones are in the file
+        self.not_recorded += len(batch) - written
+        received = self.received
+        for topic, _, _, _ in batch[:written]:
+            received[topic] += 1
+            if received[topic] == 1:  # the stream is in the bag from here on
                 status.emit("received", topic=topic)
         return len(batch)
 

@@ -65,11 +65,17 @@ def _messages(count: int, seed: int = 7) -> list[bytes]:
             for k in range(count)]
 
 
-def _write_until_full(writer: Ros2McapWriter, messages: list[bytes]) -> BagWriteError | None:
+def _write_until_full(writer: Ros2McapWriter, messages: list[bytes], take: int = 1) -> BagWriteError | None:
+    """`messages` 1 ms apart, one by one (`write`) or `take` at once (`write_messages`, as the
+    recorder writes), until the writer refuses them."""
     writer.add_topic(TOPIC, "sensor_msgs/msg/JointState", [STREAM_QOS])
-    for k, data in enumerate(messages):
+    for k in range(0, len(messages), take):
         try:
-            writer.write(TOPIC, data, k * MS, k * MS)
+            if take == 1:
+                writer.write(TOPIC, messages[k], k * MS, k * MS)
+            else:
+                writer.write_messages([(TOPIC, data, j * MS, j * MS)
+                                       for j, data in enumerate(messages[k:k + take], start=k)])
         except BagWriteError as error:
             return error
     return None
@@ -84,22 +90,29 @@ def _rosbags_count(path: Path) -> int:
         return count
 
 
-def test_a_full_disk_ends_the_bag_finished_and_marked_incomplete(tmp_path):
+@pytest.mark.parametrize(("take", "interval"),
+                         [(1, 100 * MS), (40, 100 * MS), (5000, 100 * MS), (5000, None)],
+                         ids=["write", "takes", "chunks_at_once", "chunks_by_size_at_once"])
+def test_a_full_disk_ends_the_bag_finished_and_marked_incomplete(tmp_path, take, interval):
     """The write that finds the disk full goes into the reserve; later writes are refused
     (BagWriteError, disk_full); close writes the end: mcap's indexed reader and rosbags read
     every message written, exactly the first ones in order, and the record `incomplete` says
-    the file is not the whole run."""
+    the file is not the whole run. The same when the messages come in takes (a recorder's),
+    a take of many chunks (closed by time, or by size: `interval` None) stopping at the chunk
+    that found the disk full."""
     path = tmp_path / "run.mcap"
     messages = _messages(20_000)
     disk = SmallDisk(path, capacity=1_200_000)
-    writer = Ros2McapWriter(path, chunk_interval_ns=100 * MS, chunk_size=64 * 1024, file=disk)
-    error = _write_until_full(writer, messages)
+    writer = Ros2McapWriter(path, chunk_interval_ns=interval or 10**6 * MS, chunk_size=64 * 1024, file=disk)
+    error = _write_until_full(writer, messages, take)
     assert error is not None and error.disk_full and error.finished
     assert str(error).startswith(f"disk full writing {path}") and "\n" not in str(error)
     written = writer.messages_written
     assert 0 < written < len(messages)
     with pytest.raises(BagWriteError):
         writer.write(TOPIC, messages[0], 0, 0)  # refused from now on
+    offered = -(-(written + 1) // take) * take + 1  # every take up to the failing one, then one
+    assert writer.messages_refused == offered - written
     writer.close()
     assert path.stat().st_size <= disk.capacity
     with path.open("rb") as stream:
@@ -110,7 +123,7 @@ def test_a_full_disk_ends_the_bag_finished_and_marked_incomplete(tmp_path):
         metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
     assert data == messages[:written]
     assert metadata[INCOMPLETE_RECORD]["reason"] == "disk full"
-    assert int(metadata[INCOMPLETE_RECORD]["messages_refused"]) == 2
+    assert int(metadata[INCOMPLETE_RECORD]["messages_refused"]) == offered - written
     assert "incomplete: disk full" in metadata["rosbag2"]["serialized_metadata"]
     assert _rosbags_count(path) == written
 

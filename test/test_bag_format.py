@@ -409,9 +409,10 @@ def _batch_inputs(rng, count):
     return batches
 
 
-def _write_mixed(path, batches, *, bulk, chunk_size):
-    """A message by `write`, then the batches (by write_batch or message by message in the
-    order write_batch promises), then a message by `write` again."""
+def _write_mixed(path, batches, *, bulk, chunk_size, takes=None):
+    """A message by `write`, then the batches (by write_batch, or message by message in the
+    order write_batch promises: one by one with `write`, or with `takes`, in takes of those
+    sizes by `write_messages`), then a message by `write` again."""
     with Ros2McapWriter(path, chunk_interval_ns=400_000_000, chunk_size=chunk_size) as bag:
         for topic, type_name in (("/pendulum/joint_states", "sensor_msgs/msg/JointState"),
                                  ("/clock", "rosgraph_msgs/msg/Clock"),
@@ -423,9 +424,14 @@ def _write_mixed(path, batches, *, bulk, chunk_size):
         else:
             entries = sorted((int(b.log_times_ns[i]), g, i) for g, b in enumerate(batches)
                              for i in range(len(b.log_times_ns)))
-            for log, g, i in entries:
-                batch = batches[g]
-                bag.write(batch.topic, batch.messages[i].tobytes(), log, int(batch.publish_times_ns[i]))
+            messages = [(batches[g].topic, batches[g].messages[i].tobytes(), log,
+                         int(batches[g].publish_times_ns[i])) for log, g, i in entries]
+            if takes is None:
+                for message in messages:
+                    bag.write(*message)
+            else:
+                for start, stop in zip(takes, takes[1:]):
+                    bag.write_messages(messages[start:stop])
         bag.write("/clock", codec.clock(3_000_000_000), 3_000_000_000, 3_000_000_000)
     return path.read_bytes()
 
@@ -451,6 +457,34 @@ def test_write_batch_gives_the_file_of_message_by_message_writes(tmp_path, chunk
     monkeypatch.setattr(mcap_writer, "_open_chunk", lambda writer: None)
     fallback = _write_mixed(tmp_path / "fallback" / "b.mcap", batches, bulk=True, chunk_size=chunk_size)
     assert fallback == one_by_one
+
+
+@pytest.mark.parametrize("chunk_size", [4 * 2**20, 50_000])
+def test_write_messages_gives_the_file_of_message_by_message_writes(tmp_path, chunk_size, monkeypatch):
+    """A recorder's takes (messages of any size, in log-time order, a few to a few hundred at
+    once) by write_messages: the bytes of `write` one by one, in bulk and with an mcap Writer
+    it cannot append to in bulk; a take out of log-time order is refused, the file unharmed."""
+    import pendulum_bag.mcap_writer as mcap_writer
+
+    rng = np.random.default_rng(11)
+    batches = _batch_inputs(rng, 300)
+    takes = [0, *np.sort(rng.choice(np.arange(1, 900), 40, replace=False)).tolist(), 900]
+    for name in ("one", "takes", "fallback"):
+        (tmp_path / name).mkdir()
+    one_by_one = _write_mixed(tmp_path / "one" / "b.mcap", batches, bulk=False, chunk_size=chunk_size)
+    assert _write_mixed(tmp_path / "takes" / "b.mcap", batches, bulk=False, chunk_size=chunk_size,
+                        takes=takes) == one_by_one
+    monkeypatch.setattr(mcap_writer, "_open_chunk", lambda writer: None)
+    assert _write_mixed(tmp_path / "fallback" / "b.mcap", batches, bulk=False, chunk_size=chunk_size,
+                        takes=takes) == one_by_one
+    monkeypatch.undo()
+    with Ros2McapWriter(tmp_path / "order.mcap") as bag:
+        bag.add_topic("/clock", "rosgraph_msgs/msg/Clock", [STREAM_QOS])
+        with pytest.raises(ValueError, match="log-time order"):
+            bag.write_messages([("/clock", codec.clock(2), 2, 2), ("/clock", codec.clock(1), 1, 1)])
+        bag.write_messages([("/clock", codec.clock(1), 1, 1)])
+    with (tmp_path / "order.mcap").open("rb") as stream:
+        assert [m.log_time for _, _, m in make_reader(stream).iter_messages()] == [1]
 
 
 def _rosbags_window(stamp_ns: int, period_ns: int, samples) -> bytes:

@@ -92,8 +92,12 @@ def test_served_bag_gives_the_client_the_bags_channels_bytes_and_log_times(tmp_p
             deadline = time.monotonic() + 5.0
             while not live.has_clients(topic) and time.monotonic() < deadline:
                 time.sleep(0.01)
-            for log_time, data in sent:
+            for log_time, data in sent[:100]:
                 bag.write(topic, data, log_time, log_time - 5)
+            messages = [(topic, data, log_time, log_time - 5) for log_time, data in sent[100:]]
+            bounds = (0, 5, 10, 60, 110, 160, 200)  # takes of 5 (one by one) and 40-50 (in bulk)
+            for start, stop in zip(bounds, bounds[1:]):
+                bag.write_messages(messages[start:stop])
             deadline = time.monotonic() + 30.0
             while len(client.received.messages[topic]) < len(sent) and time.monotonic() < deadline:
                 time.sleep(0.05)
