@@ -865,7 +865,11 @@ def test_plant_killed_then_restarted(ros_env, tmp_path):
     assert sum(1 for v in new if v != 0.0) > 300
     final = dict(zip(topics["/pendulum/controller_state"][-1][1].name,
                      topics["/pendulum/controller_state"][-1][1].position))
-    # one trip for the kill; a 2-core machine running the whole graph may add short ones
-    print(f"watchdog trips {final['watchdog_trips']:.0f}")
-    assert final["stale"] == 0.0 and final["watchdog_trips"] >= 1.0
+    # one trip for the kill; a 2-core machine running the whole graph may add short ones (a
+    # host that stalls the new plant for more than the 50 ms watchdog near the end leaves
+    # the bag's last controller_state stale: seen once in a full suite, a 0.3 s stall), so
+    # the stale period of the kill must have ended while the new plant was answered
+    print(f"watchdog trips {final['watchdog_trips']:.0f}; last stale {final['stale']:.0f}")
+    assert any(v == 0.0 for t, v in stale if t > restarted), "stale cleared by the new plant"
+    assert final["watchdog_trips"] >= 1.0
     assert final["rejected_backwards"] == 0.0, "the restarted time base is taken, not rejected"
