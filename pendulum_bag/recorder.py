@@ -8,7 +8,12 @@
 Topics: by default every topic under the namespace (/pendulum) plus /clock, discovered from the
 ROS graph every `--discovery-period` s, so that topics appearing later are picked up; with
 `--topics`, exactly those; with `--contract` the stack's own topics are subscribed at once, with
-their contract types and QoS, before anything publishes them. Each topic is subscribed with
+their contract types and QoS, before anything publishes them. The loop's streams (joint_states,
+command) are the exception either way: a writer hands each message to its readers one after the
+other, in the order it met them, about 10 us apart on a small machine, so the recorder
+subscribes to them only once their reader in the loop (the controller, the plant: any other
+node's reader) is on the graph, or LOOP_READER_WAIT s after it saw their first publisher if no
+such reader comes, and the loop's reader is served first. Each topic is subscribed with
 raw=True and a QoS compatible with all the publishers it has when discovered (reliable if they
 all are, transient_local if they all are: rosbag2's adapt_request_to_offers), and its channel
 carries their offered profiles.
@@ -139,6 +144,12 @@ _SUBSCRIBED_UP_FRONT = (contract.JOINT_STATES, contract.COMMAND, contract.CONTRO
                         contract.REFERENCE_WINDOWS, contract.CLOCK_TOPIC)
 
 
+#: the loop's streams: the recorder subscribes to them after their reader in the loop (module
+#: docstring), waiting at most LOOP_READER_WAIT s after their first publisher was seen
+_LOOP_STREAMS = (contract.JOINT_STATES, contract.COMMAND)
+LOOP_READER_WAIT = 1.0
+
+
 def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
     """The stack's topics (afsmc_common.contract): (topic, type, the QoS its publisher offers)."""
     return [(topic.resolved(namespace), topic.type, qos_profile(topic.qos)) for topic in _SUBSCRIBED_UP_FRONT]
@@ -175,11 +186,18 @@ class RecorderNode(Node):
         self.not_recorded = 0  # messages taken after the bag stopped taking them
         self.lost: dict[str, int] = {}  # topic -> messages its lone publisher sent that never came
         self._last_sequence: dict[str, int] = {}
+        self._loop_streams = {stream.resolved(namespace) for stream in _LOOP_STREAMS}
+        self._first_publisher: dict[str, float] = {}  # loop stream -> when its first publisher was seen
+        self._deferred: dict[str, tuple[str, QoSProfile]] = {}  # contract loop streams not subscribed yet
         if contract:
             for topic, type_name, qos in contract_topics(namespace):
-                if self.wants(topic):
+                if topic in self._loop_streams and self.wants(topic):
+                    self._deferred[topic] = (type_name, qos)
+                elif self.wants(topic):
                     self._subscribe(topic, type_name, [qos])
         self._discover()
+        if self._deferred:  # looked for as often as the matches, until they are subscribed
+            self._deferred_check = self.create_timer(MATCH_CHECK_PERIOD, self._subscribe_deferred)
         self.create_timer(discovery_period, self._discover)
         self.create_timer(MATCH_CHECK_PERIOD, self._report_matches)
         self.create_timer(take_period, self.take_all)
@@ -221,16 +239,38 @@ class RecorderNode(Node):
         self._report_matches()
         self._query_parameters()
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._recorded or topic in self._skipped or not self.wants(topic):
+            if (topic in self._recorded or topic in self._skipped or topic in self._deferred
+                    or not self.wants(topic)):
                 continue
             endpoints = self.get_publishers_info_by_topic(topic)
             if not endpoints:
                 continue  # only subscribers so far: wait for a publisher to learn its QoS
+            if topic in self._loop_streams and not self._after_loop_reader(topic):
+                continue
             if len(types) != 1:
                 self.get_logger().warning(f"not recording {topic}: several types {types}")
                 self._skipped.add(topic)
                 continue
             self._subscribe(topic, types[0], [e.qos_profile for e in endpoints])
+
+    def _subscribe_deferred(self) -> None:
+        """Subscribe to each contract loop stream whose publisher is there, once its loop
+        reader is too (or LOOP_READER_WAIT s after the publisher was first seen)."""
+        for topic, (type_name, qos) in list(self._deferred.items()):
+            if self.get_publishers_info_by_topic(topic) and self._after_loop_reader(topic):
+                del self._deferred[topic]
+                self._subscribe(topic, type_name, [qos])
+        if not self._deferred:
+            self._deferred_check.cancel()
+
+    def _after_loop_reader(self, topic: str) -> bool:
+        """True once `topic`, which has a publisher, has a reader of another node than the
+        recorder's, or its first publisher was seen LOOP_READER_WAIT s ago."""
+        first = self._first_publisher.setdefault(topic, time.monotonic())
+        own = {self.get_name(), self._subscriber.get_name()}
+        if any(reader.node_name not in own for reader in self.get_subscriptions_info_by_topic(topic)):
+            return True
+        return time.monotonic() - first >= LOOP_READER_WAIT
 
     def _subscribe(self, topic: str, type_name: str, offers: list[QoSProfile]) -> None:
         if self.write_failure is not None:
@@ -366,7 +406,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="subscribe at once to the stack's topics (joint_states, command, "
                              "controller_state, reference under the namespace, and /clock) with "
                              "their contract types and QoS, before any publisher exists, so that "
-                             "a run started after the recorder loses not even its first messages")
+                             "a run started after the recorder whose nodes wait for their "
+                             "subscribers (as bringup's do) loses not even its first messages; "
+                             "joint_states and command once their loop reader is there too")
     live_view.add_arguments(parser)  # --foxglove PORT, --foxglove-host HOST: the live view
     return parser
 

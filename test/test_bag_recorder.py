@@ -161,6 +161,59 @@ def test_recorder_killed_loses_at_most_the_last_second(ros_env, tmp_path, proces
         assert make_reader(stream).get_summary().statistics.message_count == len(streamed)
 
 
+def test_recorder_subscribes_to_the_loop_streams_after_their_loop_reader(ros_env, tmp_path, processes):
+    """recorder --contract subscribes to controller_state at once, but to joint_states only once
+    another node's reader of it is on the graph (a writer serves its readers in the order it met
+    them), and to command, which no other node reads here, LOOP_READER_WAIT s after its publisher
+    came; both are recorded from then on."""
+    from node_harness import Probe
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from pendulum_bag.recorder import LOOP_READER_WAIT, NODE_NAME
+
+    bag = tmp_path / "loop.mcap"
+    _recorder(processes, ros_env, bag, "--contract")
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    names = ("/pendulum/joint_states", "/pendulum/command", "/pendulum/controller_state")
+
+    def recorder_reads(probe, topic: str) -> bool:
+        return any(info.node_name.startswith(NODE_NAME)
+                   for info in probe.node.get_subscriptions_info_by_topic(topic))
+
+    with Probe(ros_env, "loop_test_publisher") as probe:
+        probe.spin_until(lambda: recorder_reads(probe, "/pendulum/controller_state"), 60.0,
+                         "the recorder's up-front controller_state subscription")
+        came = time.monotonic()  # the recorder cannot have seen the publishers before this
+        publishers = {topic: probe.node.create_publisher(JointState, topic, qos) for topic in names}
+        probe.spin_for(0.5)
+        assert not recorder_reads(probe, "/pendulum/joint_states")  # no loop reader yet
+        with Probe(ros_env, "loop_test_controller") as reader:
+            received = reader.listen(JointState, "/pendulum/joint_states", qos, raw=True)
+            probe.spin_until(lambda: recorder_reads(probe, "/pendulum/joint_states"), 20.0,
+                             "the recorder's joint_states subscription after the loop reader")
+            probe.spin_until(lambda: recorder_reads(probe, "/pendulum/command"), 20.0,
+                             "the recorder's command subscription without a loop reader")
+            assert time.monotonic() - came >= LOOP_READER_WAIT
+            readers = {"/pendulum/joint_states": 2, "/pendulum/command": 1, "/pendulum/controller_state": 1}
+            probe.spin_until(lambda: all(publishers[topic].get_subscription_count() == count
+                                         for topic, count in readers.items()), 20.0, "every reader matched")
+            for k in range(20):
+                for publisher in publishers.values():
+                    publisher.publish(JointState(position=[float(k)]))
+            reader.spin_until(lambda: len(received) == 20, 20.0, "the loop reader's 20 messages")
+            for publisher in publishers.values():
+                assert publisher.wait_for_all_acked(Duration(seconds=10))
+    recorder = processes[0]
+    recorder.send_signal(signal.SIGINT)
+    _, err = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, err
+    with Reader(bag) as rosbag:
+        counts = {c.topic: c.msgcount for c in rosbag.connections}
+    assert all(counts[topic] == 20 for topic in names), counts
+
+
 def test_recorder_rejects_a_bad_metadata_file(ros_env, tmp_path, processes):
     info = tmp_path / "info.yaml"
     info.write_text("- just\n- a list\n")
