@@ -323,7 +323,9 @@ def kill_run(duration: float, kill_after: float, work: Path, domain: int) -> dic
     result: dict = {}
     try:
         deadline = time.monotonic() + 60
-        while not set(TOPICS) <= {e["topic"] for e in find_events(recorder_status, "subscribed")}:
+        # the topics it subscribes to up front (joint_states and command once the loop's nodes are there)
+        up_front = set(TOPICS) - {"/pendulum/joint_states", "/pendulum/command"}
+        while not up_front <= {e["topic"] for e in find_events(recorder_status, "subscribed")}:
             if time.monotonic() > deadline or recorder.poll() is not None:
                 raise RuntimeError(f"the recorder did not subscribe: {recorder_log.read_text()[-500:]}")
             time.sleep(0.05)
