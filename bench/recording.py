@@ -308,6 +308,8 @@ class LoopProbe:
 
 def kill_run(duration: float, kill_after: float, work: Path, domain: int) -> dict:
     """A recorder started alone, SIGKILLed `kill_after` s into a realtime run; then recover."""
+    from pendulum_bag.recorder import subscribed_up_front  # rclpy, imported where it is used
+
     env = ros_environment(domain)
     broken, fixed = work / "killed.mcap", work / "fixed.mcap"
     for path in (broken, fixed):
@@ -323,8 +325,7 @@ def kill_run(duration: float, kill_after: float, work: Path, domain: int) -> dic
     result: dict = {}
     try:
         deadline = time.monotonic() + 60
-        # the topics it subscribes to up front (joint_states and command once the loop's nodes are there)
-        up_front = set(TOPICS) - {"/pendulum/joint_states", "/pendulum/command"}
+        up_front = set(subscribed_up_front(NAMESPACE))  # joint_states, command once the loop is there
         while not up_front <= {e["topic"] for e in find_events(recorder_status, "subscribed")}:
             if time.monotonic() > deadline or recorder.poll() is not None:
                 raise RuntimeError(f"the recorder did not subscribe: {recorder_log.read_text()[-500:]}")

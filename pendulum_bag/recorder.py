@@ -138,10 +138,11 @@ MATCHED = "matched"
 MATCH_CHECK_PERIOD = 0.02
 
 
-#: the contract's topics subscribed up front; true_state is found by discovery (subscribed up
-#: front it would add an empty channel to the bag of every run with an ideal sensor)
-_SUBSCRIBED_UP_FRONT = (contract.JOINT_STATES, contract.COMMAND, contract.CONTROLLER_STATE,
-                        contract.REFERENCE_WINDOWS, contract.CLOCK_TOPIC)
+#: the contract's topics of `--contract`, subscribed up front but for the loop's streams; true_state
+#: is found by discovery (subscribed up front it would add an empty channel to the bag of every
+#: run with an ideal sensor)
+_CONTRACT_TOPICS = (contract.JOINT_STATES, contract.COMMAND, contract.CONTROLLER_STATE,
+                    contract.REFERENCE_WINDOWS, contract.CLOCK_TOPIC)
 
 
 #: the loop's streams: the recorder subscribes to them after their reader in the loop (module
@@ -152,7 +153,18 @@ LOOP_READER_WAIT = 1.0
 
 def contract_topics(namespace: str) -> list[tuple[str, str, QoSProfile]]:
     """The stack's topics (afsmc_common.contract): (topic, type, the QoS its publisher offers)."""
-    return [(topic.resolved(namespace), topic.type, qos_profile(topic.qos)) for topic in _SUBSCRIBED_UP_FRONT]
+    return [(topic.resolved(namespace), topic.type, qos_profile(topic.qos)) for topic in _CONTRACT_TOPICS]
+
+
+def subscribed_up_front(namespace: str) -> list[str]:
+    """The topics `recorder --contract` subscribes to at its start, before any publisher (its
+    `subscribed` status events): the contract's but for the loop's streams."""
+    return [topic.resolved(namespace) for topic in _CONTRACT_TOPICS if topic not in _LOOP_STREAMS]
+
+
+def _qualified(namespace: str, name: str) -> str:
+    """A node's fully qualified name from the graph's (namespace, name)."""
+    return f"{namespace.rstrip('/')}/{name}"
 
 
 def in_namespace(topic: str, namespace: str) -> bool:
@@ -175,6 +187,8 @@ class RecorderNode(Node):
         # the subscriptions live on a node that no executor spins: a timer takes what they hold
         # every take_period, so the executor wakes 100 times a second instead of once per message
         self._subscriber = rclpy.create_node(f"{NODE_NAME}_subscriptions", context=self.context)
+        #: the recorder's own nodes, by fully qualified name: not the loop's, not asked for parameters
+        self._own_nodes = {self.get_fully_qualified_name(), self._subscriber.get_fully_qualified_name()}
         self._recorded: dict[str, object] = {}
         self._skipped: set[str] = set()
         self.received: dict[str, int] = {}
@@ -267,8 +281,8 @@ class RecorderNode(Node):
         """True once `topic`, which has a publisher, has a reader of another node than the
         recorder's, or its first publisher was seen LOOP_READER_WAIT s ago."""
         first = self._first_publisher.setdefault(topic, time.monotonic())
-        own = {self.get_name(), self._subscriber.get_name()}
-        if any(reader.node_name not in own for reader in self.get_subscriptions_info_by_topic(topic)):
+        if any(_qualified(reader.node_namespace, reader.node_name) not in self._own_nodes
+               for reader in self.get_subscriptions_info_by_topic(topic)):
             return True
         return time.monotonic() - first >= LOOP_READER_WAIT
 
@@ -294,10 +308,10 @@ class RecorderNode(Node):
     def _query_parameters(self) -> None:
         """Ask each node of the namespace, once, for all its parameters; each answer becomes a
         metadata record `parameters <node>` (name -> value, JSON for non-strings)."""
-        own = {self.get_fully_qualified_name(), self._subscriber.get_fully_qualified_name()}
         for name, namespace in self.get_node_names_and_namespaces():
-            node = f"{namespace.rstrip('/')}/{name}"
-            if node in self._parameter_queries or node in own or not in_namespace(node, self.namespace):
+            node = _qualified(namespace, name)
+            if (node in self._parameter_queries or node in self._own_nodes
+                    or not in_namespace(node, self.namespace)):
                 continue
             list_client = self.create_client(ListParameters, f"{node}/list_parameters")
             get_client = self.create_client(GetParameters, f"{node}/get_parameters")

@@ -172,6 +172,8 @@ class Side:
 # --- the plant's host --------------------------------------------------------------------------
 
 def run_plant_side(args: argparse.Namespace, log) -> dict:
+    from pendulum_bag.recorder import subscribed_up_front  # rclpy, like the other ROS imports here
+
     scenario = load_scenario(args.scenario)
     duration = scenario.duration if args.duration is None else float(args.duration)
     options = RunOptions(mode=args.mode, namespace=args.namespace, realtime_priority=args.realtime_priority,
@@ -203,11 +205,11 @@ def run_plant_side(args: argparse.Namespace, log) -> dict:
                 str(find_executable(EXECUTABLES[BAG_RECORDER])), "--out", str(out / "run.mcap"),
                 "--namespace", args.namespace, "--contract", "--metadata", str(run_info)])
             log(f"started {BAG_RECORDER} (pid {recorder.pid}) writing {out / 'run.mcap'}")
-            # the topics it subscribes to up front; joint_states and command it subscribes to
-            # once their publisher and loop reader are there, and the plant and the controller
-            # wait for it on them (wait_for_subscribers, wait_for_command_subscribers)
+            # joint_states and command it subscribes to once their publisher and loop reader are
+            # there, and the plant and the controller wait for it on them (wait_for_subscribers,
+            # wait_for_command_subscribers)
             side.wait_for_events(recorder, "subscribed", "while waiting for the recorder",
-                                 [f"{prefix}/{topic}" for topic in ("controller_state", "reference")])
+                                 subscribed_up_front(args.namespace))
             plant = side.start(PLANT, node_command(PLANT, args.namespace, plant_params))
             log(f"started {PLANT} (pid {plant.pid}); waiting for the controller's host "
                 f"({', '.join(args.peer)})")
